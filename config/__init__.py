@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from config.errors import ConfigError, WristctlError
+from config.hal import HalConfig, SimDriveConfig, load_hal
 from config.wrist import CoefficientTables, Geometry, JointLimits, WristConfig, load_wrist
 
 DEFAULT_DIR = Path(__file__).resolve().parent
@@ -20,6 +21,8 @@ __all__ = [
     "Config",
     "ConfigError",
     "Geometry",
+    "HalConfig",
+    "SimDriveConfig",
     "JointLimits",
     "WristConfig",
     "WristctlError",
@@ -33,6 +36,7 @@ class Config:
     """The whole configuration of one wristctl instance."""
 
     wrist: WristConfig
+    hal: HalConfig
 
 
 def load_config(directory: Path | str | None = None) -> Config:
@@ -47,4 +51,4 @@ def load_config(directory: Path | str | None = None) -> Config:
     d = Path(directory) if directory is not None else DEFAULT_DIR
     if not d.is_dir():
         raise ConfigError(f"{d}: configuration directory not found")
-    return Config(wrist=load_wrist(d / "wrist.toml"))
+    return Config(wrist=load_wrist(d / "wrist.toml"), hal=load_hal(d / "hal.toml"))

@@ -47,6 +47,16 @@ class Section:
     def has(self, key: str) -> bool:
         return key in self._data
 
+    def keys(self) -> list[str]:
+        return list(self._data)
+
+    def raw_table(self, key: str) -> dict[str, Any]:
+        """A sub-table left unparsed (for a plug-in to validate); marks `key` as read."""
+        value = self._take(key)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{self.where(key)}: must be a table, got {value!r}")
+        return dict(value)
+
     def _take(self, key: str) -> Any:
         if key not in self._data:
             raise ConfigError(f"{self.where(key)}: missing key")

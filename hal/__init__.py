@@ -1,0 +1,39 @@
+"""Motor backends: the contract every drive implements, the motor-to-wire mapping, and the simulated drive.
+
+hal knows motors, never kinematics. `create_backend(config.hal, config.wrist.limits)` builds
+the backend that ``hal.toml`` names.
+"""
+
+from hal.interface import (
+    N_AXES,
+    AxisState,
+    FaultCode,
+    HalError,
+    Lifecycle,
+    MotorBackend,
+    MotorCommand,
+    MotorState,
+    Status,
+    WriteStatus,
+)
+from hal.registry import backend_names, create_backend, register_backend
+from hal.sim import SimBackend
+from hal.wires import wire_displacements
+
+__all__ = [
+    "N_AXES",
+    "AxisState",
+    "FaultCode",
+    "HalError",
+    "Lifecycle",
+    "MotorBackend",
+    "MotorCommand",
+    "MotorState",
+    "SimBackend",
+    "Status",
+    "WriteStatus",
+    "backend_names",
+    "create_backend",
+    "register_backend",
+    "wire_displacements",
+]
