@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from config.errors import ConfigError, WristctlError
+from config.controller import ControllerConfig, MotionLimits, ZenohSettings, load_controller
 from config.hal import HalConfig, SimDriveConfig, load_hal
 from config.wrist import CoefficientTables, Geometry, JointLimits, WristConfig, load_wrist
 
@@ -18,6 +19,10 @@ DEFAULT_DIR = Path(__file__).resolve().parent
 __all__ = [
     "DEFAULT_DIR",
     "CoefficientTables",
+    "ControllerConfig",
+    "MotionLimits",
+    "ZenohSettings",
+    "load_controller",
     "Config",
     "ConfigError",
     "Geometry",
@@ -37,6 +42,7 @@ class Config:
 
     wrist: WristConfig
     hal: HalConfig
+    controller: ControllerConfig
 
 
 def load_config(directory: Path | str | None = None) -> Config:
@@ -51,4 +57,5 @@ def load_config(directory: Path | str | None = None) -> Config:
     d = Path(directory) if directory is not None else DEFAULT_DIR
     if not d.is_dir():
         raise ConfigError(f"{d}: configuration directory not found")
-    return Config(wrist=load_wrist(d / "wrist.toml"), hal=load_hal(d / "hal.toml"))
+    return Config(wrist=load_wrist(d / "wrist.toml"), hal=load_hal(d / "hal.toml"),
+                  controller=load_controller(d / "controller.toml"))

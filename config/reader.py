@@ -85,6 +85,12 @@ class Section:
             raise ConfigError(f"{self.where(key)}: {value!r} is not one of {', '.join(choices)}")
         return value
 
+    def strings(self, key: str) -> list[str]:
+        value = self._take(key)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"{self.where(key)}: must be an array of strings, got {value!r}")
+        return list(value)
+
     def boolean(self, key: str) -> bool:
         value = self._take(key)
         if not isinstance(value, bool):

@@ -19,10 +19,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages to stderr")
     sub = parser.add_subparsers(dest="command", required=True)
     kin_cli.add_parser(sub)
+    run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
+    run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
+    run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
+    run.add_argument("--prefix", metavar="NAME", help="device prefix of every key (default wrist)")
+    run.add_argument("--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")
+    run.add_argument("--connect", action="append", metavar="EP", help="zenoh endpoint to connect to (repeatable)")
+    run.add_argument("--mode", choices=("peer", "client"), help="zenoh session mode")
+    run.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
+    run.add_argument("--config", metavar="DIR", help="configuration directory (default: the embedded one)")
+    run.set_defaults(func=_run)
     demo = sub.add_parser("demo", help="show the whole system working on the simulated backend")
     demo.add_argument("--out", default="reports/demo", help="folder for the pictures and reports")
     demo.set_defaults(func=_demo)
     return parser
+
+
+def _run(args: argparse.Namespace) -> int:
+    from controller.run import run_service
+
+    return run_service(args)
 
 
 def _demo(args: argparse.Namespace) -> int:

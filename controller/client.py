@@ -1,0 +1,260 @@
+"""A small client of the wristctl controller for operators, scripts and tests.
+
+>>> with WristClient(connect=["tcp/127.0.0.1:7447"]) as wrist:
+...     wrist.wait_connected()
+...     wrist.enable(); wrist.home()
+...     wrist.servo_cp(theta=0.5, phi=0.0)
+...     print(wrist.latest("measured_cp").value["theta"], wrist.latest("measured_cp").age)
+
+State commands wait for the state they lead to (or raise `ClientError` naming the last
+state and the controller's recent errors). Every feedback message is kept as the latest of
+its key, with its arrival time; errors are all kept; `on_message` sees everything.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+from config import WristctlError, load_config
+from controller import protocol as P
+from controller.transport import Bus, session_config
+
+
+class ClientError(WristctlError, RuntimeError):
+    """A command did not lead where it should within its timeout, or the controller cannot be reached."""
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """A feedback message and when it arrived (time.monotonic())."""
+
+    value: dict[str, Any]
+    received: float
+
+    @property
+    def age(self) -> float:
+        """Seconds since it arrived."""
+        return time.monotonic() - self.received
+
+
+#: What each state command leads to, as a test on operating_state.
+_EXPECT: dict[str, Callable[[dict], bool]] = {
+    "enable": lambda s: s["state"] == "ENABLED",
+    "disable": lambda s: s["state"] == "DISABLED",
+    "home": lambda s: s["state"] == "ENABLED" and s["is_homed"] and not s["is_busy"],
+    "pause": lambda s: s["state"] == "PAUSED",
+    "resume": lambda s: s["state"] == "ENABLED",
+    "reset": lambda s: s["state"] == "DISABLED",
+}
+
+
+class WristClient:
+    """A zenoh session towards one controller.
+
+    Parameters
+    ----------
+    connect : sequence of str
+        Endpoints to connect to (default: the controller's default, tcp/127.0.0.1:7447).
+    prefix : str
+        Device prefix.
+    zenoh_config : str, optional
+        A zenoh JSON5 file to start from (e.g. the secured profile).
+    mode : str
+        "peer" or "client".
+    on_message : callable, optional
+        ``on_message(name, message, received)`` for every feedback message, on zenoh's thread.
+    """
+
+    def __init__(self, connect: Sequence[str] | None = None, prefix: str | None = None,
+                 zenoh_config: str | None = None, mode: str = "peer",
+                 on_message: Callable[[str, dict, float], None] | None = None) -> None:
+        settings = load_config().controller.zenoh
+        self.prefix = prefix or settings.prefix
+        endpoints = list(connect) if connect is not None else list(settings.listen)
+        conf = session_config(settings, mode=mode, listen=[] if zenoh_config is None else None,
+                              connect=endpoints, config_file=zenoh_config)
+        self._bus = Bus(conf)
+        self._cond = threading.Condition()
+        self._latest: dict[str, Feedback] = {}
+        self._state_gen = 0
+        self.errors: list[dict[str, Any]] = []
+        self._on_message = on_message
+        self._seq = 0
+        self._servo_pub = {n: self._bus.publisher(P.key(self.prefix, n), reliable=False, express=True)
+                           for n in (P.SERVO_CP, P.SERVO_JP)}
+        self._reliable_pub = {n: self._bus.publisher(P.key(self.prefix, n), reliable=True)
+                              for n in (P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP)}
+        for name in P.FEEDBACK_KEYS:
+            self._bus.subscribe(P.key(self.prefix, name), lambda _k, b, n=name: self._receive(n, b))
+
+    def __enter__(self) -> "WristClient":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._bus.close()
+
+    # ------------------------------------------------------------ feedback
+    def _receive(self, name: str, payload: bytes) -> None:
+        try:
+            msg = P.decode(payload)
+        except ValueError:
+            return
+        now = time.monotonic()
+        with self._cond:
+            self._latest[name] = Feedback(msg, now)
+            if name == P.OPERATING_STATE:
+                self._state_gen += 1
+            elif name == P.ERROR:
+                self.errors.append(msg)
+            self._cond.notify_all()
+        if self._on_message is not None:
+            self._on_message(name, msg, now)
+
+    def latest(self, name: str) -> Feedback | None:
+        """The newest message of feedback key `name`, or None if none has arrived."""
+        with self._cond:
+            return self._latest.get(name)
+
+    def wait_for(self, name: str, predicate: Callable[[dict], bool] = lambda m: True,
+                 timeout: float = 5.0, after: float | None = None) -> Feedback:
+        """Wait until the newest `name` message (arrived after `after`, monotonic) satisfies `predicate`."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                fb = self._latest.get(name)
+                if fb is not None and (after is None or fb.received > after) and predicate(fb.value):
+                    return fb
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ClientError(f"no {name} satisfying the condition within {timeout} s; last: "
+                                      f"{fb.value if fb else None}; recent errors: {self.recent_errors()}")
+                self._cond.wait(left)
+
+    def wait_errors(self, count: int, timeout: float = 5.0, start: int = 0) -> list[dict]:
+        """Wait until at least `count` errors arrived since index `start`; return them."""
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while len(self.errors) - start < count:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ClientError(f"{len(self.errors) - start} error message(s) within {timeout} s, expected {count}")
+                self._cond.wait(left)
+            return self.errors[start:]
+
+    def recent_errors(self, n: int = 3) -> list[str]:
+        return [e.get("message", "") for e in self.errors[-n:]]
+
+    def wait_connected(self, timeout: float = 10.0) -> dict[str, Any]:
+        """Query `config` until the controller answers; return its answer."""
+        deadline = time.monotonic() + timeout
+        while True:
+            replies = self._bus.query(P.key(self.prefix, P.CONFIG), timeout=min(1.0, max(0.05, deadline - time.monotonic())))
+            if replies:
+                info = P.decode(replies[0])
+                self.wait_for(P.OPERATING_STATE, timeout=max(0.1, deadline - time.monotonic()))
+                return info
+            if time.monotonic() >= deadline:
+                raise ClientError(f"no controller answered on {self.prefix}/config within {timeout} s")
+            time.sleep(0.05)  # back-off between queries, not synchronisation
+
+    def config(self, timeout: float = 2.0) -> dict[str, Any]:
+        replies = self._bus.query(P.key(self.prefix, P.CONFIG), timeout=timeout)
+        if not replies:
+            raise ClientError(f"no answer on {self.prefix}/config within {timeout} s")
+        return P.decode(replies[0])
+
+    # ------------------------------------------------------------ commands
+    def command(self, command: str, wait: bool = True, timeout: float = 5.0) -> dict[str, Any] | None:
+        """Send a state command; with `wait`, return the operating_state it led to."""
+        sent = time.monotonic()
+        self._reliable_pub[P.STATE_COMMAND].put(P.encode({"command": command}))
+        if not wait:
+            return None
+        expect = _EXPECT[command]
+        return self.wait_for(P.OPERATING_STATE, expect, timeout, after=sent).value
+
+    def enable(self, timeout: float = 5.0) -> dict:
+        return self.command("enable", timeout=timeout)  # type: ignore[return-value]
+
+    def disable(self, timeout: float = 5.0) -> dict:
+        return self.command("disable", timeout=timeout)  # type: ignore[return-value]
+
+    def home(self, timeout: float = 15.0) -> dict:
+        return self.command("home", timeout=timeout)  # type: ignore[return-value]
+
+    def pause(self, timeout: float = 5.0) -> dict:
+        return self.command("pause", timeout=timeout)  # type: ignore[return-value]
+
+    def resume(self, timeout: float = 5.0) -> dict:
+        return self.command("resume", timeout=timeout)  # type: ignore[return-value]
+
+    def reset(self, timeout: float = 5.0) -> dict:
+        return self.command("reset", timeout=timeout)  # type: ignore[return-value]
+
+    def _next_seq(self, seq: int | None) -> int:
+        if seq is None:
+            self._seq += 1
+            return self._seq
+        return seq
+
+    @staticmethod
+    def cartesian(direction: Sequence[float] | None = None, theta: float | None = None,
+                  phi: float | None = None, orientation: Sequence[float] | None = None) -> dict[str, Any]:
+        """The goal part of a servo_cp / move_cp payload."""
+        if direction is not None:
+            return {"direction": [float(x) for x in direction]}
+        if orientation is not None:
+            return {"orientation": [float(x) for x in orientation]}
+        if theta is None or phi is None:
+            raise ValueError("give a direction, an orientation, or theta and phi")
+        return {"theta": float(theta), "phi": float(phi)}
+
+    def servo_cp(self, direction: Sequence[float] | None = None, *, theta: float | None = None,
+                 phi: float | None = None, orientation: Sequence[float] | None = None,
+                 seq: int | None = None) -> int:
+        """Stream one desired tip orientation; returns its seq."""
+        s = self._next_seq(seq)
+        msg = self.cartesian(direction, theta, phi, orientation) | {"seq": s, "stamp": time.time()}
+        self._servo_pub[P.SERVO_CP].put(P.encode(msg))
+        return s
+
+    def servo_jp(self, position: Sequence[float], seq: int | None = None) -> int:
+        """Stream one desired pair of motor displacements (mm); returns its seq."""
+        s = self._next_seq(seq)
+        self._servo_pub[P.SERVO_JP].put(P.encode({"position": [float(x) for x in position], "seq": s, "stamp": time.time()}))
+        return s
+
+    def move_cp(self, direction: Sequence[float] | None = None, *, theta: float | None = None,
+                phi: float | None = None, wait: bool = True, timeout: float = 10.0) -> None:
+        """A complete jerk-limited motion to this orientation; with `wait`, until it has finished."""
+        self._move(P.MOVE_CP, self.cartesian(direction, theta, phi), wait, timeout)
+
+    def move_jp(self, position: Sequence[float], wait: bool = True, timeout: float = 10.0) -> None:
+        """A complete jerk-limited motion to these displacements (mm)."""
+        self._move(P.MOVE_JP, {"position": [float(x) for x in position]}, wait, timeout)
+
+    def _move(self, name: str, goal: dict, wait: bool, timeout: float) -> None:
+        sent = time.monotonic()
+        self._reliable_pub[name].put(P.encode(goal))
+        if wait:
+            self.wait_for(P.OPERATING_STATE, lambda s: s["is_busy"], timeout, after=sent)
+            self.wait_for(P.OPERATING_STATE, lambda s: not s["is_busy"], timeout, after=sent)
+
+    def put_raw(self, name: str, payload: bytes) -> None:
+        """Publish raw bytes on a command key (for tests of bad input)."""
+        self._bus.put(P.key(self.prefix, name), payload)
+
+
+def angle_between(a: Sequence[float], b: Sequence[float]) -> float:
+    """Angle (rad) between two direction vectors."""
+    dot = sum(x * y for x, y in zip(a, b))
+    na = math.sqrt(sum(x * x for x in a))
+    nb = math.sqrt(sum(x * x for x in b))
+    return math.acos(max(-1.0, min(1.0, dot / (na * nb))))

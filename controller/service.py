@@ -1,0 +1,265 @@
+"""The controller as a running service: the fixed-rate loop on absolute deadlines, wired to zenoh.
+
+Three threads: zenoh's callbacks fill the `Inbox`; the loop thread ticks `ControllerCore` at
+`rate_hz` on absolute deadlines (a late tick is counted, missed deadlines are skipped, never
+caught up in a burst, and the tick's dt is the time that really passed); a publisher thread
+encodes and sends what the core publishes, so a slow network never stalls the loop. Errors
+are rate-limited per key: beyond `errors_per_second`, a summary says how many were held back.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+import threading
+import time
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from config import Config
+from controller import protocol as P
+from controller.core import ControllerCore
+from controller.inbox import Inbox
+from controller.transport import Bus
+from hal import MotorBackend
+from kinematics import WristModel
+
+log = logging.getLogger(__name__)
+
+_RELIABLE = (P.OPERATING_STATE, P.ERROR, P.STATS)
+_STOP = object()
+
+
+class LoopStats:
+    """Figures of the loop over one stats window."""
+
+    def __init__(self) -> None:
+        self.periods: list[float] = []
+        self.compute: list[float] = []
+        self.late_ticks = 0
+        self.skipped = 0
+        self.ticks = 0
+
+    def reset_window(self) -> None:
+        self.periods.clear()
+        self.compute.clear()
+
+
+def _pct(values: list[float], p: float) -> float:
+    return float(np.percentile(values, p)) if values else 0.0
+
+
+class ControllerService:
+    """The running controller (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config
+        Configuration (its controller.rate_hz is the loop rate).
+    backend : MotorBackend
+        The motors.
+    model : WristModel
+        The kinematic model.
+    zenoh_config : zenoh.Config
+        The session configuration (see `controller.transport.session_config`).
+    prefix : str
+        The device prefix of every key.
+    """
+
+    def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: zenoh.Config,
+                 prefix: str | None = None) -> None:
+        self.cfg = cfg
+        self.c = cfg.controller
+        self.prefix = prefix or self.c.zenoh.prefix
+        self.backend = backend
+        self.model = model
+        self._zconf = zenoh_config
+        self._out: queue.SimpleQueue = queue.SimpleQueue()
+        self.core = ControllerCore(cfg, backend, model, self._enqueue)
+        self.inbox = Inbox(self.c.max_payload_bytes)
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+        self._stopped = threading.Event()
+        self._bus: Bus | None = None
+        self._loop_thread: threading.Thread | None = None
+        self._pub_thread: threading.Thread | None = None
+        self.published = 0
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> "ControllerService":
+        """Open the session, declare every key, start the publisher and the loop."""
+        self._bus = bus = Bus(self._zconf)
+        self._pubs = {name: bus.publisher(P.key(self.prefix, name), reliable=name in _RELIABLE)
+                      for name in P.FEEDBACK_KEYS}
+        for name in P.COMMAND_KEYS:
+            bus.subscribe(P.key(self.prefix, name), lambda _k, payload, n=name: self.inbox.put(n, payload))
+        info = P.encode(self.describe())
+        bus.serve(P.key(self.prefix, P.CONFIG), lambda: info)
+        self._pub_thread = threading.Thread(target=self._publisher, name="wristctl publisher", daemon=True)
+        self._pub_thread.start()
+        self._loop_thread = threading.Thread(target=self._loop, name="wristctl loop", daemon=True)
+        self._loop_thread.start()
+        log.info("controller up: prefix %r, model %s, %g Hz, backend %s",
+                 self.prefix, self.model.name, self.c.rate_hz, type(self.backend).__name__)
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Bring the motors to rest, disable them, flush the last messages and close the session."""
+        self._stop.set()
+        if self._loop_thread is not None:
+            self._loop_thread.join(timeout)
+        self._out.put(_STOP)
+        if self._pub_thread is not None:
+            self._pub_thread.join(timeout)
+        if self._bus is not None:
+            self._bus.close()
+            self._bus = None
+        self._stopped.set()
+        log.info("controller stopped")
+
+    def __enter__(self) -> "ControllerService":
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def describe(self) -> dict[str, Any]:
+        """The `config` queryable's answer."""
+        w = self.cfg.wrist
+        return {
+            "protocol_version": P.PROTOCOL_VERSION,
+            "prefix": self.prefix,
+            "model": self.model.name,
+            "rate_hz": self.c.rate_hz,
+            "feedback_rate_hz": self.c.feedback_rate_hz,
+            "command_timeout_s": self.c.command_timeout_s,
+            "geometry": {"l0": w.geometry.l0, "r": w.geometry.r, "wire_diameter": w.geometry.wire_diameter,
+                         "wire_angles": list(w.geometry.wire_angles), "h": w.geometry.h},
+            "joint_limits": {"dl_max": list(w.limits.dl_max)},
+            "motion_limits": {k: list(v) for k, v in asdict(self.c.motion).items()},
+            "backend": type(self.backend).__name__,
+        }
+
+    # ---------------------------------------------------------------- loop
+    def _loop(self) -> None:
+        period = 1.0 / self.c.rate_hz
+        core, inbox, st = self.core, self.inbox, self.stats
+        clock = time.monotonic
+        start = clock()
+        core.backend.read(start, 0.0)
+        prev = start
+        deadline = start + period
+        next_stats = start + 1.0 / self.c.stats_rate_hz
+        stopping_since: float | None = None
+        while True:
+            delay = deadline - clock()
+            if delay > 0:
+                time.sleep(delay)
+            now = clock()
+            if now - deadline > self.c.late_tick_s:
+                st.late_ticks += 1
+            dt = now - prev
+            prev = now
+            t0 = time.perf_counter()
+            try:
+                if self._stop.is_set():
+                    if stopping_since is None:
+                        stopping_since = now
+                        core.begin_shutdown(now)
+                    core.tick(now, dt, [])
+                    if core.at_rest() or now - stopping_since > 3.0:
+                        core.finish_shutdown(now)
+                        break
+                else:
+                    core.tick(now, dt, inbox.take())
+            except Exception as e:  # the loop must survive anything a tick raises
+                log.exception("tick failed")
+                core.internal_error(f"internal error in the control loop: {e!r}")
+            st.compute.append(time.perf_counter() - t0)
+            st.periods.append(dt)
+            st.ticks += 1
+            deadline += period
+            if now > deadline:  # missed deadlines are skipped, not caught up
+                missed = math.floor((now - deadline) / period) + 1
+                st.skipped += missed
+                deadline += missed * period
+            if now >= next_stats:
+                next_stats += 1.0 / self.c.stats_rate_hz
+                self._publish_stats(now)
+
+    def _publish_stats(self, now: float) -> None:
+        st, times = self.stats, self.core.times
+        window = sum(st.periods)
+        us = 1e6
+        self._enqueue(P.STATS, {
+            "stamp": time.time(),
+            "rate_hz": len(st.periods) / window if window > 0 else 0.0,
+            "period_p50_us": _pct(st.periods, 50) * us,
+            "period_p99_us": _pct(st.periods, 99) * us,
+            "late_ticks": st.late_ticks,
+            "skipped_deadlines": st.skipped,
+            "ticks": st.ticks,
+            "tick_compute_p50_us": _pct(st.compute, 50) * us,
+            "tick_compute_p99_us": _pct(st.compute, 99) * us,
+            "ik_p50_us": _pct(times.ik, 50) * us,
+            "command_latency_p50_us": _pct(times.latency, 50) * us,
+            "command_latency_p99_us": _pct(times.latency, 99) * us,
+            "commands_received": self.inbox.received,
+            "servo_replaced": self.inbox.replaced,
+            "plans_refused": self.core.smoother.refused,
+        })
+        st.reset_window()
+        times.ik.clear()
+        times.latency.clear()
+
+    # ------------------------------------------------------------ publisher
+    def _enqueue(self, name: str, message: dict) -> None:
+        self._out.put((name, message))
+
+    def _publisher(self) -> None:
+        limit = self.c.errors_per_second
+        window_start = time.monotonic()
+        sent: dict[str, int] = {}
+        held: dict[str, int] = {}
+        while True:
+            try:
+                item = self._out.get(timeout=0.2)
+            except queue.Empty:
+                item = None
+            now = time.monotonic()
+            if now - window_start >= 1.0:
+                for k, n in held.items():
+                    self._send(P.ERROR, {"stamp": time.time(), "key": k,
+                                         "message": f"{n} more error(s) on {k} held back in the last second (flood); "
+                                                    f"each of those commands was rejected or altered as above"})
+                sent.clear()
+                held.clear()
+                window_start = now
+            if item is None:
+                continue
+            if item is _STOP:
+                for k, n in held.items():
+                    self._send(P.ERROR, {"stamp": time.time(), "key": k,
+                                         "message": f"{n} more error(s) on {k} held back (flood)"})
+                return
+            name, message = item
+            if name == P.ERROR:
+                k = message["key"]
+                if sent.get(k, 0) >= limit:
+                    held[k] = held.get(k, 0) + 1
+                    continue
+                sent[k] = sent.get(k, 0) + 1
+            self._send(name, message)
+
+    def _send(self, name: str, message: dict) -> None:
+        try:
+            self._pubs[name].put(P.encode(message))
+            self.published += 1
+        except ValueError as e:  # a non-finite number: must never reach the wire
+            log.error("not published on %s: %s (%r)", name, e, message)
+        except Exception as e:  # the session is closing
+            log.debug("publish on %s failed: %s", name, e)

@@ -1,0 +1,150 @@
+"""The zenoh session and its endpoints: the only module that imports zenoh.
+
+`session_config` builds a zenoh configuration from the defaults in ``controller.toml``, a
+JSON5 file and command-line overrides. `Bus` wraps an open session with what wristctl
+needs: JSON publishers (reliable and blocking for states and errors, dropping for streams),
+subscribers whose callbacks only hand bytes on, a queryable served from its own thread, and
+a one-shot query.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+from pathlib import Path
+from typing import Callable, Sequence
+
+import zenoh
+
+from config import ConfigError, ZenohSettings
+
+log = logging.getLogger(__name__)
+
+_JSON = zenoh.Encoding.APPLICATION_JSON
+
+
+def session_config(
+    settings: ZenohSettings,
+    *,
+    mode: str | None = None,
+    listen: Sequence[str] | None = None,
+    connect: Sequence[str] | None = None,
+    config_file: str | Path | None = None,
+) -> zenoh.Config:
+    """A zenoh configuration: the file if given (else the defaults of `settings`), then the overrides.
+
+    Raises
+    ------
+    ConfigError
+        The file cannot be read or is not a valid zenoh configuration.
+    """
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise ConfigError(f"{path}: zenoh configuration file not found")
+        try:
+            conf = zenoh.Config.from_file(str(path))
+        except Exception as e:  # zenoh raises its own ZError for any invalid file
+            raise ConfigError(f"{path}: not a valid zenoh configuration ({e})") from None
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps(settings.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+        if settings.listen:
+            conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+        if settings.connect:
+            conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    try:
+        if mode is not None:
+            conf.insert_json5("mode", json.dumps(mode))
+        if listen is not None:
+            conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect is not None:
+            conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    except Exception as e:
+        raise ConfigError(f"zenoh configuration override rejected: {e}") from None
+    return conf
+
+
+class Bus:
+    """An open zenoh session with JSON endpoints. Use as a context manager or call `close`."""
+
+    def __init__(self, conf: zenoh.Config) -> None:
+        try:
+            self.session = zenoh.open(conf)
+        except Exception as e:  # ZError: e.g. the endpoint is in use
+            raise ConnectionError(f"cannot open the zenoh session: {e}") from None
+        self._declared: list = []
+        self._threads: list[threading.Thread] = []
+
+    def __enter__(self) -> "Bus":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def publisher(self, key: str, *, reliable: bool, express: bool = False):
+        """A JSON publisher. `reliable`: blocking congestion control (never dropped); else stale samples may drop."""
+        pub = self.session.declare_publisher(
+            key,
+            encoding=_JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+            reliability=zenoh.Reliability.RELIABLE,
+            express=express,
+        )
+        self._declared.append(pub)
+        return pub
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+        """Call ``callback(key, payload)`` on zenoh's thread for every sample; it must not block."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def serve(self, key: str, answer: Callable[[], bytes]) -> None:
+        """Answer queries on `key` with ``answer()`` from a thread of its own."""
+        queryable = self.session.declare_queryable(key)
+        self._declared.append(queryable)
+
+        def loop() -> None:
+            try:
+                for query in queryable:
+                    query.reply(query.key_expr, answer(), encoding=_JSON)
+            except Exception as e:  # the queryable is undeclared at close
+                log.debug("queryable %s stopped: %s", key, e)
+
+        th = threading.Thread(target=loop, name=f"queryable {key}", daemon=True)
+        th.start()
+        self._threads.append(th)
+
+    def query(self, key: str, timeout: float) -> list[bytes]:
+        """Payloads of the replies to a query on `key` within `timeout` seconds."""
+        out = []
+        for reply in self.session.get(key, timeout=timeout):
+            if reply.ok is not None:
+                out.append(reply.ok.payload.to_bytes())
+        return out
+
+    def put(self, key: str, payload: bytes, *, reliable: bool = True) -> None:
+        """One-off publication (clients; the controller uses declared publishers)."""
+        self.session.put(
+            key, payload, encoding=_JSON,
+            congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+        )
+
+    def close(self) -> None:
+        for d in reversed(self._declared):
+            try:
+                d.undeclare()
+            except Exception as e:  # already undeclared, or the session is gone
+                log.debug("undeclare: %s", e)
+        self._declared.clear()
+        try:
+            self.session.close()
+        except Exception as e:
+            log.debug("session close: %s", e)
+        for th in self._threads:
+            th.join(timeout=1.0)
