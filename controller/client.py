@@ -218,10 +218,10 @@ class WristClient:
 
     def servo_cp(self, direction: Sequence[float] | None = None, *, theta: float | None = None,
                  phi: float | None = None, orientation: Sequence[float] | None = None,
-                 seq: int | None = None) -> int:
-        """Stream one desired tip orientation; returns its seq."""
+                 seq: int | None = None, stamp: float | None = None) -> int:
+        """Stream one desired tip orientation (stamped now unless `stamp` is given); returns its seq."""
         s = self._next_seq(seq)
-        msg = self.cartesian(direction, theta, phi, orientation) | {"seq": s, "stamp": time.time()}
+        msg = self.cartesian(direction, theta, phi, orientation) | {"seq": s, "stamp": time.time() if stamp is None else stamp}
         self._servo_pub[P.SERVO_CP].put(P.encode(msg))
         return s
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from config import MotionLimits
 
@@ -107,9 +107,9 @@ class JointSmoother:
         inp.target_velocity = [velocity[0], velocity[1]]
         inp.target_acceleration = [0.0, 0.0]
         main, tail = self._spare_main, self._spare_tail
-        result = self._otg.calculate(inp, main)
+        result = self._calculate(main)
         if result not in _OK:
-            return self._refuse(f"ruckig could not plan ({result.name})")
+            return self._refuse(f"ruckig could not plan ({result})")
         why = self._outside(main)
         if why:
             return self._refuse(why)
@@ -144,11 +144,25 @@ class JointSmoother:
         inp.current_position, inp.current_velocity, inp.current_acceleration = list(p), list(v), list(a)
         inp.target_velocity = [0.0, 0.0]
         inp.target_acceleration = [0.0, 0.0]
-        result = self._otg.calculate(inp, out)
+        result = self._calculate(out)
         inp.control_interface = ControlInterface.Position
         if result not in _OK:
-            return f"ruckig could not plan a stop ({result.name})"
+            return f"ruckig could not plan a stop ({result})"
         return self._outside(out)
+
+    def _calculate(self, out: Trajectory) -> Result | str:
+        """ruckig's calculate; if its time synchronisation fails numerically, plan each axis on its own time."""
+        inp = self._inp
+        try:
+            return self._otg.calculate(inp, out)
+        except RuckigError as first:
+            inp.synchronization = Synchronization.No
+            try:
+                return self._otg.calculate(inp, out)
+            except RuckigError:
+                return f"RuckigError: {str(first).strip().splitlines()[0]}"
+            finally:
+                inp.synchronization = Synchronization.Time
 
     def _rest(self, out: Trajectory, at: tuple[float, float]) -> None:
         inp = self._inp

@@ -1,0 +1,122 @@
+"""Closed-loop fixtures: a controller on loopback zenoh, either in this process (to inject faults into
+its sim backend) or as a separate `wristctl run` process, and clients in their own sessions."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from config import load_config
+from controller.client import WristClient
+from controller.service import ControllerService
+from controller.transport import session_config
+from hal import create_backend
+from kinematics import load_model
+
+WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Recorder:
+    """Keeps every feedback message with its arrival time (for on_message)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.messages: list[tuple[float, str, dict]] = []
+
+    def __call__(self, name: str, msg: dict, received: float) -> None:
+        with self.lock:
+            self.messages.append((received, name, msg))
+
+    def of(self, name: str, since: float = 0.0) -> list[tuple[float, dict]]:
+        with self.lock:
+            return [(t, m) for t, n, m in self.messages if n == name and t >= since]
+
+
+class Stream:
+    """Streams servo_cp at a fixed rate on absolute deadlines (pacing, not synchronisation)."""
+
+    def __init__(self, client: WristClient, rate_hz: float = 500.0) -> None:
+        self.client = client
+        self.period = 1.0 / rate_hz
+        self.sent: list[tuple[float, float, float, float]] = []   # (monotonic, theta, phi, wall-clock stamp)
+
+    def run(self, seconds: float, fn) -> None:
+        start = time.monotonic()
+        k = 0
+        while True:
+            t = start + k * self.period
+            now = time.monotonic()
+            if t - start > seconds:
+                return
+            if t > now:
+                time.sleep(t - now)
+            theta, phi = fn(t - start)
+            wall = time.time()
+            self.client.servo_cp(theta=theta, phi=phi, stamp=wall)
+            self.sent.append((time.monotonic(), theta, phi, wall))
+            k += 1
+
+
+def direction(theta: float, phi: float) -> tuple[float, float, float]:
+    return (math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta))
+
+
+@pytest.fixture()
+def inproc():
+    """A controller service in this process (its own zenoh session) and its endpoint."""
+    cfg = load_config()
+    port = free_port()
+    backend = create_backend(cfg.hal, cfg.wrist.limits)
+    model = load_model(cfg.wrist, cfg.controller.model)
+    zconf = session_config(cfg.controller.zenoh, listen=[f"tcp/127.0.0.1:{port}"])
+    service = ControllerService(cfg, backend, model, zconf).start()
+    try:
+        yield service, f"tcp/127.0.0.1:{port}"
+    finally:
+        service.stop()
+
+
+@pytest.fixture()
+def client_of():
+    """Make clients connected to an endpoint; all are closed at the end."""
+    made = []
+
+    def make(endpoint: str, **kw) -> WristClient:
+        c = WristClient(connect=[endpoint], **kw)
+        made.append(c)
+        c.wait_connected(15.0)
+        return c
+
+    yield make
+    for c in made:
+        c.close()
+
+
+@pytest.fixture()
+def process():
+    """`wristctl run` as a user starts it, on a free port; yields (Popen, endpoint)."""
+    port = free_port()
+    env = dict(os.environ)
+    p = subprocess.Popen([WRISTCTL, "run", "--listen", f"tcp/127.0.0.1:{port}"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        yield p, f"tcp/127.0.0.1:{port}"
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+        p.communicate(timeout=10)
