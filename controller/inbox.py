@@ -1,78 +1,71 @@
-"""The hand-over from zenoh's callback threads to the control loop.
+"""The hand-over from zenoh to the control loop.
 
-Callbacks parse the payload (cheap, never blocking) and put the result here under a lock:
-servo commands in a single slot where the newest wins (a stale sample is simply replaced),
-everything else (state commands, moves, and every rejected message) in a FIFO that the loop
-drains in order. If a flood ever fills the FIFO, the overflow is counted and reported, never
-dropped silently.
+Samples wait inside zenoh's own channels, so no Python code runs on zenoh's threads and the
+loop never waits for one to give the interpreter back. Each tick the loop polls them: servo
+keys from a ring (when the loop is slow, the oldest samples are overwritten: a stream where
+the newest wins), every other key from a FIFO (nothing dropped; a full FIFO pushes back on
+the sender). Every sample taken is parsed, so a malformed one is reported even when a newer
+sample supersedes it; of the valid servo samples only the newest is applied. State commands
+come first in a tick, then moves, then the servo stream.
 """
 
 from __future__ import annotations
 
-import threading
 import time
-from collections import deque
+from typing import Callable
 
 from controller import protocol as P
 from controller.core import Incoming
 
 SERVO = (P.SERVO_CP, P.SERVO_JP)
+ORDER = (P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP)
+
+Poll = Callable[[], "bytes | None"]
 
 
 class Inbox:
-    """Thread-safe slot and queue between callbacks and the loop.
+    """Polls one source per command key and turns payloads into `Incoming` commands.
 
     Parameters
     ----------
+    sources : dict
+        Command key name -> non-blocking poll returning the next payload or None.
     max_bytes : int
         Payloads above this are rejected unread.
-    capacity : int
-        Most queued messages; beyond it the overflow is counted and reported.
     per_take : int
-        Most queued messages handed to one tick, so a flood cannot stall the loop.
+        Most samples taken from one key in one tick, so a flood cannot stall the loop (the rest
+        wait for the next tick, or are overwritten in a servo ring).
     """
 
-    def __init__(self, max_bytes: int, capacity: int = 100_000, per_take: int = 64) -> None:
-        self._lock = threading.Lock()
-        self._queue: deque[Incoming] = deque()
-        self._servo: Incoming | None = None
+    def __init__(self, sources: dict[str, Poll], max_bytes: int, per_take: int = 64) -> None:
+        self._sources = [(name, sources[name]) for name in ORDER if name in sources]
         self._max_bytes = max_bytes
-        self._capacity = capacity
         self._per_take = per_take
-        self.replaced = 0      # servo samples superseded before a tick took them
-        self.overflow = 0      # queued messages refused because the queue was full
+        self.replaced = 0      # valid servo samples superseded within a tick
         self.received = 0
 
-    def put(self, name: str, payload: bytes) -> None:
-        """Called on zenoh's thread: parse and hand over."""
-        received = time.monotonic()
-        try:
-            cmd: P.Command | P.ProtocolError = P.parse(name, payload, self._max_bytes)
-        except P.ProtocolError as e:
-            cmd = e
-        inc = Incoming(name, cmd, received)
-        with self._lock:
-            self.received += 1
-            if name in SERVO and not isinstance(cmd, P.ProtocolError):
-                if self._servo is not None:
-                    self.replaced += 1
-                self._servo = inc
-            elif len(self._queue) < self._capacity:
-                self._queue.append(inc)
-            else:
-                self.overflow += 1
-
     def take(self) -> list[Incoming]:
-        """Called by the loop: queued messages (up to `per_take`) and the newest servo command, in arrival order."""
-        with self._lock:
-            n = min(len(self._queue), self._per_take)
-            items = [self._queue.popleft() for _ in range(n)]
-            servo, self._servo = self._servo, None
-            overflow, self.overflow = self.overflow, 0
-        if servo is not None:
-            items.append(servo)
-            items.sort(key=lambda i: i.received)
-        if overflow:
-            items.insert(0, Incoming(P.STATE_COMMAND, P.ProtocolError(
-                f"{overflow} queued command(s) refused: the inbox was full ({self._capacity}) under a flood"), time.monotonic()))
+        """Everything that has arrived, in the order the loop handles it."""
+        now = time.monotonic()
+        items: list[Incoming] = []
+        newest_servo: Incoming | None = None
+        for name, poll in self._sources:
+            for _ in range(self._per_take):
+                payload = poll()
+                if payload is None:
+                    break
+                self.received += 1
+                try:
+                    cmd: P.Command | P.ProtocolError = P.parse(name, payload, self._max_bytes)
+                except P.ProtocolError as e:
+                    cmd = e
+                inc = Incoming(name, cmd, now)
+                if name in SERVO and not isinstance(cmd, P.ProtocolError):
+                    if newest_servo is not None:
+                        self.replaced += 1
+                    newest_servo = inc
+                else:
+                    items.append(inc)
+        if newest_servo is not None:
+            items.append(newest_servo)
         return items

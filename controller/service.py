@@ -1,6 +1,7 @@
 """The controller as a running service: the fixed-rate loop on absolute deadlines, wired to zenoh.
 
-Three threads: zenoh's callbacks fill the `Inbox`; the loop thread ticks `ControllerCore` at
+Two threads of its own beside zenoh's: commands wait in zenoh's channels until the loop
+thread polls them (`Inbox`); the loop thread ticks `ControllerCore` at
 `rate_hz` on absolute deadlines (a late tick is counted, missed deadlines are skipped, never
 caught up in a burst, and the tick's dt is the time that really passed); a publisher thread
 encodes and sends what the core publishes, so a slow network never stalls the loop. Errors
@@ -23,7 +24,7 @@ import zenoh
 from config import Config
 from controller import protocol as P
 from controller.core import ControllerCore
-from controller.inbox import Inbox
+from controller.inbox import SERVO, Inbox
 from controller.transport import Bus
 from hal import MotorBackend
 from kinematics import WristModel
@@ -31,11 +32,13 @@ from kinematics import WristModel
 log = logging.getLogger(__name__)
 
 _RELIABLE = (P.OPERATING_STATE, P.ERROR, P.STATS)
+SERVO_RING = 256      # servo samples kept between two ticks (older ones are overwritten)
+QUEUE = 10000         # state and move commands kept between two ticks (then zenoh pushes back)
 _STOP = object()
 
 
 class LoopStats:
-    """Figures of the loop over one stats window."""
+    """Figures of the loop over one stats window; with `keep_history`, every tick's figures are kept (benchmarks)."""
 
     def __init__(self) -> None:
         self.periods: list[float] = []
@@ -43,6 +46,10 @@ class LoopStats:
         self.late_ticks = 0
         self.skipped = 0
         self.ticks = 0
+        self.history: dict[str, list[float]] | None = None
+
+    def keep_history(self) -> None:
+        self.history = {"lateness": [], "compute": [], "latency": []}
 
     def reset_window(self) -> None:
         self.periods.clear()
@@ -80,7 +87,7 @@ class ControllerService:
         self._zconf = zenoh_config
         self._out: queue.SimpleQueue = queue.SimpleQueue()
         self.core = ControllerCore(cfg, backend, model, self._enqueue)
-        self.inbox = Inbox(self.c.max_payload_bytes)
+        self.inbox: Inbox | None = None
         self.stats = LoopStats()
         self._stop = threading.Event()
         self._stopped = threading.Event()
@@ -95,8 +102,9 @@ class ControllerService:
         self._bus = bus = Bus(self._zconf)
         self._pubs = {name: bus.publisher(P.key(self.prefix, name), reliable=name in _RELIABLE)
                       for name in P.FEEDBACK_KEYS}
-        for name in P.COMMAND_KEYS:
-            bus.subscribe(P.key(self.prefix, name), lambda _k, payload, n=name: self.inbox.put(n, payload))
+        self.inbox = Inbox({name: bus.channel(P.key(self.prefix, name), SERVO_RING if name in SERVO else QUEUE,
+                                              ring=name in SERVO)
+                            for name in P.COMMAND_KEYS}, self.c.max_payload_bytes)
         info = P.encode(self.describe())
         bus.serve(P.key(self.prefix, P.CONFIG), lambda: info)
         self._pub_thread = threading.Thread(target=self._publisher, name="wristctl publisher", daemon=True)
@@ -147,7 +155,9 @@ class ControllerService:
     # ---------------------------------------------------------------- loop
     def _loop(self) -> None:
         period = 1.0 / self.c.rate_hz
-        core, inbox, st = self.core, self.inbox, self.stats
+        core, st = self.core, self.stats
+        inbox = self.inbox
+        assert inbox is not None
         clock = time.monotonic
         start = clock()
         core.backend.read(start, 0.0)
@@ -160,7 +170,8 @@ class ControllerService:
             if delay > 0:
                 time.sleep(delay)
             now = clock()
-            if now - deadline > self.c.late_tick_s:
+            lateness = now - deadline
+            if lateness > self.c.late_tick_s:
                 st.late_ticks += 1
             dt = now - prev
             prev = now
@@ -179,9 +190,13 @@ class ControllerService:
             except Exception as e:  # the loop must survive anything a tick raises
                 log.exception("tick failed")
                 core.internal_error(f"internal error in the control loop: {e!r}")
-            st.compute.append(time.perf_counter() - t0)
+            compute = time.perf_counter() - t0
+            st.compute.append(compute)
             st.periods.append(dt)
             st.ticks += 1
+            if st.history is not None:
+                st.history["lateness"].append(lateness)
+                st.history["compute"].append(compute)
             deadline += period
             if now > deadline:  # missed deadlines are skipped, not caught up
                 missed = math.floor((now - deadline) / period) + 1
@@ -208,11 +223,13 @@ class ControllerService:
             "ik_p50_us": _pct(times.ik, 50) * us,
             "command_latency_p50_us": _pct(times.latency, 50) * us,
             "command_latency_p99_us": _pct(times.latency, 99) * us,
-            "commands_received": self.inbox.received,
-            "servo_replaced": self.inbox.replaced,
+            "commands_received": self.inbox.received if self.inbox else 0,
+            "servo_replaced": self.inbox.replaced if self.inbox else 0,
             "plans_refused": self.core.smoother.refused,
         })
         st.reset_window()
+        if st.history is not None:
+            st.history["latency"].extend(times.latency)
         times.ik.clear()
         times.latency.clear()
 

@@ -3,8 +3,8 @@
 `session_config` builds a zenoh configuration from the defaults in ``controller.toml``, a
 JSON5 file and command-line overrides. `Bus` wraps an open session with what wristctl
 needs: JSON publishers (reliable and blocking for states and errors, dropping for streams),
-subscribers whose callbacks only hand bytes on, a queryable served from its own thread, and
-a one-shot query.
+subscribers that buffer inside zenoh for the loop to poll (or, for clients, callbacks that
+only hand bytes on), a queryable served from its own thread, and a one-shot query.
 """
 
 from __future__ import annotations
@@ -103,6 +103,23 @@ class Bus:
             callback(str(sample.key_expr), sample.payload.to_bytes())
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
+
+    def channel(self, key: str, capacity: int, *, ring: bool) -> Callable[[], bytes | None]:
+        """Buffer samples of `key` inside zenoh (no Python runs on zenoh's threads); returns a
+        non-blocking poll giving the next payload or None.
+
+        `ring`: when full, the oldest sample is overwritten (a stream where the newest wins);
+        otherwise a FIFO that pushes back on the sender when full (nothing dropped).
+        """
+        handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        sub = self.session.declare_subscriber(key, handler)
+        self._declared.append(sub)
+
+        def poll() -> bytes | None:
+            sample = sub.try_recv()
+            return None if sample is None else sample.payload.to_bytes()
+
+        return poll
 
     def serve(self, key: str, answer: Callable[[], bytes]) -> None:
         """Answer queries on `key` with ``answer()`` from a thread of its own."""

@@ -1,0 +1,170 @@
+"""Benchmark of the controller: loop timing, end-to-end command latency and per-tick compute.
+
+(1) Loop timing at 1 kHz beside a bare timer loop (the same absolute-deadline sleep, no work)
+    run in this process in the same run: lateness p50/p99 and late ticks, with the ratio.
+(2) End-to-end latency from a client's servo_cp publish (its stamp) to the tick that applies
+    it, beside the bare zenoh one-way latency between the same two processes in the same run.
+(3) Per-tick compute time.
+A client process streams a 45-degree cone at 500 Hz to the controller during (1)-(3).
+Goals: late ticks and p99 lateness at most 1.5 x the bare loop's; end-to-end p50 at most the
+bare zenoh latency + 0.7 ms and p99 at most 3 ms; per-tick compute at most 150 us median.
+Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+sys.path.append(str(_HERE.parent))
+from bench.common import machine  # noqa: E402
+
+from config import load_config  # noqa: E402
+from controller.service import ControllerService  # noqa: E402
+from controller.transport import Bus, session_config  # noqa: E402
+from hal import create_backend  # noqa: E402
+from kinematics import load_model  # noqa: E402
+
+CLIENT = r"""
+import json, math, random, sys, time
+from controller.client import WristClient
+from controller.transport import Bus, session_config
+from config import load_config
+endpoint, seconds, mode = sys.argv[1], float(sys.argv[2]), sys.argv[3]
+period = 1 / 500.0
+rng = random.Random(1)
+# An operator console runs on its own clock: each send falls at a random phase of the
+# controller's 1 ms period instead of locking onto it.
+def due(start, k):
+    return start + k * period + rng.uniform(0.0, 1e-3)
+if mode == "bare":
+    conf = session_config(load_config().controller.zenoh, listen=[], connect=[endpoint])
+    bus = Bus(conf)
+    pub = bus.publisher("bench/ping", reliable=False, express=True)
+    time.sleep(1.0)  # let the link come up before timing
+    start = time.monotonic(); k = 0
+    while time.monotonic() - start < seconds:
+        t = due(start, k)
+        d = t - time.monotonic()
+        if d > 0: time.sleep(d)
+        pub.put(json.dumps({"stamp": time.time()}).encode()); k += 1
+    bus.close()
+else:
+    with WristClient(connect=[endpoint]) as c:
+        c.wait_connected(15); c.enable(); c.home()
+        start = time.monotonic(); k = 0
+        while time.monotonic() - start < seconds:
+            t = due(start, k)
+            d = t - time.monotonic()
+            if d > 0: time.sleep(d)
+            c.servo_cp(theta=math.radians(45), phi=2 * math.pi * 0.5 * (t - start)); k += 1
+"""
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def bare_loop(seconds: float, rate: float, late_s: float) -> np.ndarray:
+    """The controller's pacing with no work: lateness of every tick (s)."""
+    period = 1.0 / rate
+    start = time.monotonic()
+    deadline = start + period
+    out = []
+    while deadline - start < seconds:
+        d = deadline - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        now = time.monotonic()
+        out.append(now - deadline)
+        deadline += period
+        if now > deadline:
+            deadline += (int((now - deadline) / period) + 1) * period
+    return np.array(out)
+
+
+def pct(a, q) -> float:
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=20.0)
+    args = ap.parse_args()
+    cfg = load_config()
+    c = cfg.controller
+    print(f"machine: {machine()}")
+
+    # (2a) bare zenoh one-way latency between a client process and this one
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    bus = Bus(session_config(c.zenoh, listen=[endpoint]))
+    bare_lat: list[float] = []
+    import json
+
+    bus.subscribe("bench/ping", lambda _k, b: bare_lat.append(time.time() - json.loads(b)["stamp"]))
+    subprocess.run([sys.executable, "-c", CLIENT, endpoint, str(args.seconds / 2), "bare"], check=True)
+    bus.close()
+    bare_lat_a = np.array(bare_lat[100:])
+
+    # (1a) bare timer loop
+    bare = bare_loop(args.seconds, c.rate_hz, c.late_tick_s)
+
+    # (1b, 2b, 3) the controller under a 500 Hz stream from a client process
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    backend = create_backend(cfg.hal, cfg.wrist.limits)
+    model = load_model(cfg.wrist, c.model)
+    service = ControllerService(cfg, backend, model, session_config(c.zenoh, listen=[endpoint]))
+    service.stats.keep_history()
+    service.start()
+    client = subprocess.Popen([sys.executable, "-c", CLIENT, endpoint, str(args.seconds), "servo"])
+    client.wait()
+    service.stop()
+    h = service.stats.history
+    # the same number of ticks as the bare loop, from the end of the run (past start-up and homing)
+    late = np.array(h["lateness"])[-len(bare):]
+    compute = np.array(h["compute"])[-len(bare):]
+    lat = np.array(h["latency"])
+    thr = c.late_tick_s
+
+    us = 1e6
+    bare_late = int((bare > thr).sum())
+    ctl_late = int((late > thr).sum())
+    print(f"(1) loop at {c.rate_hz:g} Hz, {args.seconds:g} s each; a tick is late beyond {thr * 1e3:g} ms")
+    print(f"    bare timer loop : lateness p50 {pct(bare, 50) * us:7.1f} us  p99 {pct(bare, 99) * us:7.1f} us  "
+          f"late {bare_late} of {len(bare)}")
+    print(f"    controller loop : lateness p50 {pct(late, 50) * us:7.1f} us  p99 {pct(late, 99) * us:7.1f} us  "
+          f"late {ctl_late} of {len(late)}")
+    r_p99 = pct(late, 99) / pct(bare, 99)
+    r_late = (ctl_late + 1) / (bare_late + 1)
+    print(f"    ratio controller/bare: p99 lateness {r_p99:.2f}, late ticks {r_late:.2f} (counts + 1)")
+    print(f"(2) servo_cp publish -> applying tick: p50 {pct(lat, 50) * 1e3:.3f} ms  p99 {pct(lat, 99) * 1e3:.3f} ms "
+          f"({len(lat)} commands)")
+    print(f"    bare zenoh one-way             : p50 {pct(bare_lat_a, 50) * 1e3:.3f} ms  p99 {pct(bare_lat_a, 99) * 1e3:.3f} ms")
+    print(f"(3) tick compute: p50 {pct(compute, 50) * us:.1f} us  p99 {pct(compute, 99) * us:.1f} us")
+    goals = [
+        ("late ticks <= 1.5 x bare", r_late <= 1.5),
+        ("p99 lateness <= 1.5 x bare", r_p99 <= 1.5),
+        ("end-to-end p50 <= bare zenoh + 0.7 ms", pct(lat, 50) <= pct(bare_lat_a, 50) + 0.7e-3),
+        ("end-to-end p99 <= 3 ms", pct(lat, 99) <= 3e-3),
+        ("tick compute p50 <= 150 us", pct(compute, 50) <= 150e-6),
+    ]
+    for label, met in goals:
+        print(f"    goal {label}: {'met' if met else 'NOT MET'}")
+    return 0 if all(m for _, m in goals) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
