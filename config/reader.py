@@ -42,7 +42,8 @@ class Section:
 
     def where(self, key: str) -> str:
         """The full key path of `key` in this section, for messages."""
-        return f"{self._source}: {self._path + '.' if self._path else ''}{key}"
+        sep = ": " if self._path.endswith(")") else "."
+        return f"{self._source}: {self._path + sep if self._path else ''}{key}"
 
     def has(self, key: str) -> bool:
         return key in self._data

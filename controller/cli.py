@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-from config import ConfigError
+from config import ConfigError, WristctlError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -19,6 +19,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages to stderr")
     sub = parser.add_subparsers(dest="command", required=True)
     kin_cli.add_parser(sub)
+    from controller import runner
+
+    runner.add_parsers(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
@@ -31,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.set_defaults(func=_run)
     demo = sub.add_parser("demo", help="show the whole system working on the simulated backend")
     demo.add_argument("--out", default="reports/demo", help="folder for the pictures and reports")
+    demo.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
     demo.set_defaults(func=_demo)
     return parser
 
@@ -62,8 +66,11 @@ def main(argv: list[str] | None = None) -> int:
             return kin_cli.run(args)
         return args.func(args)
     except ConfigError as e:
-        print(f"wristctl: configuration error: {e}", file=sys.stderr)
+        print(f"wristctl: {e}", file=sys.stderr)
         return 2
+    except WristctlError as e:
+        print(f"wristctl: {e}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -173,13 +173,13 @@ class ControllerCore:
         st = self.backend.read(now, dt)
         self.measured = st
         self._follow_backend(now, st)
+        if self.moving and not self.smoother.busy(now):
+            self.moving = False  # checked before new commands: every accepted move is busy for a tick at least
         for inc in commands:
             self._handle(now, inc)
         if self.state in ("ENABLED", "PAUSED"):
             if self.streaming and now - self.last_servo > self.c.command_timeout_s:
                 self._watchdog(now)
-            if self.moving and not self.smoother.busy(now):
-                self.moving = False
             sp = self.smoother.sample(now)
             for i in range(2):
                 if not abs(sp.position[i]) <= self.limits[i] + 1e-9:

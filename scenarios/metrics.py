@@ -1,0 +1,163 @@
+"""How well a run followed its scenario, computed from what was sent and what was published (pure).
+
+Times are the scenario's: seconds since the first streamed command, from the stamps of the
+commands and of the feedback (both wall-clock on the sending side).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from scenarios.scenario import Scenario, Span
+
+
+@dataclass
+class RunRecord:
+    """Everything a run produced.
+
+    Attributes
+    ----------
+    scenario : Scenario
+    t0 : float
+        Wall-clock stamp of the first streamed command (s).
+    commands : list of (stamp, theta, phi)
+        What was streamed (wall-clock stamps, rad).
+    feedback : list of (name, message)
+        Every feedback message received, in arrival order.
+    limits : dict
+        The controller's `config` answer (joint and motion limits).
+    """
+
+    scenario: Scenario
+    t0: float
+    commands: list[tuple[float, float, float]]
+    feedback: list[tuple[str, dict[str, Any]]]
+    limits: dict[str, Any]
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def of(self, name: str) -> list[dict[str, Any]]:
+        return [m for n, m in self.feedback if n == name]
+
+
+def _direction(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    return np.stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)], axis=-1)
+
+
+def _excluded(t: np.ndarray, spans: list[Span]) -> np.ndarray:
+    mask = np.zeros(len(t), dtype=bool)
+    for s in spans:
+        mask |= (t >= s.start) & (t < s.end)
+    return mask
+
+
+def tracking(rec: RunRecord, max_lag: float = 0.15) -> dict[str, float]:
+    """Angle between measured tip and the command one lag earlier (best-fitting lag), outside excluded spans."""
+    cmd = np.array(rec.commands)
+    meas = rec.of("measured_cp")
+    if len(cmd) < 2 or not meas:
+        return {"rms_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
+    ct = cmd[:, 0] - rec.t0
+    cd = _direction(cmd[:, 1], cmd[:, 2])
+    mt = np.array([m["stamp"] for m in meas]) - rec.t0
+    md = np.array([m["direction"] for m in meas])
+    keep = (mt > ct[0] + 0.2) & (mt <= ct[-1]) & ~_excluded(mt, rec.scenario.spans())
+    mt, md = mt[keep], md[keep]
+    if len(mt) == 0:
+        return {"rms_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
+    best = None
+    for lag in np.arange(0.0, max_lag, 0.001):
+        k = np.clip(np.searchsorted(ct, mt - lag) - 1, 0, len(ct) - 1)
+        err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", md, cd[k]), -1.0, 1.0)))
+        rms = float(np.sqrt(np.mean(err**2)))
+        if best is None or rms < best[0]:
+            best = (rms, float(err.max()), lag)
+    return {"rms_deg": best[0], "max_deg": best[1], "lag_ms": best[2] * 1e3, "samples": int(len(mt))}
+
+
+def joint_peaks(rec: RunRecord) -> dict[str, Any]:
+    """Peak setpoint speed, acceleration and jerk per motor, beside the limits, and limit violations."""
+    sp = rec.of("setpoint_js")
+    ms = rec.of("measured_js")
+    lim = rec.limits
+    dl_max = np.array(lim["joint_limits"]["dl_max"])
+    out: dict[str, Any] = {"dl_max": dl_max.tolist()}
+    for k in ("max_velocity", "max_acceleration", "max_jerk"):
+        out[k] = lim["motion_limits"][k]
+    if not sp:
+        return out | {"peak_velocity": [0, 0], "peak_acceleration": [0, 0], "peak_jerk": [0, 0], "limit_violations": 0}
+    t = np.array([m["stamp"] for m in sp])
+    v = np.array([m["velocity"] for m in sp])
+    a = np.array([m["acceleration"] for m in sp])
+    p = np.array([m["position"] for m in sp])
+    dt = np.diff(t)
+    ok = dt > 1e-6
+    jerk = np.abs(np.diff(a, axis=0)[ok] / dt[ok, None]) if ok.any() else np.zeros((1, 2))
+    q = np.array([m["position"] for m in ms]) if ms else np.zeros((0, 2))
+    tol = 1e-9
+    violations = int((np.abs(p) > dl_max + tol).any(axis=1).sum() + (np.abs(q) > dl_max + tol).any(axis=1).sum())
+    out.update(
+        peak_velocity=np.abs(v).max(axis=0).tolist(),
+        peak_acceleration=np.abs(a).max(axis=0).tolist(),
+        peak_jerk=jerk.max(axis=0).tolist(),
+        peak_position=np.abs(q).max(axis=0).tolist() if len(q) else [0.0, 0.0],
+        limit_violations=violations,
+        motion_limit_exceeded=bool((np.abs(v) > np.array(out["max_velocity"]) * (1 + 1e-9)).any()
+                                   or (np.abs(a) > np.array(out["max_acceleration"]) * (1 + 1e-9)).any()
+                                   or (jerk > np.array(out["max_jerk"]) * 1.05).any()),
+    )
+    return out
+
+
+def compute(rec: RunRecord) -> dict[str, Any]:
+    """All metrics of a run, as a JSON-ready dict."""
+    errors = rec.of("error")
+    spc = rec.of("setpoint_cp")
+    sat_t = 0.0
+    for a, b in zip(spc, spc[1:]):
+        if a.get("saturated"):
+            sat_t += max(0.0, b["stamp"] - a["stamp"])
+    stats = rec.of("stats")
+    states = rec.of("operating_state")
+    end = rec.commands[-1][0] if rec.commands else rec.t0
+    return {
+        "scenario": rec.scenario.name,
+        "description": rec.scenario.description,
+        "duration_s": rec.scenario.duration,
+        "commands_sent": len(rec.commands),
+        "tracking": tracking(rec),
+        "joints": joint_peaks(rec),
+        "time_saturated_s": sat_t,
+        "saturation_reported": any("beyond reach" in e["message"] for e in errors),
+        # the stop that follows the end of every stream is not counted: only gaps inside it
+        "watchdog_events": sum("watchdog" in e["message"] and e["stamp"] <= end for e in errors),
+        "stopped_after_stream": any("watchdog" in e["message"] and e["stamp"] > end for e in errors),
+        "errors": len(errors),
+        "error_messages": sorted({e["message"] for e in errors})[:20],
+        "faults": sorted({s["fault"] for s in states if s.get("fault")}),
+        "loop": stats[-1] if stats else {},
+        **rec.extra,
+    }
+
+
+def summary_markdown(m: dict[str, Any]) -> str:
+    """A short Markdown summary of the metrics."""
+    tr, j, loop = m["tracking"], m["joints"], m["loop"]
+    rows = [
+        ("tracking error RMS / max (deg)", f"{tr['rms_deg']:.3f} / {tr['max_deg']:.3f}"),
+        ("lag (ms)", f"{tr['lag_ms']:.0f}"),
+        ("peak joint speed (mm/s)", f"{j['peak_velocity'][0]:.2f}, {j['peak_velocity'][1]:.2f} (limit {j['max_velocity'][0]:g})"),
+        ("peak acceleration (mm/s^2)", f"{j['peak_acceleration'][0]:.0f}, {j['peak_acceleration'][1]:.0f} (limit {j['max_acceleration'][0]:g})"),
+        ("peak jerk (mm/s^3)", f"{j['peak_jerk'][0]:.0f}, {j['peak_jerk'][1]:.0f} (limit {j['max_jerk'][0]:g})"),
+        ("limit violations", str(j["limit_violations"])),
+        ("time saturated (s)", f"{m['time_saturated_s']:.2f}"),
+        ("watchdog events", str(m["watchdog_events"])),
+        ("error messages", str(m["errors"])),
+        ("loop rate (Hz), late ticks", f"{loop.get('rate_hz', float('nan')):.1f}, {loop.get('late_ticks', '-')}"),
+    ]
+    lines = [f"# {m['scenario']}", "", m["description"], "", "| metric | value |", "|---|---|"]
+    lines += [f"| {a} | {b} |" for a, b in rows]
+    return "\n".join(lines) + "\n"
