@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -26,6 +27,9 @@ from kinematics import KinematicsError, WristModel, quaternion
 log = logging.getLogger(__name__)
 
 Publish = Callable[[str, dict], None]
+
+#: Span of a stream over which its velocity is estimated (s).
+VELOCITY_WINDOW_S = 0.01
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,7 @@ class ControllerCore:
         self.moving = False          # a move_* is running
         self.streaming = False       # following a servo_* stream (the watchdog is armed)
         self.last_servo = 0.0        # arrival of the newest servo command (monotonic s)
-        self.prev_servo: tuple[tuple[float, float], float] | None = None  # (q, time) for the velocity estimate
+        self.stream_history: deque[tuple[float, tuple[float, float]]] = deque()  # (time, q) of the stream
         self.seq: int | None = None
         self.goal = Goal((0.0, 0.0))
         self.measured: MotorState | None = None
@@ -101,6 +105,8 @@ class ControllerCore:
         self._next_feedback = 0.0
         self._next_state = 0.0
         self._published_state: tuple | None = None
+        self._wall_offset: float | None = None   # wall clock minus the loop's clock, resynchronised each second
+        self._next_sync = 0.0
         self._feedback_period = 1.0 / self.c.feedback_rate_hz
         self._state_period = 1.0 / self.c.state_rate_hz
 
@@ -246,7 +252,7 @@ class ControllerCore:
                 return
             self.moving = True
             self.streaming = False
-            self.prev_servo = None
+            self.stream_history.clear()
         self.goal = goal
         if cmd.seq is not None:
             self.seq = cmd.seq
@@ -280,16 +286,24 @@ class ControllerCore:
         return Goal((q[0], q[1]), bool(clamped))
 
     def _stream_velocity(self, goal: Goal, t: float, received: float) -> tuple[float, float]:
-        """Velocity of the commanded stream (mm/s) from its last two targets: the smoother's feed-forward."""
-        prev = self.prev_servo
-        self.prev_servo = (goal.q, t)
-        if prev is None or not self.streaming or goal.saturated:
+        """Velocity of the commanded stream (mm/s), the smoother's feed-forward: the slope over the
+        stream's last VELOCITY_WINDOW_S, robust to jitter in how samples are timed."""
+        hist = self.stream_history
+        if not self.streaming or goal.saturated:
+            hist.clear()
+        hist.append((t, goal.q))
+        while len(hist) > 2 and t - hist[0][0] > VELOCITY_WINDOW_S:
+            hist.popleft()
+        if len(hist) < 2:
             return (0.0, 0.0)
-        dt = t - prev[1]
+        t0, q0 = hist[0]
+        dt = t - t0
         if not 1e-4 < dt <= self.c.command_timeout_s:
+            hist.clear()
+            hist.append((t, goal.q))
             return (0.0, 0.0)
         vmax = self.c.motion.max_velocity
-        v = [(goal.q[i] - prev[0][i]) / dt for i in range(2)]
+        v = [(goal.q[i] - q0[i]) / dt for i in range(2)]
         return (max(-vmax[0], min(vmax[0], v[0])), max(-vmax[1], min(vmax[1], v[1])))
 
     def _state_command(self, now: float, name: str, c: str) -> None:
@@ -349,7 +363,7 @@ class ControllerCore:
     def _watchdog(self, now: float) -> None:
         gap = now - self.last_servo
         self.streaming = False
-        self.prev_servo = None
+        self.stream_history.clear()
         result = self.smoother.brake(now)
         self.error(P.SERVO_CP, f"watchdog: no servo command for {gap * 1e3:.0f} ms (command_timeout_s "
                    f"{self.c.command_timeout_s * 1e3:.0f} ms): stopping within the motion limits and holding"
@@ -360,6 +374,13 @@ class ControllerCore:
         return {"stamp": self.wall(), "state": self.state, "is_homed": self.homed,
                 "is_busy": self.busy, "fault": self.fault}
 
+    def stamp(self, now: float) -> float:
+        """Wall-clock time of the loop time `now`: feedback carries the time its values were sampled."""
+        if self._wall_offset is None or now >= self._next_sync:
+            self._wall_offset = self.wall() - now
+            self._next_sync = now + 1.0
+        return now + self._wall_offset
+
     def _feedback(self, now: float, st: MotorState) -> None:
         key = (self.state, self.homed, self.busy, self.fault)
         if key != self._published_state or now >= self._next_state:
@@ -369,7 +390,7 @@ class ControllerCore:
         if now < self._next_feedback:
             return
         self._next_feedback = max(self._next_feedback + self._feedback_period, now)
-        stamp = self.wall()
+        stamp = self.stamp(now)
         q = st.position
         sp = self.setpoint
         self.publish(P.MEASURED_JS, {"stamp": stamp, "seq": self.seq, "position": list(q),

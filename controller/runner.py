@@ -124,11 +124,11 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
     wall0 = time.time()
     bar = _progress(progress, scenario)
     try:
-        for k, (ts, theta, phi) in enumerate(commands):
+        for k, (ts, tsample, theta, phi) in enumerate(commands):
             delay = start + ts - time.monotonic()
             if delay > 0:
                 time.sleep(delay)  # pacing on absolute deadlines, as a console's clock would
-            stamp = wall0 + ts
+            stamp = wall0 + tsample
             seq = client.servo_cp(theta=theta, phi=phi, stamp=stamp)
             recorder.command(P.SERVO_CP, {"theta": theta, "phi": phi, "seq": seq, "stamp": stamp})
             sent.append((stamp, theta, phi))

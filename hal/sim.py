@@ -52,7 +52,7 @@ class _Axis:
 
     __slots__ = (
         "x", "v", "load", "sp", "ff", "offset", "homed", "homing", "fault", "fault_text",
-        "fe_time", "switch", "stalled", "dropout", "noise", "trip", "reading",
+        "fe_time", "switch", "stalled", "dropout", "noise", "trip", "reading", "sp0", "ff0", "sp_now", "ff_now",
     )
 
     def __init__(self, x0: float) -> None:
@@ -60,8 +60,12 @@ class _Axis:
         self.v = 0.0           # screw velocity (mm/s)
         self.load = x0         # wire position after the backlash (mm)
         self.offset = x0       # true position of the encoder's zero (mm)
-        self.sp = 0.0          # setpoint, encoder coordinates (mm)
-        self.ff = 0.0          # velocity feed-forward (mm/s)
+        self.sp = 0.0          # newest setpoint, encoder coordinates (mm)
+        self.ff = 0.0          # newest velocity feed-forward (mm/s)
+        self.sp0 = 0.0         # the setpoint the present period interpolates from
+        self.ff0 = 0.0
+        self.sp_now = 0.0      # the interpolated reference of the present sub-step
+        self.ff_now = 0.0
         self.homed = False
         self.homing = 0        # 0 or the homing phase
         self.fault = FaultCode.NONE
@@ -96,6 +100,7 @@ class SimBackend(MotorBackend):
         self._quantum = c.pitch / c.encoder_counts
         self._kp = 2.0 * math.pi * c.servo_bandwidth_hz
         self._rng = random.Random(c.seed)
+        self._bases: dict[int, list[tuple[float, ...]]] = {}
         self._axes = [_Axis(float(x)) for x in c.initial_position]
         for a in self._axes:
             a.reading = self._encoder(a)
@@ -112,8 +117,8 @@ class SimBackend(MotorBackend):
         if self.lifecycle is Lifecycle.ENABLED:
             return Status(True)
         for a in self._axes:
-            a.sp = a.reading
-            a.ff = 0.0
+            a.sp = a.sp0 = a.reading
+            a.ff = a.ff0 = 0.0
             a.fe_time = 0.0
         self.lifecycle = Lifecycle.ENABLED
         self._stopping = False
@@ -223,13 +228,35 @@ class SimBackend(MotorBackend):
             h = dt / n
             powered = self.lifecycle is Lifecycle.ENABLED
             for a, stop in zip(self._axes, self._stop):
-                for _ in range(n):
+                # Like a cyclic-synchronous drive, interpolate from the previous setpoint to the newest
+                # over the period (one period of delay): a cubic Hermite through both positions and
+                # velocities, whose own derivative is the feed-forward, so reference and feed-forward
+                # agree and a setpoint that stops at the limit is not over-travelled.
+                p0, p1, m0, m1 = a.sp0, a.sp, a.ff0 * dt, a.ff * dt
+                for b00, b10, b01, b11, d00, d10, d01, d11 in self._basis(n):
+                    a.sp_now = b00 * p0 + b10 * m0 + b01 * p1 + b11 * m1
+                    a.ff_now = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / dt
                     self._step(a, stop, h, powered)
+                a.sp0, a.ff0 = a.sp, a.ff
         self.t = t
         self._check(dt)
         return self._state()
 
     # ------------------------------------------------------------ internals
+    def _basis(self, n: int) -> list[tuple[float, ...]]:
+        """Hermite basis at the start of each of n sub-steps, and its derivative at their middles."""
+        cached = self._bases.get(n)
+        if cached is None:
+            cached = []
+            for k in range(n):
+                f = k / n            # the position is compared where the sub-step starts ...
+                g = (k + 0.5) / n    # ... and the feed-forward taken at its middle, so an Euler step
+                f2, f3, g2 = f * f, f * f * f, g * g  # follows the reference without a lag of h r''/(2 kp)
+                cached.append((2 * f3 - 3 * f2 + 1, f3 - 2 * f2 + f, 3 * f2 - 2 * f3, f3 - f2,
+                               6 * g2 - 6 * g, 3 * g2 - 4 * g + 1, 6 * g - 6 * g2, 3 * g2 - 2 * g))
+            self._bases[n] = cached
+        return cached
+
     def _step(self, a: _Axis, stop: float, h: float, powered: bool) -> None:
         c = self.config
         if powered:
@@ -239,7 +266,7 @@ class SimBackend(MotorBackend):
                 speed = c.homing_speed if a.homing == _SEARCH else 0.1 * c.homing_speed
                 v_des = speed if a.x < 0.0 else -speed
             else:
-                v_des = a.ff + self._kp * (a.sp - (a.x - a.offset))
+                v_des = a.ff_now + self._kp * (a.sp_now - (a.x - a.offset))
         elif self._stopping:
             v_des = 0.0
         else:
@@ -270,7 +297,8 @@ class SimBackend(MotorBackend):
             a.homing = _LATCH
         elif a.homing == _LATCH:
             a.offset = a.x  # the encoder's zero is where the edge was latched
-            a.sp, a.ff = 0.0, 0.0
+            a.sp = a.sp0 = a.sp_now = 0.0
+            a.ff = a.ff0 = a.ff_now = 0.0
             a.homing = _SETTLE
 
     def _check(self, dt: float) -> None:

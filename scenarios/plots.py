@@ -119,7 +119,7 @@ def plot_commanded(scenario: Scenario, path: Path) -> Path:
     """The commanded path of a scenario without running it: theta and Phi over time, and the direction from above."""
     plt = _plt()
     c = np.array(scenario.commands())
-    t, th, ph = c[:, 0], c[:, 1], c[:, 2]
+    t, th, ph = c[:, 1], c[:, 2], c[:, 3]
     fig = plt.figure(figsize=(12, 5))
     a1 = fig.add_subplot(1, 2, 1)
     a1.plot(t, np.degrees(th), label="theta (deg)")

@@ -100,8 +100,10 @@ class Scenario:
             out[i] = self.segments[k].at(d0, min(max(0.0, t - t0), self.segments[k].duration))
         return out
 
-    def commands(self) -> list[tuple[float, float, float]]:
-        """What the console sends: (send time s, theta rad, phi rad), with tremor, jitter and dropouts."""
+    def commands(self) -> list[tuple[float, float, float, float]]:
+        """What the console sends: (send time s, sample time s, theta rad, phi rad), with tremor,
+        jitter and dropouts. The sample time (when the console read the operator, its stamp) is
+        on the stream's grid; the jitter is in when it goes out."""
         op = self.operator
         rng = random.Random(op.seed)
         phase_a, phase_b = rng.uniform(0, 2 * math.pi), rng.uniform(0, 2 * math.pi)
@@ -115,9 +117,9 @@ class Scenario:
                 continue
             if op.tremor_amplitude > 0.0:
                 d = self._tremor(d, t, phase_a, phase_b)
-            ts = t + (rng.gauss(0.0, op.jitter_s) if op.jitter_s > 0 else 0.0)
+            ts = t + (abs(rng.gauss(0.0, op.jitter_s)) if op.jitter_s > 0 else 0.0)
             theta, phi = angles(d)
-            out.append((max(0.0, ts), theta, phi))
+            out.append((ts, float(t), theta, phi))
         out.sort(key=lambda c: c[0])
         return out
 

@@ -252,3 +252,30 @@ def test_disable_brings_to_rest_then_powers_off(homed):
     st = r.run(0.1)
     assert st.lifecycle is Lifecycle.DISABLED and abs(st.velocity[0]) < 1e-12
     assert not b.write(r.t, 0.001, MotorCommand((0.0, 0.0))).accepted
+
+
+def test_a_setpoint_that_stops_at_the_limit_is_not_overtravelled(homed):
+    """Jerk-limited arrival at the soft limit: the screw must not pass it (setpoint interpolation)."""
+    r = homed
+    b = r.b
+    start = r.t
+    v, a_max = 10.0, 1000.0
+
+    def profile(t: float) -> MotorCommand:
+        # cruise at v towards 3 mm, then brake at a_max to rest exactly at the limit
+        s = t - start
+        t_brake = v / a_max
+        d_brake = v * v / (2 * a_max)
+        t_cruise = (3.0 - d_brake) / v
+        if s < t_cruise:
+            return MotorCommand((v * s, 0.0), (v, 0.0))
+        u = min(s - t_cruise, t_brake)
+        return MotorCommand((v * t_cruise + v * u - 0.5 * a_max * u * u, 0.0), (v - a_max * u, 0.0))
+
+    peak = 0.0
+    for _ in range(600):
+        r.run(0.001, profile)
+        truth = b.truth()
+        peak = max(peak, truth.screw[0] - truth.encoder_zero[0])
+    assert r.states[-1].lifecycle.value == "ENABLED"
+    assert 2.999 < peak <= 3.0 + 1e-9
