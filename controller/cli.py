@@ -22,6 +22,9 @@ def build_parser() -> argparse.ArgumentParser:
     from controller import runner
 
     runner.add_parsers(sub)
+    from controller import teleop
+
+    teleop.add_parser(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
