@@ -21,8 +21,11 @@ def _plt():
 
 def _phi_deg(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Unwrapped Phi in degrees, blank where the wrist is nearly straight (Phi is undefined there)."""
-    out = np.degrees(np.unwrap(phi))
-    out[np.degrees(theta) < 2.0] = np.nan
+    out = np.full(len(phi), np.nan)
+    valid = np.degrees(theta) >= 2.0
+    if valid.any():
+        u = np.degrees(np.unwrap(phi[valid]))
+        out[valid] = u - 360.0 * np.round(np.median(u) / 360.0)  # the bulk of the curve within +/-180
     return out
 
 
