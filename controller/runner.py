@@ -210,12 +210,12 @@ def print_metrics_table(rows: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
     t = Table(title="scenario metrics (tracking error outside declared saturation, settling and dropouts)")
-    for col in ("scenario", "RMS err (deg)", "max err (deg)", "lag (ms)", "peak |v| (mm/s)",
+    for col in ("scenario", "RMS err (deg)", "p99 err (deg)", "max err (deg)", "lag (ms)", "peak |v| (mm/s)",
                 "peak |a| (mm/s^2)", "limit viol.", "saturated (s)", "watchdog", "errors"):
         t.add_column(col, justify="right")
     for m in rows:
         tr, j = m["tracking"], m["joints"]
-        t.add_row(m["scenario"], f"{tr['rms_deg']:.3f}", f"{tr['max_deg']:.3f}", f"{tr['lag_ms']:.0f}",
+        t.add_row(m["scenario"], f"{tr['rms_deg']:.3f}", f"{tr['p99_deg']:.3f}", f"{tr['max_deg']:.3f}", f"{tr['lag_ms']:.0f}",
                   f"{max(j['peak_velocity']):.2f}", f"{max(j['peak_acceleration']):.0f}", str(j["limit_violations"]),
                   f"{m['time_saturated_s']:.2f}", str(m["watchdog_events"]), str(m["errors"]))
     Console(width=150).print(t)

@@ -59,7 +59,7 @@ def tracking(rec: RunRecord, max_lag: float = 0.15) -> dict[str, float]:
     cmd = np.array(rec.commands)
     meas = rec.of("measured_cp")
     if len(cmd) < 2 or not meas:
-        return {"rms_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
+        return {"rms_deg": math.nan, "p99_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
     ct = cmd[:, 0] - rec.t0
     cd = _direction(cmd[:, 1], cmd[:, 2])
     mt = np.array([m["stamp"] for m in meas]) - rec.t0
@@ -67,15 +67,15 @@ def tracking(rec: RunRecord, max_lag: float = 0.15) -> dict[str, float]:
     keep = (mt > ct[0] + 0.2) & (mt <= ct[-1]) & ~_excluded(mt, rec.scenario.spans())
     mt, md = mt[keep], md[keep]
     if len(mt) == 0:
-        return {"rms_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
+        return {"rms_deg": math.nan, "p99_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
     best = None
     for lag in np.arange(0.0, max_lag, 0.001):
         k = np.clip(np.searchsorted(ct, mt - lag) - 1, 0, len(ct) - 1)
         err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", md, cd[k]), -1.0, 1.0)))
         rms = float(np.sqrt(np.mean(err**2)))
         if best is None or rms < best[0]:
-            best = (rms, float(err.max()), lag)
-    return {"rms_deg": best[0], "max_deg": best[1], "lag_ms": best[2] * 1e3, "samples": int(len(mt))}
+            best = (rms, float(err.max()), float(lag), float(np.percentile(err, 99)))
+    return {"rms_deg": best[0], "p99_deg": best[3], "max_deg": best[1], "lag_ms": best[2] * 1e3, "samples": int(len(mt))}
 
 
 def joint_peaks(rec: RunRecord) -> dict[str, Any]:
@@ -147,7 +147,7 @@ def summary_markdown(m: dict[str, Any]) -> str:
     """A short Markdown summary of the metrics."""
     tr, j, loop = m["tracking"], m["joints"], m["loop"]
     rows = [
-        ("tracking error RMS / max (deg)", f"{tr['rms_deg']:.3f} / {tr['max_deg']:.3f}"),
+        ("tracking error RMS / p99 / max (deg)", f"{tr['rms_deg']:.3f} / {tr['p99_deg']:.3f} / {tr['max_deg']:.3f}"),
         ("lag (ms)", f"{tr['lag_ms']:.0f}"),
         ("peak joint speed (mm/s)", f"{j['peak_velocity'][0]:.2f}, {j['peak_velocity'][1]:.2f} (limit {j['max_velocity'][0]:g})"),
         ("peak acceleration (mm/s^2)", f"{j['peak_acceleration'][0]:.0f}, {j['peak_acceleration'][1]:.0f} (limit {j['max_acceleration'][0]:g})"),

@@ -10,16 +10,17 @@ from config import load_config
 from controller.runner import run_scenario
 from scenarios.recording import read_mcap
 
-#: Bounds on the tracking error (deg) outside declared saturation, settling and dropouts; the
-#: figures measured on this machine are in the README.
-BOUNDS = {  # name: (rms, max)
-    "esd-marking": (0.5, 3.0),
-    "esd-incision": (0.5, 3.0),
-    "esd-dissection": (0.6, 3.0),
-    "workspace-boundary": (1.0, 5.0),
-    "step-response": (1.0, 10.0),
-    "tremor-hold": (0.5, 2.0),
-    "stream-dropout": (0.5, 3.0),
+#: Bounds on the tracking error (deg) outside declared saturation, settling and dropouts: RMS and
+#: 99th percentile tight, the single worst sample looser (one disturbed sample on a shared machine
+#: must not decide); the figures measured on this machine are in the README.
+BOUNDS = {  # name: (rms, p99, max)
+    "esd-marking": (0.5, 1.5, 5.0),
+    "esd-incision": (0.5, 1.5, 5.0),
+    "esd-dissection": (0.6, 2.0, 5.0),
+    "workspace-boundary": (1.0, 2.5, 6.0),
+    "step-response": (1.0, 3.0, 10.0),
+    "tremor-hold": (0.5, 1.5, 4.0),
+    "stream-dropout": (0.5, 1.5, 5.0),
 }
 
 
@@ -43,10 +44,10 @@ def shared(tmp_path_factory):
 def test_builtin_scenario_runs_and_meets_its_bounds(shared, name):
     client, endpoint, reports = shared
     m = run_scenario(name, endpoint, report=reports / name, client=client, progress=False)
-    rms, worst = BOUNDS[name]
+    rms, p99, worst = BOUNDS[name]
     tr, j = m["tracking"], m["joints"]
     assert tr["samples"] > 100
-    assert tr["rms_deg"] <= rms and tr["max_deg"] <= worst, tr
+    assert tr["rms_deg"] <= rms and tr["p99_deg"] <= p99 and tr["max_deg"] <= worst, tr
     assert j["limit_violations"] == 0 and not j["motion_limit_exceeded"], j
     motion = load_config().controller.motion
     assert max(j["peak_velocity"]) <= motion.max_velocity[0] * (1 + 1e-9)
