@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test bench soak clean
 
 install: $(STAMP)
 
@@ -22,7 +22,11 @@ test: install
 	$(BIN)/python -m pytest -q
 
 bench: install
-	@for b in $(filter-out bench/common.py bench/__init__.py,$(wildcard bench/*.py)); do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	@for b in $(filter-out bench/common.py bench/__init__.py bench/soak.py,$(wildcard bench/*.py)); do echo "== $$b"; $(BIN)/python $$b || exit 1; done
+	@echo "== bench/soak.py (60 s; make soak runs 10 minutes)"; $(BIN)/python bench/soak.py --seconds 60
+
+soak: install
+	$(BIN)/python bench/soak.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

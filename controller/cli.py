@@ -34,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--mode", choices=("peer", "client"), help="zenoh session mode")
     run.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
     run.add_argument("--config", metavar="DIR", help="configuration directory (default: the embedded one)")
+    run.add_argument("--fault-injection", action="store_true",
+                     help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)")
     run.set_defaults(func=_run)
     demo = sub.add_parser("demo", help="show the whole system working on the simulated backend")
     demo.add_argument("--out", default="reports/demo", help="folder for the pictures and reports")

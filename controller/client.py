@@ -247,6 +247,11 @@ class WristClient:
             self.wait_for(P.OPERATING_STATE, lambda s: s["is_busy"], timeout, after=sent)
             self.wait_for(P.OPERATING_STATE, lambda s: not s["is_busy"], timeout, after=sent)
 
+    def inject(self, fault: str, axis: int = 0, on: bool = True, counts: float = 0.0) -> None:
+        """Inject a fault into a simulated backend (a controller started with --fault-injection)."""
+        self._bus.put(P.key(self.prefix, P.SIM_INJECT),
+                      P.encode({"fault": fault, "axis": axis, "on": on, "counts": counts}))
+
     def put_raw(self, name: str, payload: bytes) -> None:
         """Publish raw bytes on a command key (for tests of bad input)."""
         self._bus.put(P.key(self.prefix, name), payload)

@@ -112,8 +112,9 @@ class ControllerCore:
 
     # ------------------------------------------------------------ helpers
     def error(self, name: str, message: str) -> None:
-        """Publish on `error` about a message of key `name`."""
-        log.info("%s: %s", name, message)
+        """Publish on `error` about a message of key `name` (logged at debug only: a flood of bad
+        commands must not turn into blocking writes to stderr on the loop's thread)."""
+        log.debug("%s: %s", name, message)
         self.publish(P.ERROR, {"stamp": self.wall(), "key": P.key(self.c.zenoh.prefix, name), "message": message})
 
     def _span(self, span: str, name: str, active: bool, start_message: str | None) -> None:
@@ -227,6 +228,9 @@ class ControllerCore:
         if isinstance(cmd, P.StateCommand):
             self._state_command(now, inc.name, cmd.command)
             return
+        if isinstance(cmd, P.InjectFault):
+            self._inject(inc.name, cmd)
+            return
         if self.state != "ENABLED" or not self.homed or self.homing:
             why = ("homing is running" if self.homing else
                    f"state is {self.state}" + ("" if self.homed or self.state != "ENABLED" else " but not homed"))
@@ -260,6 +264,19 @@ class ControllerCore:
             self.times.latency.append(self.wall() - cmd.stamp)
         else:
             self.times.latency.append(time.monotonic() - inc.received)
+
+    def _inject(self, name: str, f: P.InjectFault) -> None:
+        method = getattr(self.backend, f"inject_{f.fault}", None)
+        if method is None:
+            self.error(name, f"{type(self.backend).__name__} cannot inject {f.fault}: ignored")
+            return
+        if f.fault == "comm_loss":
+            method(f.on)
+        elif f.fault == "encoder_noise":
+            method(f.axis, f.counts if f.on else 0.0)
+        else:
+            method(f.axis, f.on)
+        log.warning("fault injection: %s on axis %d %s", f.fault, f.axis + 1, "on" if f.on else "off")
 
     def _goal(self, name: str, cmd: P.CartesianGoal | P.JointGoal) -> Goal:
         if isinstance(cmd, P.CartesianGoal):

@@ -18,7 +18,7 @@ from controller import protocol as P
 from controller.core import Incoming
 
 SERVO = (P.SERVO_CP, P.SERVO_JP)
-ORDER = (P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP)
+ORDER = (P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP)
 
 Poll = Callable[[], "bytes | None"]
 

@@ -33,6 +33,11 @@ STATS = "stats"
 CONFIG = "config"
 FEEDBACK_KEYS = (OPERATING_STATE, MEASURED_JS, SETPOINT_JS, MEASURED_CP, SETPOINT_CP, ERROR, STATS)
 
+#: Added to PROTOCOL.md: fault injection into a simulated backend, declared only by
+#: `wristctl run --fault-injection` (tests); {"fault": one of INJECTABLE, "axis": 0|1, "on": bool, "counts": float}.
+SIM_INJECT = "sim/inject"
+INJECTABLE = ("stall", "encoder_dropout", "encoder_noise", "comm_loss", "limit_trip")
+
 STATE_COMMANDS = ("enable", "disable", "home", "pause", "resume", "reset")
 STATES = ("DISABLED", "ENABLED", "PAUSED", "FAULT")
 
@@ -71,7 +76,17 @@ class JointGoal:
     stamp: float | None = None
 
 
-Command = StateCommand | CartesianGoal | JointGoal
+@dataclass(frozen=True)
+class InjectFault:
+    """A fault to inject into a simulated backend (tests only)."""
+
+    fault: str
+    axis: int
+    on: bool
+    counts: float
+
+
+Command = StateCommand | CartesianGoal | JointGoal | InjectFault
 
 
 def parse(name: str, payload: bytes, max_bytes: int = 65536) -> Command:
@@ -102,6 +117,8 @@ def parse(name: str, payload: bytes, max_bytes: int = 65536) -> Command:
         return _cartesian(obj)
     if name in (SERVO_JP, MOVE_JP):
         return _joint(obj)
+    if name == SIM_INJECT:
+        return _inject(obj)
     raise ProtocolError(f"unknown command key {name!r}: rejected")
 
 
@@ -208,6 +225,21 @@ def _joint(obj: dict[str, Any]) -> JointGoal:
         raise ProtocolError("field 'position' is missing: rejected")
     p = _vector(obj, "position", 2)
     return JointGoal(position=(p[0], p[1]), seq=seq, stamp=stamp)
+
+
+def _inject(obj: dict[str, Any]) -> InjectFault:
+    _unknown(obj, ("fault", "axis", "on", "counts"))
+    fault = obj.get("fault")
+    if fault not in INJECTABLE:
+        raise ProtocolError(f"field 'fault' = {_short(fault)} is not one of {', '.join(INJECTABLE)}: rejected")
+    axis = obj.get("axis", 0)
+    if axis not in (0, 1) or isinstance(axis, bool):
+        raise ProtocolError(f"field 'axis' = {_short(axis)} must be 0 or 1: rejected")
+    on = obj.get("on", True)
+    if not isinstance(on, bool):
+        raise ProtocolError(f"field 'on' = {_short(on)} must be true or false: rejected")
+    counts = _number(obj, "counts") if "counts" in obj else 0.0
+    return InjectFault(fault, axis, on, counts)
 
 
 def encode(message: dict[str, Any]) -> bytes:

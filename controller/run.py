@@ -31,7 +31,8 @@ def build_service(args: argparse.Namespace) -> ControllerService:
     zconf = session_config(cfg.controller.zenoh, mode=getattr(args, "mode", None),
                            listen=getattr(args, "listen", None), connect=getattr(args, "connect", None),
                            config_file=getattr(args, "zenoh_config", None))
-    return ControllerService(cfg, backend, model, zconf, prefix=getattr(args, "prefix", None))
+    return ControllerService(cfg, backend, model, zconf, prefix=getattr(args, "prefix", None),
+                             fault_injection=getattr(args, "fault_injection", False))
 
 
 def run_service(args: argparse.Namespace) -> int:

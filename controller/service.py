@@ -78,7 +78,7 @@ class ControllerService:
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: zenoh.Config,
-                 prefix: str | None = None) -> None:
+                 prefix: str | None = None, fault_injection: bool = False) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.prefix = prefix or self.c.zenoh.prefix
@@ -95,6 +95,7 @@ class ControllerService:
         self._loop_thread: threading.Thread | None = None
         self._pub_thread: threading.Thread | None = None
         self.published = 0
+        self.fault_injection = fault_injection
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> "ControllerService":
@@ -102,9 +103,12 @@ class ControllerService:
         self._bus = bus = Bus(self._zconf)
         self._pubs = {name: bus.publisher(P.key(self.prefix, name), reliable=name in _RELIABLE)
                       for name in P.FEEDBACK_KEYS}
+        names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if self.fault_injection else ())
         self.inbox = Inbox({name: bus.channel(P.key(self.prefix, name), SERVO_RING if name in SERVO else QUEUE,
                                               ring=name in SERVO)
-                            for name in P.COMMAND_KEYS}, self.c.max_payload_bytes)
+                            for name in names}, self.c.max_payload_bytes)
+        if self.fault_injection:
+            log.warning("fault injection is on: %s accepts faults for the backend", P.key(self.prefix, P.SIM_INJECT))
         info = P.encode(self.describe())
         bus.serve(P.key(self.prefix, P.CONFIG), lambda: info)
         self._pub_thread = threading.Thread(target=self._publisher, name="wristctl publisher", daemon=True)

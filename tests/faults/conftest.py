@@ -1,0 +1,135 @@
+"""The fault-injection suite: the real controller process (`wristctl run --fault-injection`), clients in
+their own processes or sessions over loopback zenoh, and the invariants every case checks on the
+feedback it recorded."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from config import load_config
+from controller.client import WristClient
+from tests.sim.conftest import WRISTCTL, Recorder, free_port
+
+MOTION = load_config().controller.motion
+DL_MAX = load_config().wrist.limits.dl_max
+
+#: CRTK transitions a published state sequence may show; anything else means a change went unpublished.
+TRANSITIONS = {("DISABLED", "ENABLED"), ("ENABLED", "PAUSED"), ("PAUSED", "ENABLED"), ("ENABLED", "DISABLED"),
+               ("PAUSED", "DISABLED"), ("FAULT", "DISABLED"), ("ENABLED", "FAULT"), ("PAUSED", "FAULT"),
+               ("DISABLED", "FAULT")}
+
+
+class ControllerProcess:
+    """`wristctl run --fault-injection` on a fixed loopback port; can be killed and started again."""
+
+    def __init__(self, port: int, log: Path | None = None) -> None:
+        self.port = port
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.proc: subprocess.Popen | None = None
+        self.log = log or Path(tempfile.gettempdir()) / f"wristctl-faults-{port}.log"
+
+    def start(self) -> "ControllerProcess":
+        with open(self.log, "ab") as f:  # a file, never an unread pipe that could fill and block the process
+            self.proc = subprocess.Popen([WRISTCTL, "run", "--fault-injection", "--listen", self.endpoint],
+                                         stdout=f, stderr=f)
+        return self
+
+    def kill(self) -> None:
+        assert self.proc is not None
+        self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> int:
+        assert self.proc is not None
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.proc.wait()
+
+    def alive(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+@pytest.fixture()
+def controller():
+    c = ControllerProcess(free_port()).start()
+    yield c
+    if c.alive():
+        assert c.stop() == 0
+
+
+@pytest.fixture()
+def monitor(controller):
+    """A client that records everything; enables and homes the wrist."""
+    rec = Recorder()
+    c = WristClient(connect=[controller.endpoint], on_message=rec)
+    c.wait_connected(30.0)
+    c.rec = rec  # type: ignore[attr-defined]
+    yield c
+    c.close()
+    check_invariants(rec)
+
+
+def operator_process(endpoint: str, seconds: float, rate: float = 500.0, seq0: int = 1) -> subprocess.Popen:
+    """A separate operator process streaming a cone over zenoh (prints STREAMING when it has begun)."""
+    code = textwrap.dedent(f"""
+        import math, sys, time
+        from controller.client import WristClient
+        with WristClient(connect=["{endpoint}"]) as c:
+            c.wait_connected(15)
+            start = time.monotonic(); k = 0
+            while time.monotonic() - start < {seconds}:
+                t = start + k / {rate}
+                d = t - time.monotonic()
+                if d > 0: time.sleep(d)
+                c.servo_cp(theta=0.6, phi=2 * math.pi * 0.5 * (t - start), seq={seq0} + k)
+                if k == 50: print("STREAMING", flush=True)
+                k += 1
+    """)
+    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+
+
+def check_invariants(rec: Recorder) -> None:
+    """|dl| <= dl_max always; setpoint velocity, acceleration and jerk within limits; no NaN; every state change published."""
+    for _, name, m in rec.messages:
+        _finite(m, name)
+    for _, m in rec.of("measured_js"):
+        for i in range(2):
+            assert abs(m["position"][i]) <= DL_MAX[i] + 1e-9, m
+    sps = [m for _, m in rec.of("setpoint_js")]
+    for m in sps:
+        for i in range(2):
+            assert abs(m["position"][i]) <= DL_MAX[i] + 1e-9, m
+            assert abs(m["velocity"][i]) <= MOTION.max_velocity[i] * (1 + 1e-9), m
+            assert abs(m["acceleration"][i]) <= MOTION.max_acceleration[i] * (1 + 1e-9), m
+    for a, b in zip(sps, sps[1:]):
+        dt = b["stamp"] - a["stamp"]
+        if dt <= 1e-6 or dt > 0.1:  # across a controller restart there is no continuity to check
+            continue
+        for i in range(2):
+            assert abs(b["acceleration"][i] - a["acceleration"][i]) / dt <= MOTION.max_jerk[i] * 1.05, (a, b)
+    states = [m["state"] for _, m in rec.of("operating_state")]
+    for a, b in zip(states, states[1:]):
+        assert a == b or (a, b) in TRANSITIONS, f"unpublished state change between {a} and {b}"
+
+
+def _finite(x, where: str) -> None:
+    if isinstance(x, float):
+        assert math.isfinite(x), f"non-finite number published on {where}"
+    elif isinstance(x, dict):
+        for v in x.values():
+            _finite(v, where)
+    elif isinstance(x, list):
+        for v in x:
+            _finite(v, where)

@@ -1,0 +1,123 @@
+"""Hostile input on every command key, against the real controller process: no crash, no motion, no
+limit violation, every rejection reported on `error` (individually or counted in a summary), rate kept."""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from controller import protocol as P
+from controller.client import WristClient
+from tests.faults.conftest import ControllerProcess, check_invariants
+from tests.sim.conftest import Recorder, free_port
+
+pytestmark = pytest.mark.slow
+
+_HELD = re.compile(r"^(\d+) more error\(s\) on (\S+) held back")
+
+
+@pytest.fixture(scope="module")
+def target():
+    ctl = ControllerProcess(free_port()).start()
+    rec = Recorder()
+    c = WristClient(connect=[ctl.endpoint], on_message=rec)
+    c.wait_connected(30.0)
+    c.enable()
+    c.home()
+    c.rec = rec  # type: ignore[attr-defined]
+    c.sent = {}  # type: ignore[attr-defined]  # key -> invalid messages sent
+    yield c, ctl
+    c.close()
+    assert ctl.alive(), "the controller died"
+    assert ctl.stop() == 0
+    check_invariants(rec)
+
+
+def _reported(c: WristClient) -> dict[str, int]:
+    """Rejections reported per key: individual errors plus the counts in held-back summaries."""
+    out: dict[str, int] = {}
+    for e in list(c.errors):
+        m = _HELD.match(e["message"])
+        n = int(m.group(1)) if m else 1
+        out[e["key"]] = out.get(e["key"], 0) + n
+    return out
+
+
+def _wait_all_reported(c: WristClient, timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while True:
+        rep = _reported(c)
+        missing = {k: n - rep.get(f"wrist/{k}", 0) for k, n in c.sent.items() if rep.get(f"wrist/{k}", 0) < n}
+        if not missing:
+            return
+        if time.monotonic() > deadline:
+            raise AssertionError(f"rejections not reported: {missing}")
+        time.sleep(0.05)  # polling the recorded errors, with a deadline
+
+
+_json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=12,
+)
+_fields = st.sampled_from(["command", "direction", "theta", "phi", "orientation", "position", "seq", "stamp", "x"])
+
+
+def _payloads():
+    raw = st.binary(max_size=200)
+    objects = st.dictionaries(_fields, _json_values, max_size=4).map(lambda d: json.dumps(d).encode())
+    deep = st.integers(1000, 20000).map(lambda n: b"[" * n + b"]" * n)
+    huge = st.integers(70_000, 200_000).map(lambda n: b'{"position": [' + b"1," * (n // 2) + b"1]}")
+    constants = st.sampled_from([b'{"direction": [NaN, 0, 1]}', b'{"theta": Infinity, "phi": 0}',
+                                 b'{"position": [-Infinity, 0]}', b'{"theta": 1e999, "phi": 0}'])
+    return st.one_of(raw, objects, deep, huge, constants)
+
+
+@settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(key=st.sampled_from(P.COMMAND_KEYS), payload=_payloads())
+def test_fuzz_every_command_key(target, key, payload):
+    c, _ = target
+    try:
+        P.parse(key, payload)
+        assume(False)  # only payloads that must be rejected (valid ones would legitimately act)
+    except P.ProtocolError:
+        pass
+    c.put_raw(key, payload)
+    c.sent[key] = c.sent.get(key, 0) + 1
+
+
+def test_fuzz_was_all_reported_and_nothing_moved(target):
+    c, ctl = target
+    assert sum(c.sent.values()) >= 200
+    _wait_all_reported(c)
+    s = c.latest(P.OPERATING_STATE).value
+    assert s["state"] == "ENABLED" and s["fault"] is None
+    sp = [m for _, m in c.rec.of("setpoint_js")]
+    assert all(m["position"] == sp[0]["position"] for m in sp[-100:])
+
+
+def test_flood_at_20_khz(target):
+    c, ctl = target
+    n0 = c.sent.get(P.SERVO_CP, 0)
+    start = time.monotonic()
+    sent = 0
+    while time.monotonic() - start < 1.0:
+        for _ in range(20):  # 20 per millisecond
+            c.put_raw(P.SERVO_CP, b'{"theta": 0.5, "phi": 0, "speed": 1}')
+            sent += 1
+        delay = start + sent / 20_000 - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    c.sent[P.SERVO_CP] = n0 + sent
+    assert sent >= 15_000
+    _wait_all_reported(c, timeout=20.0)
+    stats = c.wait_for(P.STATS, lambda m: m["stamp"] > time.time() - 0.5, timeout=5.0).value
+    assert stats["rate_hz"] > 950
+    assert ctl.alive()
+    s = c.latest(P.OPERATING_STATE).value
+    assert s["state"] == "ENABLED" and s["fault"] is None
