@@ -67,16 +67,26 @@ class WristClient:
         "peer" or "client".
     on_message : callable, optional
         ``on_message(name, message, received)`` for every feedback message, on zenoh's thread.
+    secrets : str, optional
+        The secured profile's secrets folder: connect with TLS and the credentials of `principal`.
+    principal : str
+        "operator" (may command) or "monitor" (may only read feedback).
     """
 
     def __init__(self, connect: Sequence[str] | None = None, prefix: str | None = None,
                  zenoh_config: str | None = None, mode: str = "peer",
-                 on_message: Callable[[str, dict, float], None] | None = None) -> None:
+                 on_message: Callable[[str, dict, float], None] | None = None,
+                 secrets: str | None = None, principal: str = "operator") -> None:
         settings = load_config().controller.zenoh
         self.prefix = prefix or settings.prefix
         endpoints = list(connect) if connect is not None else list(settings.listen)
-        conf = session_config(settings, mode=mode, listen=[] if zenoh_config is None else None,
-                              connect=endpoints, config_file=zenoh_config)
+        if secrets is not None:
+            from controller.security import secure_config
+
+            conf = secure_config(secrets, principal, "client", connect=endpoints)
+        else:
+            conf = session_config(settings, mode=mode, listen=[] if zenoh_config is None else None,
+                                  connect=endpoints, config_file=zenoh_config)
         self._bus = Bus(conf)
         self._cond = threading.Condition()
         self._latest: dict[str, Feedback] = {}

@@ -28,11 +28,25 @@ def build_service(args: argparse.Namespace) -> ControllerService:
             c, rate_hz=args.rate, feedback_rate_hz=min(c.feedback_rate_hz, args.rate)))
     backend = create_backend(cfg.hal, cfg.wrist.limits, getattr(args, "backend", None))
     model = load_model(cfg.wrist, cfg.controller.model)
-    zconf = session_config(cfg.controller.zenoh, mode=getattr(args, "mode", None),
-                           listen=getattr(args, "listen", None), connect=getattr(args, "connect", None),
-                           config_file=getattr(args, "zenoh_config", None))
+    zconf = zenoh_config(args, cfg, "controller")
     return ControllerService(cfg, backend, model, zconf, prefix=getattr(args, "prefix", None),
                              fault_injection=getattr(args, "fault_injection", False))
+
+
+def zenoh_config(args: argparse.Namespace, cfg, principal: str, router: bool = False):
+    """The session configuration from the command line: the secured profile (--secure, or a
+    --zenoh-config template of it) or the plain one."""
+    from controller import security
+
+    template = getattr(args, "zenoh_config", None)
+    secure = getattr(args, "secure", False) or (template is not None and security.is_template(template))
+    listen, connect = getattr(args, "listen", None), getattr(args, "connect", None)
+    if secure:
+        role = "router" if router else ("client" if connect or getattr(args, "mode", None) == "client" else "listen")
+        return security.secure_config(security.secrets_dir(getattr(args, "secrets", None)), principal, role,
+                                      listen=listen, connect=connect, template=template if template else None)
+    mode = "router" if router else getattr(args, "mode", None)
+    return session_config(cfg.controller.zenoh, mode=mode, listen=listen, connect=connect, config_file=template)
 
 
 def run_service(args: argparse.Namespace) -> int:
@@ -52,4 +66,37 @@ def run_service(args: argparse.Namespace) -> int:
         return 1
     stop.wait()
     service.stop()
+    return 0
+
+
+def run_router(args: argparse.Namespace) -> int:
+    """`wristctl router`: a zenoh router (a session in router mode) until SIGINT or SIGTERM."""
+    import zenoh
+
+    cfg = load_config(getattr(args, "config", None))
+    conf = zenoh_config(args, cfg, "router", router=True)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:  # ZError: the endpoint is in use, a certificate is refused
+        log.error("cannot start the router: %s", e)
+        return 1
+    log.info("router up, listening on %s", ", ".join(args.listen or ["the configured endpoints"]))
+    stop.wait()
+    session.close()
+    log.info("router stopped")
+    return 0
+
+
+def run_secure_init(args: argparse.Namespace) -> int:
+    from controller.security import PRINCIPALS, init_secrets
+
+    d = init_secrets(args.dir, tuple(args.host or ("localhost", "127.0.0.1")))
+    print(f"wrote a development CA, certificates, keys and passwords for {', '.join(PRINCIPALS)} in {d}")
+    print("keep this folder out of version control; for a real theatre, use certificates from your own CA")
+    print(f"  controller: wristctl run --secure --secrets {d} --listen tls/0.0.0.0:7447")
+    print(f"  operator:   wristctl scenario run esd-marking --secrets {d} --connect tls/ROBOT_HOST:7447")
+    print(f"  router:     wristctl router --secure --secrets {d} --listen tls/0.0.0.0:7447")
     return 0

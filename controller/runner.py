@@ -78,9 +78,9 @@ def start_controller(endpoint: str, prefix: str | None = None) -> Controller:
 
 
 def connect(endpoint: str, prefix: str | None, on_message, start_if_missing: bool = True,
-            probe_s: float = 2.0) -> tuple[WristClient, Controller]:
+            probe_s: float = 2.0, secrets: str | None = None) -> tuple[WristClient, Controller]:
     """A client connected to a controller on `endpoint`; start one there if none answers."""
-    client = WristClient(connect=[endpoint], prefix=prefix, on_message=on_message)
+    client = WristClient(connect=[endpoint], prefix=prefix, on_message=on_message, secrets=secrets)
     try:
         client.wait_connected(probe_s)
         return client, Controller(None)
@@ -180,7 +180,8 @@ def _plain(o: Any) -> Any:
 
 
 def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None = None, rate: float | None = None,
-                 report: Path | None = None, progress: bool = True, client: WristClient | None = None) -> dict[str, Any]:
+                 report: Path | None = None, progress: bool = True, client: WristClient | None = None,
+                 start_if_missing: bool = True, secrets: str | None = None) -> dict[str, Any]:
     """Run one scenario end to end and write its report; return the metrics."""
     scenario = load_scenario(name)
     if rate is not None:
@@ -191,7 +192,8 @@ def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None
     ctl = Controller(None)
     own = client is None
     if own:
-        client, ctl = connect(endpoint, prefix, recorder)
+        client, ctl = connect(endpoint, prefix, recorder, start_if_missing=start_if_missing and secrets is None,
+                              secrets=secrets)
     else:
         client._on_message = recorder  # a shared client: record through it from now on
     try:
@@ -237,6 +239,8 @@ def add_parsers(sub: Any) -> None:
     run.add_argument("--connect", metavar="EP", default=DEFAULT_ENDPOINT, help="controller endpoint")
     run.add_argument("--prefix", metavar="NAME", help="device prefix (default wrist)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--no-start", action="store_true", help="never start a controller when none answers")
+    run.add_argument("--secrets", metavar="DIR", help="connect in the secured profile as the operator")
     run.set_defaults(func=cmd_run)
     rp = sub.add_parser("replay", help="republish a recording (MCAP) on zenoh")
     rp.add_argument("file")
@@ -262,7 +266,8 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 def cmd_run(args: argparse.Namespace) -> int:
     m = run_scenario(args.name, args.connect, args.prefix, args.rate,
-                     Path(args.report) if args.report else None, progress=not args.no_progress)
+                     Path(args.report) if args.report else None, progress=not args.no_progress,
+                     start_if_missing=not args.no_start, secrets=args.secrets)
     print_metrics_table([m])
     print("report: " + ", ".join(m["files"]))
     return 0

@@ -123,11 +123,12 @@ def add_parser(sub) -> None:
     kb = ts.add_parser("keyboard", help="drive the wrist from the terminal")
     kb.add_argument("--connect", metavar="EP", default="tcp/127.0.0.1:7447")
     kb.add_argument("--prefix", metavar="NAME")
+    kb.add_argument("--secrets", metavar="DIR", help="connect in the secured profile as the operator")
     kb.set_defaults(func=cmd_keyboard)
 
 
 def cmd_keyboard(args: argparse.Namespace) -> int:
-    with WristClient(connect=[args.connect], prefix=args.prefix) as client:
+    with WristClient(connect=[args.connect], prefix=args.prefix, secrets=args.secrets) as client:
         client.wait_connected(15.0)
         curses.wrapper(run, client)
     return 0

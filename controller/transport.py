@@ -58,6 +58,9 @@ def session_config(
     try:
         if mode is not None:
             conf.insert_json5("mode", json.dumps(mode))
+        if mode == "client" and config_file is None:
+            # a client started before its router waits for it (up to 30 s) instead of failing at once
+            conf.insert_json5("connect/timeout_ms", "30000")
         if listen is not None:
             conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
         if connect is not None:
