@@ -30,7 +30,7 @@ def add_parser(sub: Any) -> None:
     fk = ks.add_parser("fk", help="forward kinematics of motor displacements DL1 DL2 (mm)")
     fk.add_argument("dl1", type=float)
     fk.add_argument("dl2", type=float)
-    fk.add_argument("--model", choices=MODELS, default="inconstant")
+    fk.add_argument("--model", choices=MODELS + ("twin",), default="inconstant")
     fk.add_argument("--json", action="store_true", help="print one JSON object")
     fk.set_defaults(func=cmd_fk)
 
@@ -43,6 +43,9 @@ def add_parser(sub: Any) -> None:
 
     cmp_ = ks.add_parser("compare", help="both models over the paper's 18 grid points")
     cmp_.add_argument("--json", action="store_true")
+    cmp_.add_argument("--reference", choices=("twin",), help="compare both models against the Cosserat twin")
+    cmp_.add_argument("--grid", type=int, default=25, help="points per axis of the dense grid (with --reference)")
+    cmp_.add_argument("--plot", metavar="FILE.png", help="error over the workspace (with --reference)")
     cmp_.set_defaults(func=cmd_compare)
 
     fit = ks.add_parser("fit", help="the least-squares row fits of Tables I and II")
@@ -62,9 +65,17 @@ def run(args: argparse.Namespace) -> int:
         return 2
 
 
-def _models(args: argparse.Namespace, names: tuple[str, ...]) -> list[WristModel]:
+def _models(args: argparse.Namespace, names: tuple[str, ...]) -> list:
     wrist = load_config(args.config).wrist
-    return [load_model(wrist, n) for n in names]
+    out = []
+    for n in names:
+        if n == "twin":
+            from kinematics.twin import Twin
+
+            out.append(Twin(wrist))
+        else:
+            out.append(load_model(wrist, n))
+    return out
 
 
 def pose_json(q: np.ndarray, pose: Pose) -> dict[str, Any]:
@@ -108,6 +119,8 @@ def cmd_ik(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
+    if args.reference == "twin":
+        return cmd_compare_twin(args)
     inc, cc = _models(args, ("inconstant", "constant"))
     Q = paper_grid()
     a, b = inc.forward_many(Q), cc.forward_many(Q)
@@ -134,6 +147,30 @@ def cmd_compare(args: argparse.Namespace) -> int:
               f"{r['theta_constant_deg']:8.3f} | {pi_[0]:8.3f} {pi_[1]:8.3f} {pi_[2]:8.3f} | "
               f"{pc[0]:8.3f} {pc[1]:8.3f} {pc[2]:8.3f} | {r['distance_mm']:6.3f}")
     print("theta in deg; dist = |p_inconstant - p_constant| in mm")
+    return 0
+
+
+def cmd_compare_twin(args: argparse.Namespace) -> int:
+    from kinematics.comparison import compare_with_twin, plot_errors
+
+    inc, cc, twin = _models(args, ("inconstant", "constant", "twin"))
+    result = compare_with_twin([inc, cc], twin, grid=args.grid)
+    if args.json:
+        print(json.dumps({k: v for k, v in result.items() if k != "dense"}))
+    else:
+        l0 = inc.config.geometry.l0
+        print("Tip position error against the Cosserat twin (the form of the paper's Table III), mm and % of l0")
+        print(f"{'dl2/dl1':>10} | " + " | ".join(f"{d:>17.1f}" for d in GRID_DL))
+        for j, ratio in enumerate(("0", "1/sqrt(3)", "1")):
+            row = result["table"][j * len(GRID_DL):(j + 1) * len(GRID_DL)]
+            print(f"{ratio:>10} | " + " | ".join(f"{r['inconstant_mm']:.3f}/{r['constant_mm']:.3f} mm" for r in row))
+            print(f"{'':>10} | " + " | ".join(f"{100 * r['inconstant_mm'] / l0:5.1f}%/{100 * r['constant_mm'] / l0:5.1f}%   " for r in row))
+        for name in ("inconstant", "constant"):
+            s = result["summary"][name]
+            print(f"{name:>10} over a {args.grid}x{args.grid} grid of the joint square: max {s['max_mm']:.3f} mm, "
+                  f"RMS {s['rms_mm']:.3f} mm; bending angle max {s['theta_max_deg']:.2f} deg")
+    if args.plot:
+        print(f"wrote {plot_errors(result, args.plot)}")
     return 0
 
 

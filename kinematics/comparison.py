@@ -1,0 +1,70 @@
+"""The kinematic models against a reference (the Cosserat twin): the paper's grid, a dense grid, a map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kinematics.workspace import paper_grid
+
+
+def serpentine(n: int, lim: np.ndarray) -> np.ndarray:
+    """An n x n grid of the joint square in boustrophedon order (each point next to the last: warm starts)."""
+    a = np.linspace(-lim[0], lim[0], n)
+    b = np.linspace(-lim[1], lim[1], n)
+    return np.array([[x, y] for i, x in enumerate(a) for y in (b if i % 2 == 0 else b[::-1])])
+
+
+def compare_with_twin(models: list, twin, grid: int = 25) -> dict[str, Any]:
+    """Tip position error (mm) and bending-angle error (deg) of each model against the twin."""
+    Q = paper_grid()
+    ref = [twin.solve(q).pose for q in Q]
+    table = []
+    for q, r in zip(Q, ref):
+        row: dict[str, Any] = {"q": q.tolist(), "twin_theta_deg": float(np.degrees(r.theta)), "twin_position_mm": r.position.tolist()}
+        for m in models:
+            p = m.forward(q)
+            row[f"{m.name}_mm"] = float(np.linalg.norm(p.position - r.position))
+        table.append(row)
+    D = serpentine(grid, twin.dl_max)
+    dense_ref = [twin.solve(q) .pose for q in D]
+    P_ref = np.array([p.position for p in dense_ref])
+    T_ref = np.array([p.theta for p in dense_ref])
+    summary, dense = {}, {"q": D.tolist()}
+    for m in models:
+        pa = m.forward_many(D)
+        err = np.linalg.norm(np.asarray(pa.position) - P_ref, axis=1)
+        dth = np.degrees(np.abs(np.asarray(pa.theta) - T_ref))
+        summary[m.name] = {"max_mm": float(err.max()), "rms_mm": float(np.sqrt(np.mean(err**2))),
+                           "theta_max_deg": float(dth.max())}
+        dense[m.name] = err.tolist()
+    return {"table": table, "summary": summary, "dense": dense}
+
+
+def plot_errors(result: dict[str, Any], path: Path | str) -> Path:
+    """Tip position error of each model over the joint square, as colour maps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    dense = result["dense"]
+    Q = np.array(dense["q"])
+    names = [k for k in dense if k != "q"]
+    vmax = max(max(dense[n]) for n in names)
+    fig, axes = plt.subplots(1, len(names), figsize=(6 * len(names), 5.2))
+    for ax, n in zip(np.atleast_1d(axes), names):
+        sc = ax.tricontourf(Q[:, 0], Q[:, 1], dense[n], levels=20, vmin=0, vmax=vmax, cmap="viridis")
+        ax.set_title(f"{n} curvature model vs Cosserat twin\nmax {max(dense[n]):.2f} mm")
+        ax.set_xlabel("dl1 (mm)")
+        ax.set_ylabel("dl2 (mm)")
+        ax.set_aspect("equal")
+        fig.colorbar(sc, ax=ax, label="tip position error (mm)")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -1,0 +1,277 @@
+"""A digital twin of the wrist: static Cosserat (Kirchhoff) rods for the four NiTi wires, joined by the
+rigid distal disk, standing in for the paper's finite-element reference. Pure: no zenoh, no hardware.
+
+Each wire i is clamped upright in its base hole b_i and runs, with free length l0 - dl_i, to its hole
+in the distal disk, where it is rigidly fixed. Along each rod (arc length s, no distributed load):
+p' = R v with v = e3 + S^-1 R^T n, R' = R [u]x with u = K^-1 R^T m, n' = 0, m' = -p' x n,
+K = diag(EI, EI, GJ), S = diag(GA, GA, EA).
+Unknowns (30): the base force and moment of each wire (scaled by EI / l0^2 and EI / l0) and the
+disk pose (centre and rotation vector). Residuals (30): each wire's end meets its disk hole in
+position and orientation (24), and the disk is in equilibrium under the wires and an optional
+external force and moment on the tool (6). RK4 integrates each rod (one step function applied
+N times); Newton's method on the exact CasADi Jacobian, compiled to native code, solves the
+system, warm-started from the previous solution, with continuation from the straight pose when
+cold. A failed solve raises `TwinSolveError` with its residual; it is never returned as a pose.
+Without external load the shape does not depend on E (the forces scale with it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from config import WristConfig
+from kinematics import native
+from kinematics.errors import KinematicsError
+from kinematics.model import Pose
+
+SX, MX = ca.SX, ca.MX
+
+#: A warm start is taken from the previous solution only within this distance in q (mm); beyond it,
+#: Newton may land on another equilibrium branch, so the solve continues from the straight pose.
+WARM_RADIUS = 0.3
+
+
+class TwinSolveError(KinematicsError):
+    """The twin's equations could not be solved; `residual` is the norm reached."""
+
+    def __init__(self, message: str, residual: float) -> None:
+        super().__init__(message)
+        self.residual = residual
+
+
+@dataclass(frozen=True)
+class TwinParameters:
+    """Material and numerics of the twin: E (N/mm^2, 60 GPa), Poisson's ratio, RK4 steps per rod,
+    Newton tolerance on the scaled residual, iterations, and continuation steps for a cold solve."""
+
+    E: float = 60000.0
+    poisson: float = 0.3
+    steps: int = 12
+    tol: float = 1e-10
+    max_iter: int = 25
+    continuation: int = 12
+
+
+@dataclass(frozen=True)
+class TwinSolution:
+    """A solved configuration: pose of the tool, the 30 unknowns, the residual norm, Newton iterations."""
+
+    pose: Pose
+    x: np.ndarray
+    residual: float
+    iterations: int
+
+
+def _hat(v):
+    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
+
+
+def _rodrigues(w):
+    """Rotation matrix of rotation vector w (exact at w = 0)."""
+    th2 = ca.dot(w, w)
+    th = ca.sqrt(th2 + 1e-300)
+    small = th2 < 1e-12
+    a = ca.if_else(small, 1 - th2 / 6, ca.sin(th) / th)
+    b = ca.if_else(small, 0.5 - th2 / 24, (1 - ca.cos(th)) / (th2 + 1e-300))
+    W = _hat(w)
+    return SX.eye(3) + a * W + b * (W @ W)
+
+
+class Twin:
+    """The four-rod wrist (see the module docstring); `forward(q)` gives the pose of the tool."""
+
+    name = "twin"
+
+    def __init__(self, wrist: WristConfig, params: TwinParameters = TwinParameters(), fast: bool = True) -> None:
+        self.config = wrist
+        self.params = params
+        g = wrist.geometry
+        self.l0, self.r, self.h = g.l0, g.r, g.h
+        self.dl_max = np.array(wrist.limits.dl_max, dtype=float)
+        d = g.wire_diameter
+        I = math.pi * d**4 / 64.0
+        self.EI = params.E * I
+        G = params.E / (2 * (1 + params.poisson))
+        self.GJ = G * 2 * I
+        area = math.pi * d**2 / 4.0
+        # extension and shear: stiff, but they make the axial forces determinate (with inextensible
+        # rods the straight wrist admits any self-balanced pattern of axial forces)
+        self.EA = params.E * area
+        self.GA = G * area
+        self.n_scale = self.EI / self.l0**2
+        self.m_scale = self.EI / self.l0
+        self.holes = [np.array([self.r * math.cos(a), self.r * math.sin(a), 0.0]) for a in g.wire_angles]
+        self._build()
+        self._native = None
+        if fast:
+            compiled = native.compile_functions([self.newton_function, self.shape_function], "wristctl_twin")
+            if compiled is not None:
+                self._native = compiled["twin_newton"]
+        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (q, x) of the last solution
+
+    # ------------------------------------------------------------ equations
+    def _build(self) -> None:
+        N = self.params.steps
+        y = SX.sym("y", 18)
+        hs = SX.sym("h")
+        kinv = ca.diag(ca.vertcat(1 / self.EI, 1 / self.EI, 1 / self.GJ))
+        sinv = ca.diag(ca.vertcat(1 / self.GA, 1 / self.GA, 1 / self.EA))
+
+        def f(yy):
+            R = ca.reshape(yy[3:12], 3, 3)
+            n, m = yy[12:15], yy[15:18]
+            u = kinv @ (R.T @ m)
+            v = ca.vertcat(0, 0, 1) + sinv @ (R.T @ n)
+            pdot = R @ v
+            Rdot = R @ _hat(u)
+            return ca.vertcat(pdot, ca.reshape(Rdot, 9, 1), SX.zeros(3), -ca.cross(pdot, n))
+
+        k1 = f(y)
+        k2 = f(y + hs / 2 * k1)
+        k3 = f(y + hs / 2 * k2)
+        k4 = f(y + hs * k3)
+        step = ca.Function("rk4_step", [y, hs], [y + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        y0, Ls = MX.sym("y0", 18), MX.sym("L")
+        yk = y0
+        for _ in range(N):
+            yk = step(yk, Ls / N)
+        #: One rod from its base state (p, R column-major, n, m) over length L (mm): its tip state.
+        self.rod_function = ca.Function("rod", [y0, Ls], [yk])
+
+        x = MX.sym("x", 30)
+        q = MX.sym("q", 2)
+        wext = MX.sym("wext", 6)  # external force (N) and moment (N mm) on the tool, base frame
+        P = x[24:27]
+        w = x[27:30]
+        ws = SX.sym("w", 3)
+        rot = ca.Function("rot", [ws], [_rodrigues(ws)])
+        Rd = rot(w)
+        dl = [q[0], q[1], -q[0], -q[1]]
+        res = []
+        F_tot = MX.zeros(3)
+        M_tot = MX.zeros(3)
+        shapes = []
+        for i in range(4):
+            L = self.l0 - dl[i]
+            n0 = x[6 * i:6 * i + 3] * self.n_scale
+            m0 = x[6 * i + 3:6 * i + 6] * self.m_scale
+            yk = ca.vertcat(MX(self.holes[i]), ca.reshape(MX.eye(3), 9, 1), n0, m0)
+            h = L / N
+            pts = [yk[0:3]]
+            for _ in range(N):
+                yk = step(yk, h)
+                pts.append(yk[0:3])
+            shapes.append(ca.horzcat(*pts))
+            pL, RL, nL, mL = yk[0:3], ca.reshape(yk[3:12], 3, 3), yk[12:15], yk[15:18]
+            hole = P + Rd @ MX(self.holes[i])
+            res.append((pL - hole) / self.l0)
+            E = Rd.T @ RL
+            res.append(0.5 * ca.vertcat(E[2, 1] - E[1, 2], E[0, 2] - E[2, 0], E[1, 0] - E[0, 1]))
+            # the rod pulls on the disk with -n(L) and -m(L) (n, m: what the distal side exerts on the rod)
+            F_tot = F_tot - nL
+            M_tot = M_tot - mL - ca.cross(pL - P, nL)
+        tool = P + Rd[:, 2] * self.h
+        F_tot = F_tot + wext[0:3]
+        M_tot = M_tot + wext[3:6] + ca.cross(tool - P, wext[0:3])
+        res.append(F_tot / self.n_scale)
+        res.append(M_tot / self.m_scale)
+        r = ca.vertcat(*res)
+        J = ca.jacobian(r, x)
+        self.newton_function = ca.Function("twin_newton", [x, q, wext], [r, ca.densify(J), ca.vertcat(tool, ca.reshape(Rd, 9, 1))])
+        self.shape_function = ca.Function("twin_shape", [x, q], [ca.vertcat(*[ca.reshape(s, 3 * (N + 1), 1) for s in shapes])])
+
+    def _eval(self, x: np.ndarray, q: np.ndarray, wext: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self._native is not None:
+            r, J, pose = self._native(x, q, wext)
+            return r.copy(), J.reshape(30, 30, order="F").copy(), pose.copy()
+        r, J, pose = self.newton_function(x, q, wext)
+        return np.asarray(r).ravel(), np.asarray(J), np.asarray(pose).ravel()
+
+    @property
+    def fast(self) -> bool:
+        return self._native is not None
+
+    def straight(self) -> np.ndarray:
+        """The unknowns of the straight wrist (q = 0, no load): no forces, disk at height l0."""
+        x = np.zeros(30)
+        x[26] = self.l0
+        return x
+
+    # ---------------------------------------------------------------- solve
+    def newton(self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None) -> tuple[np.ndarray, float, int]:
+        """Newton's method with backtracking from x0; returns (x, |r|, iterations) (not checked)."""
+        w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
+        x = x0.copy()
+        r, J, _ = self._eval(x, q, w)
+        norm = float(np.linalg.norm(r))
+        for it in range(1, self.params.max_iter + 1):
+            if norm < self.params.tol:
+                return x, norm, it - 1
+            try:
+                dx = np.linalg.solve(J, -r)
+            except np.linalg.LinAlgError:
+                return x, norm, it
+            t = 1.0
+            while t > 1e-4:
+                xn = x + t * dx
+                rn, Jn, _ = self._eval(xn, q, w)
+                nn = float(np.linalg.norm(rn))
+                if np.isfinite(nn) and nn < norm:
+                    break
+                t *= 0.5
+            else:
+                return x, norm, it
+            x, r, J, norm = xn, rn, Jn, nn
+        return x, norm, self.params.max_iter
+
+    def solve(self, q, wext=None, x0: np.ndarray | None = None) -> TwinSolution:
+        """Solve at q (mm): warm from x0 (or the last solution), else by continuation from straight."""
+        qa = np.asarray(q, dtype=float)
+        if qa.shape != (2,) or not np.all(np.isfinite(qa)):
+            raise KinematicsError(f"q must be 2 finite numbers (mm), got {q!r}")
+        for i in range(2):
+            if abs(qa[i]) > self.dl_max[i] + 1e-9:
+                raise KinematicsError(f"q[{i}] = {float(qa[i])!r} mm is outside the joint limit +/-{float(self.dl_max[i])!r} mm")
+        w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
+        start = x0
+        if start is None and self._last is not None and np.abs(qa - self._last[0]).max() <= WARM_RADIUS:
+            start = self._last[1]  # nearby: the previous equilibrium is on the same branch
+        total = 0
+        if start is not None:
+            x, norm, it = self.newton(qa, start, w)
+            total += it
+            if norm < self.params.tol:
+                return self._done(qa, x, norm, total, w)
+        # continuation from the straight pose
+        x = self.straight()
+        K = self.params.continuation
+        for k in range(1, K + 1):
+            x, norm, it = self.newton(qa * k / K, x, w * k / K)
+            total += it
+            if norm > 1e-6 and k < K:
+                raise TwinSolveError(f"twin: continuation stalled at {k}/{K} of q = {qa.tolist()} (residual {norm:.2e})", norm)
+        if norm >= self.params.tol:
+            raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {self.params.tol:.0e})", norm)
+        return self._done(qa, x, norm, total, w)
+
+    def _done(self, q, x, norm, iterations, w) -> TwinSolution:
+        _, _, pose = self._eval(x, q, w)
+        R = pose[3:12].reshape(3, 3, order="F")
+        d = R[:, 2]
+        theta = math.atan2(math.hypot(d[0], d[1]), d[2])
+        phi = math.atan2(d[1], d[0]) if theta > 1e-12 else 0.0
+        self._last = (q.copy(), x.copy())
+        return TwinSolution(Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations)
+
+    def forward(self, q) -> Pose:
+        """Pose of the tool at motor displacements q (mm), as the other models give it."""
+        return self.solve(q).pose
+
+    def shape(self, q, x: np.ndarray) -> np.ndarray:
+        """Points along each wire, shape (4, N + 1, 3) mm, of a solution x at q."""
+        out = np.asarray(self.shape_function(x, np.asarray(q, dtype=float))).ravel()
+        return out.reshape(4, 3, self.params.steps + 1, order="F").transpose(0, 2, 1)
