@@ -83,15 +83,27 @@ class WristConfig:
 
 
 def load_wrist(path: Path) -> WristConfig:
-    """Load and validate ``wrist.toml``; raise ConfigError naming the key path and the value."""
+    """Load and validate ``wrist.toml``; raise ConfigError naming the key path and the value.
+
+    ``coefficients_file = "FILE"`` (relative to wrist.toml) takes the [coefficients] table from
+    another file, e.g. one written by `wristctl kin identify`, instead of wrist.toml's own.
+    """
     top = read_toml(path)
-    cfg = parse_wrist(top)
+    coeffs = None
+    if top.has("coefficients_file"):
+        if top.has("coefficients"):
+            raise ConfigError(f"{top.where('coefficients_file')}: give either coefficients_file or [coefficients], not both")
+        other = (path.parent / top.string("coefficients_file")).resolve()
+        coeffs = read_toml(other)
+    cfg = parse_wrist(top, coeffs)
     top.finish()
+    if coeffs is not None:
+        coeffs.finish()
     return cfg
 
 
-def parse_wrist(top: Section) -> WristConfig:
-    """Build a WristConfig from the top-level section of ``wrist.toml``."""
+def parse_wrist(top: Section, coefficients: Section | None = None) -> WristConfig:
+    """Build a WristConfig from the top-level section of ``wrist.toml`` (and a coefficient file's)."""
     g = top.section("geometry")
     angles = g.numbers("wire_angles_deg", 4)
     geometry = Geometry(
@@ -113,7 +125,7 @@ def parse_wrist(top: Section) -> WristConfig:
     dl_max = lim.numbers("dl_max", 2, positive=True)
     lim.finish()
 
-    c = top.section("coefficients")
+    c = (coefficients or top).section("coefficients")
     ratios = c.numbers("dl2_over_dl1", nonnegative=True, increasing=True, maximum=1.0)
     if len(ratios) < 2:
         raise ConfigError(f"{c.where('dl2_over_dl1')}: needs at least two directions, got {list(ratios)}")

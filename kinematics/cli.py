@@ -52,6 +52,14 @@ def add_parser(sub: Any) -> None:
     fit.add_argument("--json", action="store_true")
     fit.set_defaults(func=cmd_fit)
 
+    idf = ks.add_parser("identify", help="fit the v and k tables from the twin's or measured tip poses")
+    idf.add_argument("--from", dest="source", default="twin", metavar="twin|FILE.csv",
+                     help="the twin, or a CSV with dl1, dl2, theta_deg, x, y, z (a tracker's)")
+    idf.add_argument("--rows", type=int, default=3, help="directions psi in [0, 45] deg (the paper: 3)")
+    idf.add_argument("--columns", type=int, default=6, help="displacements dl_c in [0.5, 3] mm (the paper: 6)")
+    idf.add_argument("--out", default="coefficients-identified.toml", help="coefficient file to write")
+    idf.set_defaults(func=cmd_identify)
+
     ws = ks.add_parser("workspace", help="theta_max(phi) of both models, and a plot")
     ws.add_argument("--plot", metavar="FILE.png", help="write a picture of the workspace")
     ws.set_defaults(func=cmd_workspace)
@@ -171,6 +179,39 @@ def cmd_compare_twin(args: argparse.Namespace) -> int:
                   f"RMS {s['rms_mm']:.3f} mm; bending angle max {s['theta_max_deg']:.2f} deg")
     if args.plot:
         print(f"wrote {plot_errors(result, args.plot)}")
+    return 0
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
+    from kinematics.twin import Twin
+
+    wrist = load_config(args.config).wrist
+    rows, cols = grid(args.rows, args.columns, float(min(wrist.limits.dl_max)))
+    if args.source == "twin":
+        samples = samples_from_twin(Twin(wrist), rows, cols)
+        what = "the Cosserat twin"
+    else:
+        samples = samples_from_csv(args.source)
+        what = args.source
+    tables = identify(samples, wrist, rows, cols)
+    path = write_coefficients(tables, args.out, f"v and k identified from {what} by wristctl kin identify "
+                                                f"({args.rows} x {args.columns} grid)")
+    paper = load_model(wrist, "inconstant")
+    refit = load_model(dataclasses.replace(wrist, coefficients=tables), "inconstant")
+    e0, e1 = model_errors(paper, samples), model_errors(refit, samples)
+    print(f"identified v and k on a {args.rows} x {args.columns} grid from {what}; wrote {path}")
+    print(f"  point wrist.toml at it with: coefficients_file = \"{path}\" (in place of [coefficients])")
+    print(f"  inconstant model with the paper's tables: max {e0['max_mm']:.3f} mm, RMS {e0['rms_mm']:.3f} mm")
+    print(f"  inconstant model with the identified tables: max {e1['max_mm']:.3f} mm, RMS {e1['rms_mm']:.3f} mm")
+    print("  v (rad/mm^2) by row:")
+    for p, row in zip(tables.psi, tables.v):
+        print(f"    psi {math.degrees(p):5.1f} deg: " + " ".join(f"{x:.4f}" for x in row))
+    print("  k (sqrt(mm)) by row:")
+    for p, row in zip(tables.psi, tables.k):
+        print(f"    psi {math.degrees(p):5.1f} deg: " + " ".join(f"{x:.3f}" for x in row))
     return 0
 
 

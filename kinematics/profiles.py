@@ -71,6 +71,32 @@ def _hermite(t: SX, f0: SX, m0: SX, f1: SX, m1: SX, width: float) -> SX:
     )
 
 
+def disk_centre_function(geometry: Geometry) -> ca.Function:
+    """(theta, c, dl_c, psi) -> (rho, z, residual): the disk centre in the bending plane for a bending
+    angle theta and parabola coefficient c = 1/k^2 (MODEL.md steps 5-7); shared by the model and by
+    the identification of v and k from measured poses."""
+    l0, r = geometry.l0, geometry.r
+    theta, c, d, psi = SX.sym("theta"), SX.sym("c"), SX.sym("dl_c"), SX.sym("psi")
+    # Midpoint: arc length of the first half equals half the free length (MODEL.md step 5).
+    half = (l0 - d) / 2.0
+    z_m = half
+    for _ in range(MIDPOINT_NEWTON_STEPS):
+        u = 2.0 * c * z_m
+        z_m = z_m - (parabola_arc_length(z_m, c) - half) / ca.sqrt(1.0 + u * u)
+    residual = parabola_arc_length(z_m, c) - half
+    rho_m = c * z_m**2
+
+    # The wire's distal end mirrors its base about the normal line through M (step 6).
+    s, co = ca.sin(theta / 2.0), ca.cos(theta / 2.0)
+    proj = rho_m * s + z_m * co
+    rho_e, z_e = 2.0 * proj * s, 2.0 * proj * co
+    # Disk centre p = b_c + E - R b_c (step 7); in the bending plane b_c reduces to r cos psi.
+    a = r * ca.cos(psi)
+    rho = rho_e + a * (1.0 - ca.cos(theta))
+    z = z_e + a * ca.sin(theta)
+    return ca.Function("disk_centre", [theta, c, d, psi], [rho, z, residual])
+
+
 def inconstant_profile(geometry: Geometry, coefficients: BendingCoefficients) -> Profile:
     """The paper's inconstant-curvature model (MODEL.md steps 3-7 and the blend below 0.5 mm).
 
@@ -107,23 +133,7 @@ def inconstant_profile(geometry: Geometry, coefficients: BendingCoefficients) ->
     theta = ca.if_else(d < d0, theta_blend, theta_fit)
     c = ca.if_else(d < d0, c_blend, c_fit)
 
-    # Midpoint: arc length of the first half equals half the free length (MODEL.md step 5).
-    half = (l0 - d) / 2.0
-    z_m = half
-    for _ in range(MIDPOINT_NEWTON_STEPS):
-        u = 2.0 * c * z_m
-        z_m = z_m - (parabola_arc_length(z_m, c) - half) / ca.sqrt(1.0 + u * u)
-    residual = parabola_arc_length(z_m, c) - half
-    rho_m = c * z_m**2
-
-    # The wire's distal end mirrors its base about the normal line through M (step 6).
-    s, co = ca.sin(theta / 2.0), ca.cos(theta / 2.0)
-    proj = rho_m * s + z_m * co
-    rho_e, z_e = 2.0 * proj * s, 2.0 * proj * co
-    # Disk centre p = b_c + E - R b_c (step 7); in the bending plane b_c reduces to r cos psi.
-    a = r * ca.cos(psi)
-    rho = rho_e + a * (1.0 - ca.cos(theta))
-    z = z_e + a * ca.sin(theta)
+    rho, z, residual = disk_centre_function(geometry)(theta, c, d, psi)
     return Profile(
         name="inconstant",
         theta=ca.Function("theta", [d, psi], [theta]),
