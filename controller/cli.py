@@ -36,6 +36,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", metavar="DIR", help="configuration directory (default: the embedded one)")
     run.add_argument("--secure", action="store_true", help="the secured profile: TLS, user/password, access control")
     run.add_argument("--secrets", metavar="DIR", help="secrets folder of the secured profile (default $WRISTCTL_SECRETS or ./secrets)")
+    run.add_argument("--plant", choices=("motors", "twin"), default="motors",
+                     help="twin: the Cosserat twin is the plant and a simulated tracker publishes its tip")
+    run.add_argument("--tracker-noise-mm", type=float, default=0.0, help="tracker position noise (mm, std)")
+    run.add_argument("--tracker-noise-deg", type=float, default=0.0, help="tracker direction noise (deg, std)")
     run.add_argument("--fault-injection", action="store_true",
                      help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)")
     run.set_defaults(func=_run)

@@ -77,7 +77,7 @@ class ControllerCore:
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, publish: Publish,
-                 wall: Callable[[], float] = time.time) -> None:
+                 wall: Callable[[], float] = time.time, tracker=None) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.backend = backend
@@ -100,6 +100,7 @@ class ControllerCore:
         self.measured: MotorState | None = None
         self.setpoint: Setpoint | None = None
         self.times = TickTimes()
+        self.tracker = tracker  # a controller.plant.TwinTracker, or None: measured_cp is the model's
         self._spans: dict[str, int] = {}      # key of an ongoing altered-command span -> commands in it
         self._said_roll = False
         self._next_feedback = 0.0
@@ -417,6 +418,14 @@ class ControllerCore:
                                          "velocity": list(sp.velocity), "acceleration": list(sp.acceleration)})
         m = self._pose(q)
         m.update(stamp=stamp, seq=self.seq, source="model")
+        if self.tracker is not None:
+            truth = self.tracker.measure(self.backend.load_positions())  # type: ignore[attr-defined]
+            if truth is not None:
+                m = {"stamp": stamp, "seq": self.seq, "source": "tracker",
+                     "position": truth.position.tolist(), "orientation": quaternion(truth.theta, truth.phi).tolist(),
+                     "direction": truth.rotation[:, 2].tolist(), "theta": truth.theta, "phi": truth.phi,
+                     "model_position": m["position"], "model_direction": m["direction"],
+                     "model_theta": m["theta"], "model_phi": m["phi"]}
         self.publish(P.MEASURED_CP, m)
         g = self._pose(self.goal.q)
         g.update(stamp=stamp, seq=self.seq, saturated=self.goal.saturated)

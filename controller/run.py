@@ -29,8 +29,16 @@ def build_service(args: argparse.Namespace) -> ControllerService:
     backend = create_backend(cfg.hal, cfg.wrist.limits, getattr(args, "backend", None))
     model = load_model(cfg.wrist, cfg.controller.model)
     zconf = zenoh_config(args, cfg, "controller")
+    tracker = None
+    if getattr(args, "plant", "motors") == "twin":
+        from controller.plant import TwinTracker
+        from kinematics.twin import Twin
+
+        if not hasattr(backend, "load_positions"):
+            raise ConfigError(f"--plant twin needs a simulated backend, not {type(backend).__name__}")
+        tracker = TwinTracker(Twin(cfg.wrist), args.tracker_noise_mm, args.tracker_noise_deg)
     return ControllerService(cfg, backend, model, zconf, prefix=getattr(args, "prefix", None),
-                             fault_injection=getattr(args, "fault_injection", False))
+                             fault_injection=getattr(args, "fault_injection", False), tracker=tracker)
 
 
 def zenoh_config(args: argparse.Namespace, cfg, principal: str, router: bool = False):

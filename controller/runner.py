@@ -68,9 +68,9 @@ class Controller:
                 self.process.wait()
 
 
-def start_controller(endpoint: str, prefix: str | None = None) -> Controller:
+def start_controller(endpoint: str, prefix: str | None = None, plant: str = "motors") -> Controller:
     """Start `wristctl run` on the sim backend listening on `endpoint`, logging to wristctl-controller.log."""
-    cmd = [str(Path(sys.executable).with_name("wristctl")), "run", "--listen", endpoint]
+    cmd = [str(Path(sys.executable).with_name("wristctl")), "run", "--listen", endpoint, "--plant", plant]
     if prefix:
         cmd += ["--prefix", prefix]
     logf = open(Path("wristctl-controller.log"), "ab")
@@ -78,7 +78,7 @@ def start_controller(endpoint: str, prefix: str | None = None) -> Controller:
 
 
 def connect(endpoint: str, prefix: str | None, on_message, start_if_missing: bool = True,
-            probe_s: float = 2.0, secrets: str | None = None) -> tuple[WristClient, Controller]:
+            probe_s: float = 2.0, secrets: str | None = None, plant: str = "motors") -> tuple[WristClient, Controller]:
     """A client connected to a controller on `endpoint`; start one there if none answers."""
     client = WristClient(connect=[endpoint], prefix=prefix, on_message=on_message, secrets=secrets)
     try:
@@ -89,7 +89,7 @@ def connect(endpoint: str, prefix: str | None, on_message, start_if_missing: boo
             client.close()
             raise
     log.info("no controller answered on %s: starting one on the sim backend", endpoint)
-    ctl = start_controller(endpoint, prefix)
+    ctl = start_controller(endpoint, prefix, plant)
     try:
         client.wait_connected(30.0)
     except ClientError:
@@ -181,7 +181,7 @@ def _plain(o: Any) -> Any:
 
 def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None = None, rate: float | None = None,
                  report: Path | None = None, progress: bool = True, client: WristClient | None = None,
-                 start_if_missing: bool = True, secrets: str | None = None) -> dict[str, Any]:
+                 start_if_missing: bool = True, secrets: str | None = None, plant: str = "motors") -> dict[str, Any]:
     """Run one scenario end to end and write its report; return the metrics."""
     scenario = load_scenario(name)
     if rate is not None:
@@ -193,7 +193,7 @@ def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None
     own = client is None
     if own:
         client, ctl = connect(endpoint, prefix, recorder, start_if_missing=start_if_missing and secrets is None,
-                              secrets=secrets)
+                              secrets=secrets, plant=plant)
     else:
         client._on_message = recorder  # a shared client: record through it from now on
     try:
@@ -241,6 +241,8 @@ def add_parsers(sub: Any) -> None:
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.add_argument("--no-start", action="store_true", help="never start a controller when none answers")
     run.add_argument("--secrets", metavar="DIR", help="connect in the secured profile as the operator")
+    run.add_argument("--plant", choices=("motors", "twin"), default="motors",
+                     help="for a controller this runner starts: twin puts the Cosserat twin behind the motors")
     run.set_defaults(func=cmd_run)
     rp = sub.add_parser("replay", help="republish a recording (MCAP) on zenoh")
     rp.add_argument("file")
@@ -267,7 +269,7 @@ def cmd_show(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     m = run_scenario(args.name, args.connect, args.prefix, args.rate,
                      Path(args.report) if args.report else None, progress=not args.no_progress,
-                     start_if_missing=not args.no_start, secrets=args.secrets)
+                     start_if_missing=not args.no_start, secrets=args.secrets, plant=args.plant)
     print_metrics_table([m])
     print("report: " + ", ".join(m["files"]))
     return 0

@@ -78,7 +78,7 @@ class ControllerService:
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: zenoh.Config,
-                 prefix: str | None = None, fault_injection: bool = False) -> None:
+                 prefix: str | None = None, fault_injection: bool = False, tracker=None) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.prefix = prefix or self.c.zenoh.prefix
@@ -86,7 +86,7 @@ class ControllerService:
         self.model = model
         self._zconf = zenoh_config
         self._out: queue.SimpleQueue = queue.SimpleQueue()
-        self.core = ControllerCore(cfg, backend, model, self._enqueue)
+        self.core = ControllerCore(cfg, backend, model, self._enqueue, tracker=tracker)
         self.inbox: Inbox | None = None
         self.stats = LoopStats()
         self._stop = threading.Event()

@@ -112,6 +112,19 @@ def joint_peaks(rec: RunRecord) -> dict[str, Any]:
     return out
 
 
+def model_error(rec: RunRecord) -> dict[str, Any] | None:
+    """With a tracker (the twin as plant): the controller's model against the measured tip."""
+    meas = [m for m in rec.of("measured_cp") if m.get("source") == "tracker" and "model_position" in m]
+    if not meas:
+        return None
+    pos = np.linalg.norm(np.array([m["position"] for m in meas]) - np.array([m["model_position"] for m in meas]), axis=1)
+    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", np.array([m["direction"] for m in meas]),
+                                                 np.array([m["model_direction"] for m in meas])), -1, 1)))
+    return {"position_rms_mm": float(np.sqrt(np.mean(pos**2))), "position_max_mm": float(pos.max()),
+            "direction_rms_deg": float(np.sqrt(np.mean(ang**2))), "direction_max_deg": float(ang.max()),
+            "samples": len(meas)}
+
+
 def compute(rec: RunRecord) -> dict[str, Any]:
     """All metrics of a run, as a JSON-ready dict."""
     errors = rec.of("error")
@@ -129,6 +142,7 @@ def compute(rec: RunRecord) -> dict[str, Any]:
         "duration_s": rec.scenario.duration,
         "commands_sent": len(rec.commands),
         "tracking": tracking(rec),
+        "model_error": model_error(rec),
         "joints": joint_peaks(rec),
         "time_saturated_s": sat_t,
         "saturation_reported": any("beyond reach" in e["message"] for e in errors),
@@ -158,6 +172,12 @@ def summary_markdown(m: dict[str, Any]) -> str:
         ("error messages", str(m["errors"])),
         ("loop rate (Hz), late ticks", f"{loop.get('rate_hz', float('nan')):.1f}, {loop.get('late_ticks', '-')}"),
     ]
+    me = m.get("model_error")
+    if me:
+        rows.append(("model error against the tracker: position RMS / max (mm)",
+                     f"{me['position_rms_mm']:.3f} / {me['position_max_mm']:.3f}"))
+        rows.append(("model error against the tracker: direction RMS / max (deg)",
+                     f"{me['direction_rms_deg']:.2f} / {me['direction_max_deg']:.2f}"))
     lines = [f"# {m['scenario']}", "", m["description"], "", "| metric | value |", "|---|---|"]
     lines += [f"| {a} | {b} |" for a, b in rows]
     return "\n".join(lines) + "\n"
