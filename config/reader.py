@@ -51,6 +51,10 @@ class Section:
     def keys(self) -> list[str]:
         return list(self._data)
 
+    def raw(self, key: str) -> Any:
+        """A value left unparsed (for a caller that validates it itself); marks `key` as read."""
+        return self._take(key)
+
     def raw_table(self, key: str) -> dict[str, Any]:
         """A sub-table left unparsed (for a plug-in to validate); marks `key` as read."""
         value = self._take(key)

@@ -127,6 +127,10 @@ class WristClient:
         if self._on_message is not None:
             self._on_message(name, msg, now)
 
+    def set_on_message(self, callback: Callable[[str, dict, float], None] | None) -> None:
+        """Replace the callback that sees every feedback message."""
+        self._on_message = callback
+
     def latest(self, name: str) -> Feedback | None:
         """The newest message of feedback key `name`, or None if none has arrived."""
         with self._cond:

@@ -57,9 +57,7 @@ class TwinTracker:
         pos = pose.position + np.array([g(0, self.noise_mm) for _ in range(3)])
         theta = max(0.0, pose.theta + g(0, self.noise_rad))
         phi = pose.phi + (g(0, self.noise_rad) / max(math.sin(pose.theta), 1e-3) if pose.theta > 1e-6 else 0.0)
-        s = math.sin(theta)
-        d = np.array([s * math.cos(phi), s * math.sin(phi), math.cos(theta)])
-        return Pose(pos, _rotation(theta, phi), theta, phi) if d is not None else pose
+        return Pose(pos, _rotation(theta, phi), theta, phi)
 
 
 def _rotation(theta: float, phi: float) -> np.ndarray:

@@ -140,8 +140,8 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
             bar[0].stop()
     end = sent[-1][0] if sent else time.time()
     # the feedback of the last commands: wait until a measured_js stamped 0.5 s after the end arrives
-    client.wait_for(P.MEASURED_JS, lambda m: m["stamp"] >= end + 0.5, timeout=5.0)
-    client.wait_for(P.STATS, lambda m: m["stamp"] >= end, timeout=3.0)
+    client.wait_for(P.MEASURED_JS, lambda m: m["stamp"] >= end + 0.5, timeout=10.0)
+    client.wait_for(P.STATS, lambda m: m["stamp"] >= end, timeout=6.0)  # stats come once a second
     with recorder.lock:
         feedback = list(recorder.feedback)
     return RunRecord(scenario=scenario, t0=wall0, commands=sent, feedback=feedback, limits=client.config())
@@ -195,7 +195,7 @@ def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None
         client, ctl = connect(endpoint, prefix, recorder, start_if_missing=start_if_missing and secrets is None,
                               secrets=secrets, plant=plant)
     else:
-        client._on_message = recorder  # a shared client: record through it from now on
+        client.set_on_message(recorder)  # a shared client: record through it from now on
     try:
         prepare(client)
         rec = stream(client, scenario, recorder, progress)

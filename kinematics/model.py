@@ -282,7 +282,7 @@ class WristModel:
     def forward(self, q: Sequence[float] | np.ndarray) -> Pose:
         """Pose of the tool for motor displacements q = (dl1, dl2) in mm."""
         a = self.check_q(q)
-        out = self._fk_native(a) [0] if self._native else np.asarray(self.fk_function(a)).ravel()
+        out = self._fk_native(a)[0] if self._native else np.asarray(self.fk_function(a)).ravel()
         return Pose(
             position=out[0:3].copy(),
             rotation=out[3:12].reshape(3, 3, order="F").copy(),

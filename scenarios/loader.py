@@ -112,7 +112,7 @@ def _parse(top: Section, path: Path) -> Scenario:
         o = top.section("operator")
         drops = []
         if o.has("dropouts"):
-            raw = o._take("dropouts")
+            raw = o.raw("dropouts")
             if not isinstance(raw, list) or not all(isinstance(d, list) and len(d) == 2 for d in raw):
                 raise ScenarioError(f"{o.where('dropouts')}: must be a list of [start_s, duration_s] pairs, got {raw!r}")
             for i, (a, w) in enumerate(raw):
@@ -129,7 +129,7 @@ def _parse(top: Section, path: Path) -> Scenario:
             seed=o.integer("seed", minimum=0) if o.has("seed") else 0,
         )
         o.finish()
-    raw_segments = top._take("segment") if top.has("segment") else None
+    raw_segments = top.raw("segment") if top.has("segment") else None
     if not isinstance(raw_segments, list) or not raw_segments:
         raise ScenarioError(f"{path.name}: segment: needs at least one [[segment]] table")
     segments = []

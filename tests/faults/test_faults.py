@@ -156,7 +156,7 @@ def test_drive_fault_leads_to_fault_stops_the_motors_and_reset_recovers(controll
     print(f"\n[safety] {fault}: FAULT {1e3 * (f.received - t0):.0f} ms after injection ({s['fault']}); "
           f"motors at rest {1e3 * (still.received - f.received):.0f} ms later")
     start = len(monitor.errors)
-    monitor.enable.__self__.command("enable", wait=False)
+    monitor.command("enable", wait=False)
     assert "reset first" in monitor.wait_errors(1, start=start)[0]["message"]
     monitor.inject(fault, axis, on=False)
     assert monitor.reset()["fault"] is None
