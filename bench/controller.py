@@ -17,7 +17,6 @@ import argparse
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 

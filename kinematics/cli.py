@@ -13,7 +13,7 @@ import numpy as np
 from config import load_config
 from kinematics.coefficients import BendingCoefficients
 from kinematics.errors import KinematicsError
-from kinematics.model import MODELS, Pose, WristModel, load_model
+from kinematics.model import MODELS, Pose, load_model
 from kinematics.workspace import GRID_DL, GRID_RATIOS, paper_grid, plot_workspace
 
 #: The paper's eq. (9) and (10): the fits of row psi = 0, highest power first.

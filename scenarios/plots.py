@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.metrics import RunRecord, _excluded
+from scenarios.metrics import RunRecord
 from scenarios.scenario import Scenario
 
 

@@ -3,7 +3,6 @@ limits, stops in a controlled way, says what happened, and comes back without a 
 
 from __future__ import annotations
 
-import math
 import signal
 import subprocess
 import sys
@@ -13,8 +12,7 @@ import pytest
 
 from controller import protocol as P
 from controller.client import WristClient
-from tests.faults.conftest import MOTION, check_invariants, operator_process
-from tests.sim.conftest import Recorder
+from tests.faults.conftest import MOTION, operator_process
 
 T_BRAKE = MOTION.max_velocity[0] / MOTION.max_acceleration[0] + MOTION.max_acceleration[0] / MOTION.max_jerk[0]
 TIMEOUT = 0.05  # command_timeout_s
