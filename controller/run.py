@@ -79,7 +79,7 @@ def run_service(args: argparse.Namespace) -> int:
 
 def run_router(args: argparse.Namespace) -> int:
     """`wristctl router`: a zenoh router (a session in router mode) until SIGINT or SIGTERM."""
-    import zenoh
+    from controller.transport import Bus
 
     cfg = load_config(getattr(args, "config", None))
     conf = zenoh_config(args, cfg, "router", router=True)
@@ -87,13 +87,13 @@ def run_router(args: argparse.Namespace) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        session = zenoh.open(conf)
-    except Exception as e:  # ZError: the endpoint is in use, a certificate is refused
+        bus = Bus(conf)
+    except ConnectionError as e:  # the endpoint is in use, a certificate is refused
         log.error("cannot start the router: %s", e)
         return 1
     log.info("router up, listening on %s", ", ".join(args.listen or ["the configured endpoints"]))
     stop.wait()
-    session.close()
+    bus.close()
     log.info("router stopped")
     return 0
 

@@ -135,7 +135,7 @@ def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: li
     """
     import json
 
-    import zenoh
+    from controller.transport import config_from_json5, set_json5
 
     if principal not in PRINCIPALS:
         raise ConfigError(f"secured profile: unknown principal {principal!r}; one of {', '.join(PRINCIPALS)}")
@@ -156,15 +156,17 @@ def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: li
     text = (template.read_text().replace("{{secrets}}", str(d)).replace("{{user}}", principal)
             .replace("{{password}}", password))
     try:
-        conf = zenoh.Config.from_json5(text)
+        conf = config_from_json5(text)
         if role in ("listen", "router"):
             acl = cdir / "zenoh-acl.json5"
             _readable(acl, "access-control file")
-            conf.insert_json5("access_control", acl.read_text())
+            set_json5(conf, "access_control", acl.read_text())
         if listen is not None:
-            conf.insert_json5("listen/endpoints", json.dumps(listen))
+            set_json5(conf, "listen/endpoints", json.dumps(listen))
         if connect is not None:
-            conf.insert_json5("connect/endpoints", json.dumps(connect))
+            set_json5(conf, "connect/endpoints", json.dumps(connect))
+    except ConfigError:
+        raise
     except Exception as e:  # zenoh's ZError for an invalid configuration
         raise ConfigError(f"secured profile: {template.name} is not a valid zenoh configuration ({e})") from None
     return conf

@@ -19,13 +19,12 @@ from dataclasses import asdict
 from typing import Any
 
 import numpy as np
-import zenoh
 
 from config import Config
 from controller import protocol as P
 from controller.core import ControllerCore
 from controller.inbox import SERVO, Inbox
-from controller.transport import Bus
+from controller.transport import Bus, SessionConfig
 from hal import MotorBackend
 from kinematics import WristModel
 
@@ -71,13 +70,13 @@ class ControllerService:
         The motors.
     model : WristModel
         The kinematic model.
-    zenoh_config : zenoh.Config
+    zenoh_config : SessionConfig
         The session configuration (see `controller.transport.session_config`).
     prefix : str
         The device prefix of every key.
     """
 
-    def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: zenoh.Config,
+    def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: SessionConfig,
                  prefix: str | None = None, fault_injection: bool = False, tracker=None) -> None:
         self.cfg = cfg
         self.c = cfg.controller

@@ -70,6 +70,19 @@ def session_config(
     return conf
 
 
+SessionConfig = zenoh.Config
+
+
+def config_from_json5(text: str) -> zenoh.Config:
+    """A zenoh configuration from JSON5 text (raises zenoh's error when invalid)."""
+    return zenoh.Config.from_json5(text)
+
+
+def set_json5(conf: zenoh.Config, key: str, value_json5: str) -> None:
+    """Set one key of a zenoh configuration (e.g. ``access_control``) from JSON5 text."""
+    conf.insert_json5(key, value_json5)
+
+
 class Bus:
     """An open zenoh session with JSON endpoints. Use as a context manager or call `close`."""
 
