@@ -91,6 +91,7 @@ class WristClient:
         self._cond = threading.Condition()
         self._latest: dict[str, Feedback] = {}
         self._state_gen = 0
+        self._last_busy = -1.0  # arrival (monotonic) of the last operating_state with is_busy
         self.errors: list[dict[str, Any]] = []
         self._on_message = on_message
         self._seq = 0
@@ -121,6 +122,8 @@ class WristClient:
             self._latest[name] = Feedback(msg, now)
             if name == P.OPERATING_STATE:
                 self._state_gen += 1
+                if msg.get("is_busy"):
+                    self._last_busy = now
             elif name == P.ERROR:
                 self.errors.append(msg)
             self._cond.notify_all()
@@ -257,9 +260,21 @@ class WristClient:
     def _move(self, name: str, goal: dict, wait: bool, timeout: float) -> None:
         sent = time.monotonic()
         self._reliable_pub[name].put(P.encode(goal))
-        if wait:
-            self.wait_for(P.OPERATING_STATE, lambda s: s["is_busy"], timeout, after=sent)
-            self.wait_for(P.OPERATING_STATE, lambda s: not s["is_busy"], timeout, after=sent)
+        if not wait:
+            return
+        # busy, then idle again: a short move's two messages may both arrive before this thread looks,
+        # so "busy" is remembered as it arrives rather than read from the newest message
+        deadline = sent + timeout
+        with self._cond:
+            while True:
+                st = self._latest.get(P.OPERATING_STATE)
+                if self._last_busy > sent and st is not None and st.received >= self._last_busy and not st.value["is_busy"]:
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise ClientError(f"{name} did not run to completion within {timeout} s; last state: "
+                                      f"{st.value if st else None}; recent errors: {self.recent_errors()}")
+                self._cond.wait(left)
 
     def inject(self, fault: str, axis: int = 0, on: bool = True, counts: float = 0.0) -> None:
         """Inject a fault into a simulated backend (a controller started with --fault-injection)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import logging
 import signal
 import threading
@@ -67,6 +68,10 @@ def run_service(args: argparse.Namespace) -> int:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    # this process is the controller: what exists now (models, config) lives as long as it, so keep it
+    # out of every later garbage collection, which then stays short enough not to delay a tick
+    gc.collect()
+    gc.freeze()
     try:
         service.start()
     except ConnectionError as e:

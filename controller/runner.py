@@ -10,6 +10,7 @@ PNG plots and an MCAP recording. `wristctl replay FILE` republishes a recording.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import signal
@@ -120,9 +121,14 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
     client.move_cp(theta=theta0, phi=phi0, timeout=15.0)
     commands = scenario.commands()
     sent: list[tuple[float, float, float]] = []
+    sent_at: list[float] = []  # when each command really went out (monotonic), to see the stream's own gaps
     start = time.monotonic()
     wall0 = time.time()
     bar = _progress(progress, scenario)
+    # a full garbage collection over a big heap stalls the stream by tens of milliseconds, enough to
+    # trip the controller's watchdog: the collector waits until the stream is over
+    collecting = gc.isenabled()
+    gc.disable()
     try:
         for k, (ts, tsample, theta, phi) in enumerate(commands):
             delay = start + ts - time.monotonic()
@@ -132,9 +138,12 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
             seq = client.servo_cp(theta=theta, phi=phi, stamp=stamp)
             recorder.command(P.SERVO_CP, {"theta": theta, "phi": phi, "seq": seq, "stamp": stamp})
             sent.append((stamp, theta, phi))
+            sent_at.append(time.monotonic() - start)
             if bar is not None and k % 20 == 0:
                 bar[0].update(bar[1], completed=min(ts, scenario.duration))
     finally:
+        if collecting:
+            gc.enable()
         if bar is not None:
             bar[0].update(bar[1], completed=scenario.duration)
             bar[0].stop()
@@ -144,7 +153,9 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
     client.wait_for(P.STATS, lambda m: m["stamp"] >= end, timeout=6.0)  # stats come once a second
     with recorder.lock:
         feedback = list(recorder.feedback)
-    return RunRecord(scenario=scenario, t0=wall0, commands=sent, feedback=feedback, limits=client.config())
+    rec = RunRecord(scenario=scenario, t0=wall0, commands=sent, feedback=feedback, limits=client.config())
+    rec.sent_at = sent_at
+    return rec
 
 
 def _progress(enabled: bool, scenario: Scenario):

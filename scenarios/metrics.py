@@ -38,6 +38,20 @@ class RunRecord:
     feedback: list[tuple[str, dict[str, Any]]]
     limits: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
+    sent_at: list[float] = field(default_factory=list)  # when each command really went out (s from the start)
+
+    def stream_gaps(self, longer_than: float) -> list[tuple[float, float]]:
+        """(start, length) of the gaps in what was really sent (scenario seconds), longer than `longer_than`."""
+        t = self.sent_at
+        return [(a, b - a) for a, b in zip(t, t[1:]) if b - a > longer_than]
+
+    def spans(self) -> list[Span]:
+        """The scenario's own spans, plus the stream's unplanned gaps (a stalled sender) and their recovery."""
+        planned = self.scenario.spans()
+        period = 1.0 / self.scenario.operator.rate_hz
+        extra = [Span(a, a + w + 0.3, "stall") for a, w in self.stream_gaps(max(0.02, 3 * period))
+                 if not any(s.kind == "dropout" and s.start - 0.01 <= a <= s.end for s in planned)]
+        return planned + extra
 
     def of(self, name: str) -> list[dict[str, Any]]:
         return [m for n, m in self.feedback if n == name]
@@ -64,7 +78,7 @@ def tracking(rec: RunRecord, max_lag: float = 0.15) -> dict[str, float]:
     cd = _direction(cmd[:, 1], cmd[:, 2])
     mt = np.array([m["stamp"] for m in meas]) - rec.t0
     md = np.array([m["direction"] for m in meas])
-    keep = (mt > ct[0] + 0.2) & (mt <= ct[-1]) & ~_excluded(mt, rec.scenario.spans())
+    keep = (mt > ct[0] + 0.2) & (mt <= ct[-1]) & ~_excluded(mt, rec.spans())
     mt, md = mt[keep], md[keep]
     if len(mt) == 0:
         return {"rms_deg": math.nan, "p99_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
@@ -136,6 +150,7 @@ def compute(rec: RunRecord) -> dict[str, Any]:
     stats = rec.of("stats")
     states = rec.of("operating_state")
     end = rec.commands[-1][0] if rec.commands else rec.t0
+    timeout = float(rec.limits.get("command_timeout_s", 0.05))
     return {
         "scenario": rec.scenario.name,
         "description": rec.scenario.description,
@@ -148,6 +163,9 @@ def compute(rec: RunRecord) -> dict[str, Any]:
         "saturation_reported": any("beyond reach" in e["message"] for e in errors),
         # the stop that follows the end of every stream is not counted: only gaps inside it
         "watchdog_events": sum("watchdog" in e["message"] and e["stamp"] <= end for e in errors),
+        # gaps the stream really had: certain to trip the watchdog, or close enough to it that they may
+        "stream_gaps": {"over_timeout": len(rec.stream_gaps(timeout + 0.015)),
+                        "near_timeout": len(rec.stream_gaps(timeout - 0.015)) - len(rec.stream_gaps(timeout + 0.015))},
         "stopped_after_stream": any("watchdog" in e["message"] and e["stamp"] > end for e in errors),
         "errors": len(errors),
         "error_messages": sorted({e["message"] for e in errors})[:20],

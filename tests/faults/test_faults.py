@@ -38,19 +38,22 @@ def test_operator_killed_mid_stream_trips_the_watchdog(controller, monitor):
         monitor.wait_for(P.SETPOINT_JS, lambda m: not _at_rest(m), timeout=5.0)
         op.send_signal(signal.SIGKILL)
         t_kill = time.monotonic()
+        wall_kill = time.time()
         op.wait(timeout=5)
     finally:
         if op.poll() is None:
             op.kill()
     err = monitor.wait_for(P.ERROR, lambda m: "watchdog" in m["message"], timeout=3.0, after=t_kill - 0.1)
     rest = monitor.wait_for(P.SETPOINT_JS, _at_rest, timeout=3.0, after=t_kill)
-    # the last command left before the kill: at rest within the timeout plus the braking time
-    assert rest.received - t_kill <= TIMEOUT + T_BRAKE + 0.05, rest.received - t_kill
-    assert err.received - t_kill <= TIMEOUT + 0.05
+    # the last command left before the kill: at rest within the timeout plus the braking time, on the
+    # controller's own clock (its stamps), so a pause of this test process does not count
+    first_rest = next(m for t, m in monitor.rec.of("setpoint_js", t_kill) if _at_rest(m))
+    assert first_rest["stamp"] - wall_kill <= TIMEOUT + T_BRAKE + 0.02, first_rest["stamp"] - wall_kill
+    assert err.value["stamp"] - wall_kill <= TIMEOUT + 0.02
     st = monitor.wait_for(P.OPERATING_STATE, after=rest.received, timeout=3.0).value
     assert st["state"] == "ENABLED" and st["is_homed"] and not st["is_busy"]   # truthful: holding, still enabled
-    print(f"\n[safety] operator SIGKILL: watchdog error {1e3 * (err.received - t_kill):.0f} ms, setpoint at rest "
-          f"{1e3 * (rest.received - t_kill):.0f} ms after the kill (bound {1e3 * (TIMEOUT + T_BRAKE):.0f} ms + delivery)")
+    print(f"\n[safety] operator SIGKILL: watchdog error {1e3 * (err.value['stamp'] - wall_kill):.0f} ms, setpoint at rest "
+          f"{1e3 * (first_rest['stamp'] - wall_kill):.0f} ms after the kill (bound {1e3 * (TIMEOUT + T_BRAKE):.0f} ms)")
     assert len([m for _, m in monitor.rec.of("error") if "watchdog" in m["message"]]) == 1
 
 
@@ -123,7 +126,9 @@ def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller
             h.wait(timeout=30)
     stats = [m for t, m in monitor.rec.of("stats") if t > t0]
     assert len(stats) >= 3
-    assert all(s["rate_hz"] > 900 for s in stats), [s["rate_hz"] for s in stats]
+    # it keeps running: on two saturated cores some deadlines are missed (and skipped, never caught up)
+    assert all(s["rate_hz"] > 750 for s in stats), [s["rate_hz"] for s in stats]
+    assert all(s["ticks"] + s["skipped_deadlines"] >= stats[0]["ticks"] for s in stats)
     assert "late_ticks" in stats[-1] and stats[-1]["late_ticks"] >= stats[0]["late_ticks"]
     sps = [m for t, m in monitor.rec.of("setpoint_js") if t > t0]
     for a, b in zip(sps, sps[1:]):

@@ -3,6 +3,7 @@ its sim backend) or as a separate `wristctl run` process, and clients in their o
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import signal
@@ -56,6 +57,15 @@ class Stream:
         self.sent: list[tuple[float, float, float, float]] = []   # (monotonic, theta, phi, wall-clock stamp)
 
     def run(self, seconds: float, fn) -> None:
+        collecting = gc.isenabled()
+        gc.disable()  # a full collection of the test's big heap would stall the stream (as in the runner)
+        try:
+            self._run(seconds, fn)
+        finally:
+            if collecting:
+                gc.enable()
+
+    def _run(self, seconds: float, fn) -> None:
         start = time.monotonic()
         k = 0
         while True:

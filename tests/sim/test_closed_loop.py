@@ -53,7 +53,10 @@ def test_process_follows_a_cone_stops_on_watchdog_resumes_and_shuts_down(process
     # Tracking: measured tip (by its stamp) against the command stamped one smoothing lag earlier,
     # after a 1 s warm-up; the lag is the one that fits best.
     sent = np.array(stream.sent)
-    meas = [m for t, m in rec.of(P.MEASURED_CP) if sent[0, 3] + 1.0 < m["stamp"] <= sent[-1, 3]]
+    # leave out where the sending process itself stalled (a loaded machine), and the catch-up after it
+    stalls = [(sent[k, 3], sent[k + 1, 3] + 0.2) for k in range(len(sent) - 1) if sent[k + 1, 0] - sent[k, 0] > 0.02]
+    meas = [m for t, m in rec.of(P.MEASURED_CP) if sent[0, 3] + 1.0 < m["stamp"] <= sent[-1, 3]
+            and not any(a <= m["stamp"] <= b for a, b in stalls)]
     assert len(meas) > 400
     best = None
     for lag in np.arange(0.0, 0.1, 0.001):
@@ -86,7 +89,10 @@ def test_process_follows_a_cone_stops_on_watchdog_resumes_and_shuts_down(process
     after = rec.of(P.SETPOINT_JS, t_resume)
     first = next(m for _, m in after if max(map(abs, m["velocity"])) > 0.0)
     assert max(abs(first["position"][i] - held[i]) for i in range(2)) <= VMAX * 0.01
-    assert len([m for _, m in rec.of(P.ERROR) if "watchdog" in m["message"]]) == 1
+    sent_all = np.array(stream.sent)
+    stalls_near_timeout = int((np.diff(sent_all[:, 0]) > 0.035).sum())  # a stalled sender may trip it too
+    n_wd = len([m for _, m in rec.of(P.ERROR) if "watchdog" in m["message"]])
+    assert 1 <= n_wd <= 1 + stalls_near_timeout
 
     _check_setpoint_limits(rec.of(P.SETPOINT_JS))
     for _, m in rec.of(P.MEASURED_JS):

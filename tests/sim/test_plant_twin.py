@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-import signal
-import subprocess
+import argparse
 
 import pytest
 
 from controller.client import WristClient
+from controller.run import build_service
 from controller.runner import run_scenario
-from tests.sim.conftest import WRISTCTL, free_port
+from tests.sim.conftest import free_port
 
 SCENARIO = '''name = "twin-plant"
 description = "a cone at theta 45 deg, with the twin as the plant"
@@ -32,8 +32,11 @@ duration_s = 2.0
 @pytest.mark.slow
 def test_scenario_with_the_twin_as_plant_reports_the_model_error(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    log = open(tmp_path / "controller.log", "wb")
-    proc = subprocess.Popen([WRISTCTL, "run", "--plant", "twin", "--listen", ep], stdout=log, stderr=log)
+    # the controller `wristctl run --plant twin --listen EP` builds, here in this process
+    args = argparse.Namespace(listen=[ep], plant="twin", tracker_noise_mm=0.0, tracker_noise_deg=0.0)
+    service = build_service(args)
+    assert service.core.tracker is not None
+    service.start()
     try:
         (tmp_path / "s.toml").write_text(SCENARIO)
         with WristClient(connect=[ep]) as c:
@@ -48,5 +51,4 @@ def test_scenario_with_the_twin_as_plant_reports_the_model_error(tmp_path):
         assert "model error against the tracker" in (tmp_path / "report" / "summary.md").read_text()
         assert m["joints"]["limit_violations"] == 0
     finally:
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=20) == 0
+        service.stop()

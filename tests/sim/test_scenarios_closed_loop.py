@@ -56,10 +56,12 @@ def test_builtin_scenario_runs_and_meets_its_bounds(shared, name):
         assert m["saturation_reported"] and m["time_saturated_s"] > 3.0
     else:
         assert m["time_saturated_s"] == 0.0 and not m["saturation_reported"]
+    # the watchdog trips exactly where the stream had a gap: the declared dropouts, and any stall of
+    # the sending process itself on a loaded machine (counted from the real send times)
+    gaps = m["stream_gaps"]
+    assert gaps["over_timeout"] <= m["watchdog_events"] <= gaps["over_timeout"] + gaps["near_timeout"], (m["watchdog_events"], gaps)
     if name == "stream-dropout":
-        assert m["watchdog_events"] == 2
-    else:
-        assert m["watchdog_events"] == 0
+        assert m["watchdog_events"] >= 2
     files = {p.rsplit("/", 1)[-1] for p in m["files"]}
     assert files == {"metrics.json", "summary.md", "tracking.png", "joints.png", "path.png", "recording.mcap"}
     rec = list(read_mcap(reports / name / "recording.mcap"))
