@@ -74,16 +74,20 @@ class ControllerCore:
         ``publish(name, message)`` hands a feedback message (a dict) to the transport.
     wall : callable
         Wall-clock time for stamps (default time.time).
+    clock : callable
+        The loop's clock (default time.monotonic), to map loop times onto the wall clock.
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, publish: Publish,
-                 wall: Callable[[], float] = time.time, tracker=None) -> None:
+                 wall: Callable[[], float] = time.time, tracker=None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.backend = backend
         self.model = model
         self.publish = publish
         self.wall = wall
+        self.clock = clock  # the loop's clock, whose times `tick` receives
         self.limits = (float(cfg.wrist.limits.dl_max[0]), float(cfg.wrist.limits.dl_max[1]))
         self.smoother = JointSmoother(self.c.motion, self.limits)
         self.state = "DISABLED"
@@ -395,7 +399,8 @@ class ControllerCore:
     def stamp(self, now: float) -> float:
         """Wall-clock time of the loop time `now`: feedback carries the time its values were sampled."""
         if self._wall_offset is None or now >= self._next_sync:
-            self._wall_offset = self.wall() - now
+            # both clocks read together: any delay since the tick began must not leak into the offset
+            self._wall_offset = self.wall() - self.clock()
             self._next_sync = now + 1.0
         return now + self._wall_offset
 

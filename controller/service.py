@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 _RELIABLE = (P.OPERATING_STATE, P.ERROR, P.STATS)
 SERVO_RING = 1024     # servo samples kept between two ticks (older ones are overwritten): 50 ms of a 20 kHz flood
 QUEUE = 10000         # state and move commands kept between two ticks (then zenoh pushes back)
+PER_TICK = 128        # most samples parsed per key in one tick: a tick stays short while a backlog drains
 _STOP = object()
 
 
@@ -105,7 +106,7 @@ class ControllerService:
         names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if self.fault_injection else ())
         self.inbox = Inbox({name: bus.channel(P.key(self.prefix, name), SERVO_RING if name in SERVO else QUEUE,
                                               ring=name in SERVO)
-                            for name in names}, self.c.max_payload_bytes, per_take=SERVO_RING)
+                            for name in names}, self.c.max_payload_bytes, per_take=PER_TICK)
         if self.fault_injection:
             log.warning("fault injection is on: %s accepts faults for the backend", P.key(self.prefix, P.SIM_INJECT))
         info = P.encode(self.describe())

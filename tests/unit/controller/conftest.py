@@ -27,7 +27,8 @@ class Harness:
         self.out: list[tuple[float, str, dict]] = []
         self.now = 0.0
         self.dt = dt
-        self.core = ControllerCore(self.cfg, self.backend, self.model, self._publish, wall=lambda: self.now)
+        self.core = ControllerCore(self.cfg, self.backend, self.model, self._publish, wall=lambda: self.now,
+                                   clock=lambda: self.now)
         self.pending: list[Incoming] = []
         self.samples: list[tuple[float, object]] = []   # (t, Setpoint) of every tick
 
