@@ -105,6 +105,7 @@ def test_flood_at_20_khz(target):
     c, ctl = target
     n0 = c.sent.get(P.SERVO_CP, 0)
     start = time.monotonic()
+    start_wall = time.time()
     sent = 0
     while time.monotonic() - start < 1.0:
         for _ in range(20):  # 20 per millisecond
@@ -114,10 +115,13 @@ def test_flood_at_20_khz(target):
         if delay > 0:
             time.sleep(delay)
     c.sent[P.SERVO_CP] = n0 + sent
+    end = time.time()
     assert sent >= 15_000
     _wait_all_reported(c, timeout=20.0)
-    stats = c.wait_for(P.STATS, lambda m: m["stamp"] > time.time() - 0.5, timeout=5.0).value
-    assert stats["rate_hz"] > 950
+    during = [m["rate_hz"] for _, m in c.rec.of(P.STATS) if start_wall <= m["stamp"] <= end + 1.0]
+    assert during and min(during) > 500, during  # slowed while both cores are busy, never stalled
+    after = c.wait_for(P.STATS, lambda m: m["stamp"] > end + 1.5, timeout=10.0).value
+    assert after["rate_hz"] > 950  # and back at full rate once the flood is over
     assert ctl.alive()
     s = c.latest(P.OPERATING_STATE).value
     assert s["state"] == "ENABLED" and s["fault"] is None
