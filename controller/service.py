@@ -253,19 +253,13 @@ class ControllerService:
                 item = None
             now = time.monotonic()
             if now - window_start >= 1.0:
-                for k, n in held.items():
-                    self._send(P.ERROR, {"stamp": time.time(), "key": k,
-                                         "message": f"{n} more error(s) on {k} held back in the last second (flood); "
-                                                    f"each of those commands was rejected or altered as above"})
+                self._report_held(held, "in the last second (flood); each of those commands was rejected or altered as above")
                 sent.clear()
-                held.clear()
                 window_start = now
             if item is None:
                 continue
             if item is _STOP:
-                for k, n in held.items():
-                    self._send(P.ERROR, {"stamp": time.time(), "key": k,
-                                         "message": f"{n} more error(s) on {k} held back (flood)"})
+                self._report_held(held, "(flood)")
                 return
             name, message = item
             if name == P.ERROR:
@@ -275,6 +269,12 @@ class ControllerService:
                     continue
                 sent[k] = sent.get(k, 0) + 1
             self._send(name, message)
+
+    def _report_held(self, held: dict[str, int], why: str) -> None:
+        """One summary per key of the errors the rate limit held back, with their count; then forget them."""
+        for k, n in held.items():
+            self._send(P.ERROR, {"stamp": time.time(), "key": k, "message": f"{n} more error(s) on {k} held back {why}"})
+        held.clear()
 
     def _send(self, name: str, message: dict) -> None:
         try:

@@ -308,16 +308,13 @@ class WristModel:
 
     def _inverse(self, theta: float, phi: float) -> IKResult:
         if self._native:
-            out = self._ik_native(theta, phi)[0]
-        else:
-            out = np.asarray(self.ik_plain_function(theta, phi)).ravel()
-        return IKResult(q=out[0:2].copy(), saturated=bool(out[2]), residual=float(out[3]), theta_goal=float(out[4]))
+            return _ik_result(self._ik_native(theta, phi)[0])
+        return _ik_result(np.asarray(self.ik_plain_function(theta, phi)).ravel())
 
     def inverse_plain(self, theta: float, phi: float) -> IKResult:
         """The inverse kinematics through CasADi's rootfinder (the reference for the fast path)."""
         t, p = self.check_angles(theta, phi)
-        out = np.asarray(self.ik_plain_function(t, p)).ravel()
-        return IKResult(q=out[0:2].copy(), saturated=bool(out[2]), residual=float(out[3]), theta_goal=float(out[4]))
+        return _ik_result(np.asarray(self.ik_plain_function(t, p)).ravel())
 
     def theta_max(self, phi: float | np.ndarray) -> float | np.ndarray:
         """Largest reachable bending angle (rad) in direction phi (rad), within the joint limits."""
@@ -391,6 +388,11 @@ class WristModel:
                 res = chunk_fn(np.pad(a[full:], ((0, CHUNK - rest), (0, 0))).ravel())
             out[full:] = res[0].reshape(CHUNK, n_out)[:rest]
         return out
+
+
+def _ik_result(out: np.ndarray) -> IKResult:
+    """An IKResult from the IK functions' output (dl1, dl2, saturated, residual, theta_goal)."""
+    return IKResult(q=out[0:2].copy(), saturated=bool(out[2]), residual=float(out[3]), theta_goal=float(out[4]))
 
 
 def _rz(a: SX) -> SX:

@@ -108,7 +108,7 @@ class Twin:
         self._build()
         self._native = None
         if fast:
-            compiled = native.compile_functions([self.newton_function, self.shape_function], "wristctl_twin")
+            compiled = native.compile_functions([self.newton_function], "wristctl_twin")
             if compiled is not None:
                 self._native = compiled["twin_newton"]
         self._last: tuple[np.ndarray, np.ndarray] | None = None  # (q, x) of the last solution
