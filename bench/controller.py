@@ -27,17 +27,17 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
 
-from config import load_config  # noqa: E402
-from controller.service import ControllerService  # noqa: E402
-from controller.transport import Bus, session_config  # noqa: E402
-from hal import create_backend  # noqa: E402
-from kinematics import load_model  # noqa: E402
+from wristctl.config import load_config  # noqa: E402
+from wristctl.controller.service import ControllerService  # noqa: E402
+from wristctl.controller.transport import Bus, session_config  # noqa: E402
+from wristctl.hal import create_backend  # noqa: E402
+from wristctl.kinematics import load_model  # noqa: E402
 
 CLIENT = r"""
 import json, math, random, sys, time
-from controller.client import WristClient
-from controller.transport import Bus, session_config
-from config import load_config
+from wristctl.controller.client import WristClient
+from wristctl.controller.transport import Bus, session_config
+from wristctl.config import load_config
 endpoint, seconds, mode = sys.argv[1], float(sys.argv[2]), sys.argv[3]
 period = 1 / 500.0
 rng = random.Random(1)

@@ -15,8 +15,8 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import baseline_us, machine, per_call_us  # noqa: E402
 
-from config import load_config  # noqa: E402
-from hal import MotorCommand, create_backend  # noqa: E402
+from wristctl.config import load_config  # noqa: E402
+from wristctl.hal import MotorCommand, create_backend  # noqa: E402
 
 
 def main() -> int:

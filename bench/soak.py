@@ -27,9 +27,9 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
 
-from config import load_config  # noqa: E402
-from controller import protocol as P  # noqa: E402
-from controller.client import WristClient, angle_between  # noqa: E402
+from wristctl.config import load_config  # noqa: E402
+from wristctl.controller import protocol as P  # noqa: E402
+from wristctl.controller.client import WristClient, angle_between  # noqa: E402
 
 
 def rss_mib(pid: int) -> float:

@@ -9,10 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from config.errors import ConfigError, WristctlError
-from config.controller import ControllerConfig, MotionLimits, ZenohSettings, load_controller
-from config.hal import HalConfig, SimDriveConfig, load_hal
-from config.wrist import CoefficientTables, Geometry, JointLimits, WristConfig, load_wrist
+from wristctl.config.errors import ConfigError, WristctlError
+from wristctl.config.controller import ControllerConfig, MotionLimits, ZenohSettings, load_controller
+from wristctl.config.hal import HalConfig, SimDriveConfig, load_hal
+from wristctl.config.wrist import CoefficientTables, Geometry, JointLimits, WristConfig, load_wrist
 
 DEFAULT_DIR = Path(__file__).resolve().parent
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from config.errors import ConfigError
-from config.reader import read_toml
+from wristctl.config.errors import ConfigError
+from wristctl.config.reader import read_toml
 
 
 @dataclass(frozen=True)

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from config.errors import ConfigError
-from config.reader import Section, read_toml
+from wristctl.config.errors import ConfigError
+from wristctl.config.reader import Section, read_toml
 
 
 @dataclass(frozen=True)

@@ -12,7 +12,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Sequence
 
-from config.errors import ConfigError
+from wristctl.config.errors import ConfigError
 
 
 def read_toml(path: Path) -> "Section":

@@ -10,8 +10,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from config.errors import ConfigError
-from config.reader import Section, read_toml
+from wristctl.config.errors import ConfigError
+from wristctl.config.reader import Section, read_toml
 
 
 @dataclass(frozen=True)

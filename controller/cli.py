@@ -6,23 +6,33 @@ import argparse
 import logging
 import sys
 
-from config import ConfigError, WristctlError
+from wristctl.config import ConfigError, WristctlError
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("wristctl")
+    except PackageNotFoundError:  # run from a source tree that was not installed
+        return "unknown (not installed)"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from kinematics import cli as kin_cli
+    from wristctl.kinematics import cli as kin_cli
 
     parser = argparse.ArgumentParser(
         prog="wristctl",
         description="Teleoperation control of a miniature parallel continuum wrist.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages to stderr")
+    parser.add_argument("--version", action="version", version=f"wristctl {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     kin_cli.add_parser(sub)
-    from controller import runner
+    from wristctl.controller import runner
 
     runner.add_parsers(sub)
-    from controller import teleop
+    from wristctl.controller import teleop
 
     teleop.add_parser(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
@@ -49,13 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument("--secrets", metavar="DIR", help="secrets folder (default $WRISTCTL_SECRETS or ./secrets)")
     router.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
     router.add_argument("--config", metavar="DIR", help="configuration directory")
-    router.set_defaults(func=lambda a: __import__("controller.run", fromlist=["run_router"]).run_router(a))
+    router.set_defaults(func=lambda a: __import__("wristctl.controller.run", fromlist=["run_router"]).run_router(a))
     secure = sub.add_parser("secure", help="credentials of the secured profile")
     ss = secure.add_subparsers(dest="secure_command", required=True)
     init = ss.add_parser("init", help="create a development CA, certificates and credentials")
     init.add_argument("dir")
     init.add_argument("--host", action="append", help="host name or address the certificates are valid for (repeatable)")
-    init.set_defaults(func=lambda a: __import__("controller.run", fromlist=["run_secure_init"]).run_secure_init(a))
+    init.set_defaults(func=lambda a: __import__("wristctl.controller.run", fromlist=["run_secure_init"]).run_secure_init(a))
     demo = sub.add_parser("demo", help="show the whole system working on the simulated backend")
     demo.add_argument("--out", default="reports/demo", help="folder for the pictures and reports")
     demo.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
@@ -64,13 +74,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from controller.run import run_service
+    from wristctl.controller.run import run_service
 
     return run_service(args)
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from controller.demo import run_demo
+    from wristctl.controller.demo import run_demo
 
     return run_demo(args)
 
@@ -85,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         if args.command == "kin":
-            from kinematics import cli as kin_cli
+            from wristctl.kinematics import cli as kin_cli
 
             return kin_cli.run(args)
         return args.func(args)

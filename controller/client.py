@@ -19,9 +19,9 @@ import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from config import WristctlError, load_config
-from controller import protocol as P
-from controller.transport import Bus, session_config
+from wristctl.config import WristctlError, load_config
+from wristctl.controller import protocol as P
+from wristctl.controller.transport import Bus, session_config
 
 
 class ClientError(WristctlError, RuntimeError):
@@ -81,7 +81,7 @@ class WristClient:
         self.prefix = prefix or settings.prefix
         endpoints = list(connect) if connect is not None else list(settings.listen)
         if secrets is not None:
-            from controller.security import secure_config
+            from wristctl.controller.security import secure_config
 
             conf = secure_config(secrets, principal, "client", connect=endpoints)
         else:

@@ -18,11 +18,11 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
-from config import Config
-from controller import protocol as P
-from controller.smoothing import JointSmoother, Setpoint
-from hal import Lifecycle, MotorBackend, MotorCommand, MotorState, wire_displacements
-from kinematics import KinematicsError, WristModel, quaternion
+from wristctl.config import Config
+from wristctl.controller import protocol as P
+from wristctl.controller.smoothing import JointSmoother, Setpoint
+from wristctl.hal import Lifecycle, MotorBackend, MotorCommand, MotorState, wire_displacements
+from wristctl.kinematics import KinematicsError, WristModel, quaternion
 
 log = logging.getLogger(__name__)
 
@@ -76,12 +76,15 @@ class ControllerCore:
         Wall-clock time for stamps (default time.time).
     clock : callable
         The loop's clock (default time.monotonic), to map loop times onto the wall clock.
+    prefix : str
+        The device prefix of every key (default: controller.toml's); errors name keys under it.
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, publish: Publish,
                  wall: Callable[[], float] = time.time, tracker=None,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, prefix: str | None = None) -> None:
         self.cfg = cfg
+        self.prefix = prefix or cfg.controller.zenoh.prefix  # the device prefix errors name keys under
         self.c = cfg.controller
         self.backend = backend
         self.model = model
@@ -120,7 +123,7 @@ class ControllerCore:
         """Publish on `error` about a message of key `name` (logged at debug only: a flood of bad
         commands must not turn into blocking writes to stderr on the loop's thread)."""
         log.debug("%s: %s", name, message)
-        self.publish(P.ERROR, {"stamp": self.wall(), "key": P.key(self.c.zenoh.prefix, name), "message": message})
+        self.publish(P.ERROR, {"stamp": self.wall(), "key": P.key(self.prefix, name), "message": message})
 
     def _span(self, span: str, name: str, active: bool, start_message: str | None) -> None:
         """Report an altered stream once when it starts, and once with a count when it ends."""

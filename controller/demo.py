@@ -12,11 +12,11 @@ import argparse
 import time
 from pathlib import Path
 
-from config import load_config
-from controller.client import WristClient
-from controller.runner import free_endpoint, print_metrics_table, run_scenario, start_controller
-from kinematics import load_model
-from kinematics.workspace import plot_workspace
+from wristctl.config import load_config
+from wristctl.controller.client import WristClient
+from wristctl.controller.runner import free_endpoint, print_metrics_table, run_scenario, start_controller
+from wristctl.kinematics import load_model
+from wristctl.kinematics.workspace import plot_workspace
 
 SCENARIOS = ("esd-marking", "esd-dissection")
 

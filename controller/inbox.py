@@ -14,8 +14,8 @@ from __future__ import annotations
 import time
 from typing import Callable
 
-from controller import protocol as P
-from controller.core import Incoming
+from wristctl.controller import protocol as P
+from wristctl.controller.core import Incoming
 
 SERVO = (P.SERVO_CP, P.SERVO_JP)
 ORDER = (P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP)

@@ -15,8 +15,8 @@ import random
 
 import numpy as np
 
-from kinematics import Pose
-from kinematics.twin import Twin, TwinSolveError
+from wristctl.kinematics import Pose
+from wristctl.kinematics.twin import Twin, TwinSolveError
 
 log = logging.getLogger(__name__)
 

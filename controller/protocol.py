@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from config.errors import WristctlError
+from wristctl.config.errors import WristctlError
 
 PROTOCOL_VERSION = "1.0"
 

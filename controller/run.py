@@ -9,11 +9,11 @@ import logging
 import signal
 import threading
 
-from config import ConfigError, load_config
-from controller.service import ControllerService
-from controller.transport import session_config
-from hal import create_backend
-from kinematics import load_model
+from wristctl.config import ConfigError, load_config
+from wristctl.controller.service import ControllerService
+from wristctl.controller.transport import session_config
+from wristctl.hal import create_backend
+from wristctl.kinematics import load_model
 
 log = logging.getLogger("wristctl.run")
 
@@ -32,8 +32,8 @@ def build_service(args: argparse.Namespace) -> ControllerService:
     zconf = zenoh_config(args, cfg, "controller")
     tracker = None
     if getattr(args, "plant", "motors") == "twin":
-        from controller.plant import TwinTracker
-        from kinematics.twin import Twin
+        from wristctl.controller.plant import TwinTracker
+        from wristctl.kinematics.twin import Twin
 
         if not hasattr(backend, "load_positions"):
             raise ConfigError(f"--plant twin needs a simulated backend, not {type(backend).__name__}")
@@ -45,7 +45,7 @@ def build_service(args: argparse.Namespace) -> ControllerService:
 def zenoh_config(args: argparse.Namespace, cfg, principal: str, router: bool = False):
     """The session configuration from the command line: the secured profile (--secure, or a
     --zenoh-config template of it) or the plain one."""
-    from controller import security
+    from wristctl.controller import security
 
     template = getattr(args, "zenoh_config", None)
     secure = getattr(args, "secure", False) or (template is not None and security.is_template(template))
@@ -84,7 +84,7 @@ def run_service(args: argparse.Namespace) -> int:
 
 def run_router(args: argparse.Namespace) -> int:
     """`wristctl router`: a zenoh router (a session in router mode) until SIGINT or SIGTERM."""
-    from controller.transport import Bus
+    from wristctl.controller.transport import Bus
 
     cfg = load_config(getattr(args, "config", None))
     conf = zenoh_config(args, cfg, "router", router=True)
@@ -104,7 +104,7 @@ def run_router(args: argparse.Namespace) -> int:
 
 
 def run_secure_init(args: argparse.Namespace) -> int:
-    from controller.security import PRINCIPALS, init_secrets
+    from wristctl.controller.security import PRINCIPALS, init_secrets
 
     d = init_secrets(args.dir, tuple(args.host or ("localhost", "127.0.0.1")))
     print(f"wrote a development CA, certificates, keys and passwords for {', '.join(PRINCIPALS)} in {d}")

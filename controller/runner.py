@@ -23,11 +23,11 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from controller import protocol as P
-from controller.client import ClientError, WristClient
-from scenarios import RunRecord, Scenario, ScenarioError, builtin_names, compute, load_scenario, summary_markdown
-from scenarios.plots import plot_commanded, plot_run
-from scenarios.recording import read_mcap, write_mcap
+from wristctl.controller import protocol as P
+from wristctl.controller.client import ClientError, WristClient
+from wristctl.scenarios import RunRecord, Scenario, ScenarioError, builtin_names, compute, load_scenario, summary_markdown
+from wristctl.scenarios.plots import plot_commanded, plot_run
+from wristctl.scenarios.recording import read_mcap, write_mcap
 
 log = logging.getLogger(__name__)
 
@@ -287,8 +287,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from controller.transport import Bus, session_config
-    from config import load_config
+    from wristctl.controller.transport import Bus, session_config
+    from wristctl.config import load_config
 
     if not args.speed > 0:
         raise ScenarioError(f"--speed {args.speed!r}: must be positive")

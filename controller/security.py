@@ -17,7 +17,7 @@ import os
 import secrets
 from pathlib import Path
 
-from config import DEFAULT_DIR, ConfigError
+from wristctl.config import DEFAULT_DIR, ConfigError
 
 PRINCIPALS = ("controller", "operator", "monitor", "router")
 TEMPLATES = {"listen": "zenoh-secure.json5", "client": "zenoh-secure-client.json5", "router": "zenoh-secure-router.json5"}
@@ -135,7 +135,7 @@ def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: li
     """
     import json
 
-    from controller.transport import config_from_json5, set_json5
+    from wristctl.controller.transport import config_from_json5, set_json5
 
     if principal not in PRINCIPALS:
         raise ConfigError(f"secured profile: unknown principal {principal!r}; one of {', '.join(PRINCIPALS)}")

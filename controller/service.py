@@ -20,13 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from config import Config
-from controller import protocol as P
-from controller.core import ControllerCore
-from controller.inbox import SERVO, Inbox
-from controller.transport import Bus, SessionConfig
-from hal import MotorBackend
-from kinematics import WristModel
+from wristctl.config import Config
+from wristctl.controller import protocol as P
+from wristctl.controller.core import ControllerCore
+from wristctl.controller.inbox import SERVO, Inbox
+from wristctl.controller.transport import Bus, SessionConfig
+from wristctl.hal import MotorBackend
+from wristctl.kinematics import WristModel
 
 log = logging.getLogger(__name__)
 
@@ -86,7 +86,7 @@ class ControllerService:
         self.model = model
         self._zconf = zenoh_config
         self._out: queue.SimpleQueue = queue.SimpleQueue()
-        self.core = ControllerCore(cfg, backend, model, self._enqueue, tracker=tracker)
+        self.core = ControllerCore(cfg, backend, model, self._enqueue, tracker=tracker, prefix=self.prefix)
         self.inbox: Inbox | None = None
         self.stats = LoopStats()
         self._stop = threading.Event()

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
-from config import MotionLimits
+from wristctl.config import MotionLimits
 
 _OK = (Result.Working, Result.Finished)
 _LIMIT_TOL = 1e-9

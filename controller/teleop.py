@@ -14,8 +14,8 @@ import curses
 import math
 import time
 
-from controller import protocol as P
-from controller.client import WristClient
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
 
 STEP_DEG = 2.0
 RATE_HZ = 100.0

@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 import zenoh
 
-from config import ConfigError, ZenohSettings
+from wristctl.config import ConfigError, ZenohSettings
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ hal knows motors, never kinematics. `create_backend(config.hal, config.wrist.lim
 the backend that ``hal.toml`` names.
 """
 
-from hal.interface import (
+from wristctl.hal.interface import (
     N_AXES,
     AxisState,
     FaultCode,
@@ -16,9 +16,9 @@ from hal.interface import (
     Status,
     WriteStatus,
 )
-from hal.registry import backend_names, create_backend, register_backend
-from hal.sim import SimBackend
-from hal.wires import wire_displacements
+from wristctl.hal.registry import backend_names, create_backend, register_backend
+from wristctl.hal.sim import SimBackend
+from wristctl.hal.wires import wire_displacements
 
 __all__ = [
     "N_AXES",

@@ -14,7 +14,7 @@ import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
-from config.errors import WristctlError
+from wristctl.config.errors import WristctlError
 
 N_AXES = 2
 

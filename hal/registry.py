@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Callable, TypeVar
 
-from config import ConfigError, HalConfig, JointLimits
-from hal.interface import MotorBackend
+from wristctl.config import ConfigError, HalConfig, JointLimits
+from wristctl.hal.interface import MotorBackend
 
 _BACKENDS: dict[str, type[MotorBackend]] = {}
 B = TypeVar("B", bound=type[MotorBackend])
@@ -25,7 +25,7 @@ def register_backend(name: str) -> Callable[[B], B]:
 
 def backend_names() -> list[str]:
     """Registered backend names."""
-    import hal.sim  # noqa: F401  (registers "sim")
+    import wristctl.hal.sim  # noqa: F401  (registers "sim")
 
     return sorted(_BACKENDS)
 

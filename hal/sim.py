@@ -18,8 +18,8 @@ import math
 import random
 from dataclasses import dataclass
 
-from config import HalConfig, JointLimits, SimDriveConfig
-from hal.interface import (
+from wristctl.config import HalConfig, JointLimits, SimDriveConfig
+from wristctl.hal.interface import (
     AxisState,
     FaultCode,
     Lifecycle,
@@ -29,7 +29,7 @@ from hal.interface import (
     Status,
     WriteStatus,
 )
-from hal.registry import register_backend
+from wristctl.hal.registry import register_backend
 
 _SEARCH, _LATCH, _SETTLE = 1, 2, 3
 _SETTLED_MM = 2e-3

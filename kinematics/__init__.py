@@ -1,14 +1,14 @@
 """Kinematics of the parallel continuum wrist: the paper's inconstant-curvature model and the
 constant-curvature baseline, formulated in CasADi. Pure: no zenoh, no hardware.
 
->>> from config import load_config
+>>> from wristctl.config import load_config
 >>> model = load_model(load_config().wrist, "inconstant")
 >>> pose = model.forward([2.0, 0.0])          # q in mm -> Pose (mm, rad)
 >>> result = model.inverse(pose.direction)    # direction -> IKResult(q, saturated, residual)
 """
 
-from kinematics.errors import KinematicsError
-from kinematics.model import (
+from wristctl.kinematics.errors import KinematicsError
+from wristctl.kinematics.model import (
     MODELS,
     IKArrays,
     IKResult,

@@ -10,11 +10,11 @@ from typing import Any
 
 import numpy as np
 
-from config import load_config
-from kinematics.coefficients import BendingCoefficients
-from kinematics.errors import KinematicsError
-from kinematics.model import MODELS, Pose, load_model
-from kinematics.workspace import GRID_DL, GRID_RATIOS, paper_grid, plot_workspace
+from wristctl.config import load_config
+from wristctl.kinematics.coefficients import BendingCoefficients
+from wristctl.kinematics.errors import KinematicsError
+from wristctl.kinematics.model import MODELS, Pose, load_model
+from wristctl.kinematics.workspace import GRID_DL, GRID_RATIOS, paper_grid, plot_workspace
 
 #: The paper's eq. (9) and (10): the fits of row psi = 0, highest power first.
 PAPER_EQ9_V = (0.006209, 0.02245, 0.002291)
@@ -78,7 +78,7 @@ def _models(args: argparse.Namespace, names: tuple[str, ...]) -> list:
     out = []
     for n in names:
         if n == "twin":
-            from kinematics.twin import Twin
+            from wristctl.kinematics.twin import Twin
 
             out.append(Twin(wrist))
         else:
@@ -159,7 +159,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_compare_twin(args: argparse.Namespace) -> int:
-    from kinematics.comparison import compare_with_twin, plot_errors
+    from wristctl.kinematics.comparison import compare_with_twin, plot_errors
 
     inc, cc, twin = _models(args, ("inconstant", "constant", "twin"))
     result = compare_with_twin([inc, cc], twin, grid=args.grid)
@@ -185,8 +185,8 @@ def cmd_compare_twin(args: argparse.Namespace) -> int:
 def cmd_identify(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
-    from kinematics.twin import Twin
+    from wristctl.kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
+    from wristctl.kinematics.twin import Twin
 
     wrist = load_config(args.config).wrist
     rows, cols = grid(args.rows, args.columns, float(min(wrist.limits.dl_max)))

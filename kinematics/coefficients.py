@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from config import CoefficientTables
+from wristctl.config import CoefficientTables
 
 
 @dataclass(frozen=True)

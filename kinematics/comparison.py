@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from kinematics.workspace import paper_grid
+from wristctl.kinematics.workspace import paper_grid
 
 
 def serpentine(n: int, lim: np.ndarray) -> np.ndarray:

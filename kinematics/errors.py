@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from config.errors import WristctlError
+from wristctl.config.errors import WristctlError
 
 
 class KinematicsError(WristctlError, ValueError):

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from config import CoefficientTables, WristConfig
-from kinematics.errors import KinematicsError
-from kinematics.profiles import disk_centre_function
+from wristctl.config import CoefficientTables, WristConfig
+from wristctl.kinematics.errors import KinematicsError
+from wristctl.kinematics.profiles import disk_centre_function
 
 
 def grid(rows: int, columns: int, dl_max: float = 3.0) -> tuple[np.ndarray, np.ndarray]:

@@ -18,11 +18,11 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from config import WristConfig
-from kinematics import native
-from kinematics.coefficients import BendingCoefficients
-from kinematics.errors import KinematicsError
-from kinematics.profiles import PROFILES, Profile
+from wristctl.config import WristConfig
+from wristctl.kinematics import native
+from wristctl.kinematics.coefficients import BendingCoefficients
+from wristctl.kinematics.errors import KinematicsError
+from wristctl.kinematics.profiles import PROFILES, Profile
 
 SX, MX = ca.SX, ca.MX
 

@@ -14,8 +14,8 @@ from typing import Callable
 
 import casadi as ca
 
-from config import Geometry
-from kinematics.coefficients import BendingCoefficients
+from wristctl.config import Geometry
+from wristctl.kinematics.coefficients import BendingCoefficients
 
 SX = ca.SX
 

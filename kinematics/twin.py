@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from config import WristConfig
-from kinematics import native
-from kinematics.errors import KinematicsError
-from kinematics.model import Pose
+from wristctl.config import WristConfig
+from wristctl.kinematics import native
+from wristctl.kinematics.errors import KinematicsError
+from wristctl.kinematics.model import Pose
 
 SX, MX = ca.SX, ca.MX
 

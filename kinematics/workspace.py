@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kinematics.model import WristModel
+from wristctl.kinematics.model import WristModel
 
 #: The paper's evaluation grid: driving ratios dl2/dl1 (psi = 0, 30, 45 degrees) x dl_c.
 GRID_RATIOS = (0.0, 1.0 / math.sqrt(3.0), 1.0)

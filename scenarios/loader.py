@@ -9,10 +9,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from config.errors import ConfigError
-from config.reader import Section, read_toml
-from scenarios.scenario import Operator, Scenario
-from scenarios.segments import KINDS, Segment
+from wristctl.config.errors import ConfigError
+from wristctl.config.reader import Section, read_toml
+from wristctl.scenarios.scenario import Operator, Scenario
+from wristctl.scenarios.segments import KINDS, Segment
 
 LIBRARY = Path(__file__).resolve().parent / "library"
 

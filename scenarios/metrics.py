@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from scenarios.scenario import Scenario, Span
+from wristctl.scenarios.scenario import Scenario, Span
 
 
 @dataclass

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scenarios.metrics import RunRecord
-from scenarios.scenario import Scenario
+from wristctl.scenarios.metrics import RunRecord
+from wristctl.scenarios.scenario import Scenario
 
 
 def _plt():

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from scenarios.segments import Segment, angles, unit
+from wristctl.scenarios.segments import Segment, angles, unit
 
 
 @dataclass(frozen=True)

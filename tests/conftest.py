@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from config import load_config
-from kinematics import load_model
+from wristctl.config import load_config
+from wristctl.kinematics import load_model
 
 
 @pytest.fixture(scope="session")

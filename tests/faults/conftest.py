@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from config import load_config
-from controller.client import WristClient
+from wristctl.config import load_config
+from wristctl.controller.client import WristClient
 from tests.sim.conftest import WRISTCTL, Recorder, free_port
 
 MOTION = load_config().controller.motion
@@ -85,7 +85,7 @@ def operator_process(endpoint: str, seconds: float, rate: float = 500.0, seq0: i
     """A separate operator process streaming a cone over zenoh (prints STREAMING when it has begun)."""
     code = textwrap.dedent(f"""
         import math, sys, time
-        from controller.client import WristClient
+        from wristctl.controller.client import WristClient
         with WristClient(connect=["{endpoint}"]) as c:
             c.wait_connected(15)
             start = time.monotonic(); k = 0

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from controller import protocol as P
-from controller.client import WristClient
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
 from tests.faults.conftest import MOTION, operator_process
 
 T_BRAKE = MOTION.max_velocity[0] / MOTION.max_acceleration[0] + MOTION.max_acceleration[0] / MOTION.max_jerk[0]

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from controller import protocol as P
-from controller.client import WristClient
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
 from tests.faults.conftest import ControllerProcess, check_invariants
 from tests.sim.conftest import Recorder, free_port
 

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import pytest
 
-from config import load_config
-from controller.client import WristClient
-from controller.service import ControllerService
-from controller.transport import session_config
-from hal import create_backend
-from kinematics import load_model
+from wristctl.config import load_config
+from wristctl.controller.client import WristClient
+from wristctl.controller.service import ControllerService
+from wristctl.controller.transport import session_config
+from wristctl.hal import create_backend
+from wristctl.kinematics import load_model
 
 WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
 

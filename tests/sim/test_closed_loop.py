@@ -8,9 +8,9 @@ import signal
 import numpy as np
 import pytest
 
-from config import load_config
-from controller import protocol as P
-from controller.client import angle_between
+from wristctl.config import load_config
+from wristctl.controller import protocol as P
+from wristctl.controller.client import angle_between
 from tests.sim.conftest import Recorder, Stream, direction
 
 _M = load_config().controller.motion

@@ -6,9 +6,9 @@ import argparse
 
 import pytest
 
-from controller.client import WristClient
-from controller.run import build_service
-from controller.runner import run_scenario
+from wristctl.controller.client import WristClient
+from wristctl.controller.run import build_service
+from wristctl.controller.runner import run_scenario
 from tests.sim.conftest import free_port
 
 SCENARIO = '''name = "twin-plant"

@@ -7,9 +7,9 @@ import subprocess
 import threading
 import time
 
-from config import load_config
-from controller.transport import Bus, session_config
-from scenarios.recording import write_mcap
+from wristctl.config import load_config
+from wristctl.controller.transport import Bus, session_config
+from wristctl.scenarios.recording import write_mcap
 from tests.sim.conftest import WRISTCTL, free_port
 
 

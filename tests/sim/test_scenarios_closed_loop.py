@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from config import load_config
-from controller.runner import run_scenario
-from scenarios.recording import read_mcap
+from wristctl.config import load_config
+from wristctl.controller.runner import run_scenario
+from wristctl.scenarios.recording import read_mcap
 
 #: Bounds on the tracking error (deg) outside declared saturation, settling and dropouts: RMS and
 #: 99th percentile tight, the single worst sample looser (one disturbed sample on a shared machine
@@ -27,8 +27,8 @@ BOUNDS = {  # name: (rms, p99, max)
 @pytest.fixture(scope="module")
 def shared(tmp_path_factory):
     """One controller (a `wristctl run` process) and one client for all scenarios."""
-    from controller.client import WristClient
-    from controller.runner import free_endpoint, start_controller
+    from wristctl.controller.client import WristClient
+    from wristctl.controller.runner import free_endpoint, start_controller
 
     endpoint = free_endpoint()
     ctl = start_controller(endpoint)

@@ -12,13 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from config import load_config
-from controller import protocol as P
-from controller.client import WristClient
-from controller.security import init_secrets, secure_config
-from controller.service import ControllerService
-from hal import create_backend
-from kinematics import load_model
+from wristctl.config import load_config
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
+from wristctl.controller.security import init_secrets, secure_config
+from wristctl.controller.service import ControllerService
+from wristctl.hal import create_backend
+from wristctl.kinematics import load_model
 from tests.sim.conftest import WRISTCTL, free_port
 
 

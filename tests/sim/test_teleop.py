@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from controller import protocol as P
+from wristctl.controller import protocol as P
 from tests.sim.conftest import WRISTCTL
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (.ci/run installs it)")

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from config import DEFAULT_DIR, ConfigError, load_config
+from wristctl.config import DEFAULT_DIR, ConfigError, load_config
 
 
 @pytest.fixture()

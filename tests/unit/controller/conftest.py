@@ -7,11 +7,11 @@ import json
 
 import pytest
 
-from config import load_config
-from controller import protocol as P
-from controller.core import ControllerCore, Incoming
-from hal import create_backend
-from kinematics import load_model
+from wristctl.config import load_config
+from wristctl.controller import protocol as P
+from wristctl.controller.core import ControllerCore, Incoming
+from wristctl.hal import create_backend
+from wristctl.kinematics import load_model
 
 
 @functools.lru_cache(maxsize=None)

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from config import load_config
-from controller import protocol as P
+from wristctl.config import load_config
+from wristctl.controller import protocol as P
 from tests.unit.controller.conftest import Harness
 
 

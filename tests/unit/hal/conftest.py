@@ -7,8 +7,8 @@ from typing import Callable
 
 import pytest
 
-from config import load_config
-from hal import MotorCommand, MotorState, create_backend
+from wristctl.config import load_config
+from wristctl.hal import MotorCommand, MotorState, create_backend
 
 
 class Runner:

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hal import FaultCode, Lifecycle, MotorCommand, backend_names, wire_displacements
+from wristctl.hal import FaultCode, Lifecycle, MotorCommand, backend_names, wire_displacements
 from tests.unit.hal.conftest import Runner, make_sim
 
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from controller.cli import main
+from wristctl.controller.cli import main
 
 
 def _run(capsys, *argv: str) -> str:

@@ -10,11 +10,11 @@ import shutil
 import numpy as np
 import pytest
 
-from config import DEFAULT_DIR, load_config
-from kinematics import load_model
-from kinematics.comparison import compare_with_twin
-from kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
-from kinematics.twin import Twin
+from wristctl.config import DEFAULT_DIR, load_config
+from wristctl.kinematics import load_model
+from wristctl.kinematics.comparison import compare_with_twin
+from wristctl.kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
+from wristctl.kinematics.twin import Twin
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +67,7 @@ def test_identify_from_a_tracker_csv_and_point_the_config_at_the_file(cfg, twin,
     assert len(loaded.psi) == 3 and len(loaded.dl_c) == 5
     with open(tmp_path / "bad.csv", "w") as f:
         f.write("dl1,dl2\n1,2\n")
-    from kinematics import KinematicsError
+    from wristctl.kinematics import KinematicsError
 
     with pytest.raises(KinematicsError, match="needs columns"):
         samples_from_csv(tmp_path / "bad.csv")

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from kinematics.cli import PAPER_EQ10_K, PAPER_EQ9_V
-from kinematics.coefficients import BendingCoefficients
+from wristctl.kinematics.cli import PAPER_EQ10_K, PAPER_EQ9_V
+from wristctl.kinematics.coefficients import BendingCoefficients
 
 
 @pytest.mark.parametrize(

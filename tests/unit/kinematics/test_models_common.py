@@ -51,7 +51,7 @@ def test_round_trip_single_calls(model):
 
 
 def test_fast_path_equals_plain_path(cfg, model):
-    from kinematics import load_model
+    from wristctl.kinematics import load_model
 
     plain = load_model(cfg.wrist, model.name, fast=False)
     assert model.fast and not plain.fast
@@ -140,7 +140,7 @@ def test_saturation_along_the_same_phi(model):
     ],
 )
 def test_bad_q_raises_naming_the_value(model, q, match):
-    from kinematics import KinematicsError
+    from wristctl.kinematics import KinematicsError
 
     with pytest.raises(KinematicsError, match=match):
         model.forward(q)
@@ -149,7 +149,7 @@ def test_bad_q_raises_naming_the_value(model, q, match):
 
 
 def test_bad_directions_raise(model):
-    from kinematics import KinematicsError
+    from wristctl.kinematics import KinematicsError
 
     with pytest.raises(KinematicsError, match="non-zero"):
         model.inverse([0.0, 0.0, 0.0])

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from kinematics.twin import Twin, TwinParameters, TwinSolveError
+from wristctl.kinematics.twin import Twin, TwinParameters, TwinSolveError
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from scenarios import ScenarioError, builtin_names, load_scenario
-from scenarios.recording import read_mcap, write_mcap
-from scenarios.segments import angles, unit
+from wristctl.scenarios import ScenarioError, builtin_names, load_scenario
+from wristctl.scenarios.recording import read_mcap, write_mcap
+from wristctl.scenarios.segments import angles, unit
 
 BUILTIN = ["esd-marking", "esd-incision", "esd-dissection", "workspace-boundary", "step-response",
            "tremor-hold", "stream-dropout"]
