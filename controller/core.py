@@ -3,7 +3,12 @@
 `ControllerCore.tick(now, dt, commands)` does everything a tick does, with time given by the
 caller and messages handed to a `publish(name, message)` callable: no threads, no zenoh, no
 sleeping. The service (`controller.service`) calls it on a real-time clock; the logic tests
-call it on a stepped one.
+call it on a stepped one. States change only through `controller.states.TRANSITIONS`, and each
+change is published at once; the feedback messages are assembled by `controller.feedback`.
+
+What a message can do is bounded to that message: a command that cannot be applied is
+rejected on `error` (naming its key) and nothing else changes; only the drive, the setpoint
+guard or the loop itself can bring the controller to FAULT.
 
 Outputs before the first command: operating_state DISABLED, and feedback of the measured
 position held as the setpoint.
@@ -14,22 +19,30 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import deque
 from dataclasses import dataclass, field
 from typing import Callable
 
 from wristctl.config import Config
 from wristctl.controller import protocol as P
+from wristctl.controller.feedback import Feedback, Publish, Tracker
 from wristctl.controller.smoothing import JointSmoother, Setpoint
-from wristctl.hal import Lifecycle, MotorBackend, MotorCommand, MotorState, wire_displacements
-from wristctl.kinematics import KinematicsError, WristModel, quaternion
+from wristctl.controller.states import POWERED, TRANSITIONS, Event, OperatingState, needs
+from wristctl.controller.stream import StreamVelocity
+from wristctl.hal import Lifecycle, MotorBackend, MotorCommand, MotorState
+from wristctl.kinematics import KinematicsError, WristModel
 
 log = logging.getLogger(__name__)
 
-Publish = Callable[[str, dict], None]
+S = OperatingState
 
-#: Span of a stream over which its velocity is estimated (s).
-VELOCITY_WINDOW_S = 0.01
+#: A command's `stamp` (the sender's wall clock, s) further than this from the controller's wall
+#: clock is reported once per run of such stamps and left out of the latency figures and the
+#: stream's velocity estimate (the arrival time is used instead).
+STAMP_WINDOW_S = 60.0
+#: Longest controlled stop before `disable` removes power anyway (s).
+DISABLE_STOP_TIMEOUT_S = 1.0
+#: A drive halting its own motion (an interrupted homing) is at rest below this speed (mm/s).
+HALTED_MM_S = 1e-3
 
 
 @dataclass(frozen=True)
@@ -38,7 +51,7 @@ class Incoming:
 
     name: str
     command: P.Command | P.ProtocolError
-    received: float  # monotonic time (s)
+    received: float  # the loop's clock (s)
 
 
 @dataclass
@@ -74,49 +87,50 @@ class ControllerCore:
         ``publish(name, message)`` hands a feedback message (a dict) to the transport.
     wall : callable
         Wall-clock time for stamps (default time.time).
+    tracker : Tracker, optional
+        A tip tracker (`controller.plant.TwinTracker`); then measured_cp is what it measures.
     clock : callable
-        The loop's clock (default time.monotonic), to map loop times onto the wall clock.
+        The loop's clock (default time.monotonic), whose times `tick` receives.
     prefix : str
         The device prefix of every key (default: controller.toml's); errors name keys under it.
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, publish: Publish,
-                 wall: Callable[[], float] = time.time, tracker=None,
+                 wall: Callable[[], float] = time.time, tracker: Tracker | None = None,
                  clock: Callable[[], float] = time.monotonic, prefix: str | None = None) -> None:
         self.cfg = cfg
-        self.prefix = prefix or cfg.controller.zenoh.prefix  # the device prefix errors name keys under
         self.c = cfg.controller
+        self.prefix = prefix or cfg.controller.zenoh.prefix  # the device prefix errors name keys under
         self.backend = backend
         self.model = model
         self.publish = publish
         self.wall = wall
-        self.clock = clock  # the loop's clock, whose times `tick` receives
+        self.clock = clock
         self.limits = (float(cfg.wrist.limits.dl_max[0]), float(cfg.wrist.limits.dl_max[1]))
         self.smoother = JointSmoother(self.c.motion, self.limits)
-        self.state = "DISABLED"
+        self.stream = StreamVelocity(self.c.motion.max_velocity, self.c.command_timeout_s)
+        truth = getattr(backend, "load_positions", None) if tracker is not None else None
+        self.feedback = Feedback(model, self.limits, publish, wall, clock, self.c.feedback_rate_hz,
+                                 self.c.state_rate_hz, tracker, truth)
+        self.state = S.DISABLED
         self.fault: str | None = None
         self.homed = False
         self.homing = False
         self.homing_since = 0.0
+        self.halting = False         # the drive is stopping a motion of its own (an interrupted homing)
+        self.halting_since = 0.0
         self.moving = False          # a move_* is running
         self.streaming = False       # following a servo_* stream (the watchdog is armed)
-        self.last_servo = 0.0        # arrival of the newest servo command (monotonic s)
-        self.stream_history: deque[tuple[float, tuple[float, float]]] = deque()  # (time, q) of the stream
+        self.disabling = False       # `disable` is braking the setpoint before power is removed
+        self.disabling_since = 0.0
+        self.last_servo = 0.0        # arrival of the newest servo command (the loop's clock, s)
         self.seq: int | None = None
         self.goal = Goal((0.0, 0.0))
         self.measured: MotorState | None = None
         self.setpoint: Setpoint | None = None
         self.times = TickTimes()
-        self.tracker = tracker  # a controller.plant.TwinTracker, or None: measured_cp is the model's
         self._spans: dict[str, int] = {}      # key of an ongoing altered-command span -> commands in it
         self._said_roll = False
-        self._next_feedback = 0.0
-        self._next_state = 0.0
-        self._published_state: tuple | None = None
-        self._wall_offset: float | None = None   # wall clock minus the loop's clock, resynchronised each second
-        self._next_sync = 0.0
-        self._feedback_period = 1.0 / self.c.feedback_rate_hz
-        self._state_period = 1.0 / self.c.state_rate_hz
 
     # ------------------------------------------------------------ helpers
     def error(self, name: str, message: str) -> None:
@@ -137,26 +151,50 @@ class ControllerCore:
             n = self._spans.pop(span)
             self.error(name, f"{span} ended after {n} command(s)")
 
-    def _set_state(self, state: str, fault: str | None = None) -> None:
-        self.state = state
-        self.fault = fault
+    @property
+    def busy(self) -> bool:
+        return self.homing or self.halting or self.moving or self.disabling
 
-    def _enter_fault(self, why: str) -> None:
+    def _transition(self, event: Event, fault: str | None = None, now: float | None = None) -> bool:
+        """Take the transition of `event` from the present state; publish the new state at once."""
+        new = TRANSITIONS.get((self.state, event))
+        if new is None:
+            return False
+        changed = new is not self.state or fault != self.fault
+        self.state, self.fault = new, fault
+        if changed:
+            self.feedback.state(self.state, self.homed, self.busy, self.fault, now)
+        return True
+
+    def _stop_motion_flags(self) -> None:
+        self.homing = self.halting = self.moving = self.streaming = self.disabling = False
+        self.stream.clear()
+
+    def _enter_fault(self, why: str, now: float | None = None) -> None:
+        """FAULT: power off at once (the drive stops at its own deceleration limit), published with its cause."""
         log.warning("FAULT: %s", why)
         self.backend.disable()
-        self._set_state("FAULT", why)
-        self.homing = False
-        self.moving = False
-        self.streaming = False
+        self._stop_motion_flags()
+        if self.state is S.FAULT:
+            if why != self.fault:  # a new cause while faulted: the published cause follows it
+                self.fault = why
+                self.feedback.state(self.state, self.homed, self.busy, self.fault, now)
+                self.error(P.OPERATING_STATE, f"FAULT cause now: {why}")
+            return
+        self._transition(Event.FAULT, why, now)
+        self.error(P.OPERATING_STATE, f"FAULT: {why}; motors stopped and powered off; reset clears it once "
+                                      "the cause is gone")
 
     def _hold_measured(self) -> None:
         if self.measured is not None:
             self.smoother.hold(self.measured.position)
             self.goal = Goal(self.measured.position)
 
-    @property
-    def busy(self) -> bool:
-        return self.homing or self.moving
+    def _power_off(self, now: float) -> None:
+        self.backend.disable()
+        self._stop_motion_flags()
+        self._transition(Event.DISABLE, None, now)
+        self._hold_measured()
 
     def internal_error(self, why: str) -> None:
         """Something inside the controller failed: FAULT, motors stopped."""
@@ -166,57 +204,79 @@ class ControllerCore:
     def begin_shutdown(self, now: float) -> None:
         """Start bringing the wrist to rest: no more commands, the setpoint brakes."""
         self.streaming = self.moving = False
-        if self.state in ("ENABLED", "PAUSED"):
+        if self.state in POWERED:
             self.smoother.brake(now)
 
     def at_rest(self) -> bool:
         """The setpoint and the motors have stopped."""
         st = self.measured
         still = st is None or all(abs(v) < 1e-6 for v in st.velocity)
-        return still and not self.smoother.busy(time.monotonic() if st is None else st.t)
+        return still and not self.smoother.busy(self.clock() if st is None else st.t)
 
     def finish_shutdown(self, now: float) -> None:
         """Disable the motors and publish the final state."""
         self.backend.disable()
-        self.homing = False
-        self._set_state("DISABLED")
-        self.publish(P.OPERATING_STATE, self.operating_state())
+        self._stop_motion_flags()
+        if self.state is not S.FAULT:
+            self._transition(Event.DISABLE, None, now)
+        self.feedback.state(self.state, self.homed, self.busy, self.fault, now)
 
     # --------------------------------------------------------------- tick
     def tick(self, now: float, dt: float, commands: list[Incoming]) -> None:
-        """Run one control period ending at monotonic time `now`, `dt` (s) after the previous one."""
+        """Run one control period ending at the loop time `now`, `dt` (s) after the previous one."""
         st = self.backend.read(now, dt)
         self.measured = st
         self._follow_backend(now, st)
         if self.moving and not self.smoother.busy(now):
             self.moving = False  # checked before new commands: every accepted move is busy for a tick at least
         for inc in commands:
-            self._handle(now, inc)
-        if self.state in ("ENABLED", "PAUSED"):
-            if self.streaming and now - self.last_servo > self.c.command_timeout_s:
-                self._watchdog(now)
-            sp = self.smoother.sample(now)
-            for i in range(2):
-                if not abs(sp.position[i]) <= self.limits[i] + 1e-9:
-                    self._enter_fault(f"internal error: setpoint {sp.position[i]!r} mm on axis {i + 1} beyond the joint limit")
-                    break
-            else:
-                if not self.homing:
-                    status = self.backend.write(now, dt, MotorCommand(sp.position, sp.velocity))
-                    self._span("drive refusing setpoints", "setpoint_js", not status.accepted, status.message)
-                else:
-                    self.backend.write(now, dt, MotorCommand(st.position))
-            self.setpoint = sp
+            try:
+                self._handle(now, inc)
+            except Exception as e:  # a bug met by one message must not reach the tick or the next message
+                log.exception("handling %s", inc.name)
+                self.error(inc.name, f"{inc.name} rejected: internal error while handling it ({e!r}); "
+                                     "the previous motion goes on")
+        if self.state in POWERED:
+            self._powered(now, dt, st)
         else:
             self._hold_measured()
             self.setpoint = self.smoother.sample(now)
-        self._feedback(now, st)
+        self.feedback.state_if_due(now, self.state, self.homed, self.busy, self.fault)
+        self.feedback.joints_and_pose(now, st, self.setpoint, self.goal.q, self.goal.saturated, self.seq)
+
+    def _powered(self, now: float, dt: float, st: MotorState) -> None:
+        if self.streaming and now - self.last_servo > self.c.command_timeout_s:
+            self._watchdog(now)
+        if self.disabling and (not self.smoother.busy(now) or now - self.disabling_since > DISABLE_STOP_TIMEOUT_S):
+            self._power_off(now)
+            self.setpoint = self.smoother.sample(now)
+            return
+        if self.halting:
+            # the drive stops its own motion: follow it, and hold where it comes to rest
+            self._hold_measured()
+            if all(abs(v) < HALTED_MM_S for v in st.velocity) or now - self.halting_since > DISABLE_STOP_TIMEOUT_S:
+                self.halting = False
+        sp = self.smoother.sample(now)
+        for i in range(2):
+            if not abs(sp.position[i]) <= self.limits[i] + 1e-9:
+                self._enter_fault(f"internal error: setpoint {sp.position[i]!r} mm on axis {i + 1} beyond the "
+                                  "joint limit", now)
+                break
+        else:
+            if self.homing or self.halting:
+                self.backend.write(now, dt, MotorCommand(st.position))
+            else:
+                status = self.backend.write(now, dt, MotorCommand(sp.position, sp.velocity))
+                self._span("drive refusing setpoints", "setpoint_js", not status.accepted, status.message)
+        self.setpoint = sp
 
     def _follow_backend(self, now: float, st: MotorState) -> None:
-        if st.lifecycle is Lifecycle.FAULT and self.state != "FAULT":
-            self._enter_fault(st.fault_text or "motor fault")
-        elif self.state in ("ENABLED", "PAUSED") and st.lifecycle is Lifecycle.DISABLED:
-            self._set_state("DISABLED")
+        if st.lifecycle is Lifecycle.FAULT:
+            self._enter_fault(st.fault_text or "motor fault", now)
+        elif self.state in POWERED and st.lifecycle is Lifecycle.DISABLED:
+            self._stop_motion_flags()
+            self._transition(Event.DRIVE_OFF, None, now)
+            self.error(P.OPERATING_STATE, "the drive reports it is no longer powered: DISABLED")
         if self.homing:
             if st.homed and not st.homing:
                 self.homing = False
@@ -224,7 +284,7 @@ class ControllerCore:
                 self.smoother.hold(st.position)
                 self.goal = Goal(st.position)
             elif now - self.homing_since > self.c.homing_timeout_s:
-                self._enter_fault(f"homing did not finish within {self.c.homing_timeout_s} s")
+                self._enter_fault(f"homing did not finish within {self.c.homing_timeout_s} s", now)
         self.homed = self.homed and st.homed
 
     # ----------------------------------------------------------- commands
@@ -239,24 +299,30 @@ class ControllerCore:
         if isinstance(cmd, P.InjectFault):
             self._inject(inc.name, cmd)
             return
-        if self.state != "ENABLED" or not self.homed or self.homing:
-            why = ("homing is running" if self.homing else
-                   f"state is {self.state}" + ("" if self.homed or self.state != "ENABLED" else " but not homed"))
+        if self.state is not S.ENABLED or not self.homed or self.homing or self.halting or self.disabling:
+            why = ("homing is running" if self.homing else "the drive is halting" if self.halting else
+                   "disable is stopping the wrist" if self.disabling else
+                   f"state is {self.state}" + ("" if self.homed or self.state is not S.ENABLED else " but not homed"))
             self.error(inc.name, f"{inc.name} rejected: {why} (motion needs ENABLED and homed)")
             return
         try:
             goal = self._goal(inc.name, cmd)
         except KinematicsError as e:
-            self._enter_fault(f"inverse kinematics failed for {inc.name}: {e}")
+            self.error(inc.name, f"{inc.name} rejected: inverse kinematics failed ({e}); the previous motion goes on")
             return
+        stamp = self._stamp(inc.name, cmd.stamp)
         if inc.name in (P.SERVO_CP, P.SERVO_JP):
-            velocity = self._stream_velocity(goal, cmd.stamp if cmd.stamp is not None else inc.received, inc.received)
-            result = self.smoother.plan(now, goal.q, velocity)
+            if not self.streaming or goal.saturated:
+                self.stream.clear()
+            t = stamp if stamp is not None else inc.received
+            result = self.smoother.plan(now, goal.q, self.stream.update(t, goal.q))
             self._span("servo target refused by the limit guard", inc.name, not result.accepted,
                        f"{inc.name}: {result.reason}: following the previous plan" if not result.accepted else None)
             self.streaming = True
             self.moving = False
             self.last_servo = inc.received
+            if not result.accepted:
+                return
         else:
             result = self.smoother.plan(now, goal.q)
             if not result.accepted:
@@ -264,14 +330,25 @@ class ControllerCore:
                 return
             self.moving = True
             self.streaming = False
-            self.stream_history.clear()
+            self.stream.clear()
         self.goal = goal
         if cmd.seq is not None:
             self.seq = cmd.seq
-        if cmd.stamp is not None:
-            self.times.latency.append(self.wall() - cmd.stamp)
+        if stamp is not None:
+            self.times.latency.append(self.wall() - stamp)
         else:
-            self.times.latency.append(time.monotonic() - inc.received)
+            self.times.latency.append(self.clock() - inc.received)
+
+    def _stamp(self, name: str, stamp: float | None) -> float | None:
+        """The command's stamp if it lies within STAMP_WINDOW_S of the wall clock; else None, reported once."""
+        if stamp is None:
+            return None
+        off = stamp - self.wall()
+        bad = not abs(off) <= STAMP_WINDOW_S
+        self._span(f"{name} stamp outside the window", name, bad,
+                   f"{name}: stamp {stamp!r} is {off:+.3g} s from the controller's clock, beyond "
+                   f"+/-{STAMP_WINDOW_S:g} s: left out of the latency figures and the velocity estimate" if bad else None)
+        return None if bad else stamp
 
     def _inject(self, name: str, f: P.InjectFault) -> None:
         method = getattr(self.backend, f"inject_{f.fault}", None)
@@ -295,6 +372,8 @@ class ControllerCore:
             res = self.model.inverse_angles(cmd.theta, cmd.phi)
             self.times.ik.append(time.perf_counter() - t0)
             q = (float(res.q[0]), float(res.q[1]))
+            if not (math.isfinite(q[0]) and math.isfinite(q[1])):
+                raise KinematicsError(f"the solution {q!r} is not finite")
             self._span(f"{name} saturation", name, res.saturated,
                        f"{name}: theta {math.degrees(cmd.theta):.2f} deg is beyond reach along phi "
                        f"{math.degrees(cmd.phi):.2f} deg: saturated at theta_max {math.degrees(res.theta_goal):.2f} deg "
@@ -310,50 +389,25 @@ class ControllerCore:
                    f"{name}: " + "; ".join(clamped) + " (beyond the joint limits)" if clamped else None)
         return Goal((q[0], q[1]), bool(clamped))
 
-    def _stream_velocity(self, goal: Goal, t: float, received: float) -> tuple[float, float]:
-        """Velocity of the commanded stream (mm/s), the smoother's feed-forward: the slope over the
-        stream's last VELOCITY_WINDOW_S, robust to jitter in how samples are timed."""
-        hist = self.stream_history
-        if not self.streaming or goal.saturated:
-            hist.clear()
-        hist.append((t, goal.q))
-        while len(hist) > 2 and t - hist[0][0] > VELOCITY_WINDOW_S:
-            hist.popleft()
-        if len(hist) < 2:
-            return (0.0, 0.0)
-        t0, q0 = hist[0]
-        dt = t - t0
-        if not 1e-4 < dt <= self.c.command_timeout_s:
-            hist.clear()
-            hist.append((t, goal.q))
-            return (0.0, 0.0)
-        vmax = self.c.motion.max_velocity
-        v = [(goal.q[i] - q0[i]) / dt for i in range(2)]
-        return (max(-vmax[0], min(vmax[0], v[0])), max(-vmax[1], min(vmax[1], v[1])))
-
     def _state_command(self, now: float, name: str, c: str) -> None:
         s = self.state
         if c == "disable":
-            self.backend.disable()
-            self.homing = self.moving = self.streaming = False
-            self._set_state("DISABLED")
-            self._hold_measured()
-            return
-        if c == "reset":
-            if s != "FAULT":
+            self._disable(now, name)
+        elif c == "reset":
+            if s is not S.FAULT:
                 self.error(name, f"reset ignored: state is {s}, not FAULT")
                 return
             status = self.backend.reset()
             if not status.ok:
                 self.error(name, f"reset refused: {status.message}; staying in FAULT")
                 return
-            self._set_state("DISABLED")
-            return
-        if s == "FAULT":
+            self._transition(Event.RESET, None, now)
+        elif s is S.FAULT:
             self.error(name, f"{c} rejected in FAULT ({self.fault}): reset first")
-            return
-        if c == "enable":
-            if s != "DISABLED":
+        elif self.disabling:
+            self.error(name, f"{c} rejected: disable is stopping the wrist")
+        elif c == "enable":
+            if s is not S.DISABLED:
                 self.error(name, f"enable ignored: already {s}")
                 return
             status = self.backend.enable()
@@ -361,9 +415,9 @@ class ControllerCore:
                 self.error(name, f"enable failed: {status.message}")
                 return
             self._hold_measured()
-            self._set_state("ENABLED")
+            self._transition(Event.ENABLE, None, now)
         elif c == "home":
-            if s != "ENABLED" or self.busy:
+            if s is not S.ENABLED or self.busy:
                 self.error(name, f"home rejected: state is {s}" + (" and busy" if self.busy else "") + " (needs ENABLED, idle)")
                 return
             status = self.backend.home()
@@ -373,76 +427,53 @@ class ControllerCore:
             self.homing, self.homed, self.streaming = True, False, False
             self.homing_since = now
         elif c == "pause":
-            if s != "ENABLED":
-                self.error(name, f"pause rejected: state is {s} (needs ENABLED)")
+            if (s, Event.PAUSE) not in TRANSITIONS:
+                self.error(name, f"pause rejected: state is {s} (needs {needs(Event.PAUSE)})")
                 return
+            self._pause(now)
+        elif c == "resume":
+            if (s, Event.RESUME) not in TRANSITIONS:
+                self.error(name, f"resume rejected: state is {s} (needs {needs(Event.RESUME)})")
+                return
+            self._transition(Event.RESUME, None, now)
+
+    def _pause(self, now: float) -> None:
+        """Hold every motion: the setpoint brakes; a homing is halted by the drive and abandoned."""
+        if self.homing:
+            status = self.backend.halt()
+            self.homing = False
+            self.homed = False
+            self.halting, self.halting_since = True, now
+            if not status.ok:
+                self._enter_fault(f"pause could not halt the homing: {status.message}", now)
+                return
+            self.error(P.STATE_COMMAND, "pause: homing halted and abandoned; after resume, home again")
+        self.smoother.brake(now)
+        self.moving = self.streaming = False
+        self.stream.clear()
+        self._transition(Event.PAUSE, None, now)
+
+    def _disable(self, now: float, name: str) -> None:
+        """Remove power after a controlled stop: a moving setpoint first brakes within the motion limits."""
+        s = self.state
+        if s is S.FAULT:
+            self.error(name, f"disable ignored: in FAULT ({self.fault}) the motors are already off; reset clears it")
+            return
+        if self.disabling:
+            return
+        if s in POWERED and not self.homing and not self.halting and self.smoother.busy(now):
             self.smoother.brake(now)
             self.moving = self.streaming = False
-            self._set_state("PAUSED")
-        elif c == "resume":
-            if s != "PAUSED":
-                self.error(name, f"resume rejected: state is {s} (needs PAUSED)")
-                return
-            self._set_state("ENABLED")
+            self.stream.clear()
+            self.disabling, self.disabling_since = True, now
+            return
+        self._power_off(now)
 
     def _watchdog(self, now: float) -> None:
         gap = now - self.last_servo
         self.streaming = False
-        self.stream_history.clear()
+        self.stream.clear()
         result = self.smoother.brake(now)
         self.error(P.SERVO_CP, f"watchdog: no servo command for {gap * 1e3:.0f} ms (command_timeout_s "
                    f"{self.c.command_timeout_s * 1e3:.0f} ms): stopping within the motion limits and holding"
                    + ("" if result.accepted else f" (stop plan refused: {result.reason}; finishing the previous plan)"))
-
-    # ------------------------------------------------------------ feedback
-    def operating_state(self) -> dict:
-        return {"stamp": self.wall(), "state": self.state, "is_homed": self.homed,
-                "is_busy": self.busy, "fault": self.fault}
-
-    def stamp(self, now: float) -> float:
-        """Wall-clock time of the loop time `now`: feedback carries the time its values were sampled."""
-        if self._wall_offset is None or now >= self._next_sync:
-            # both clocks read together: any delay since the tick began must not leak into the offset
-            self._wall_offset = self.wall() - self.clock()
-            self._next_sync = now + 1.0
-        return now + self._wall_offset
-
-    def _feedback(self, now: float, st: MotorState) -> None:
-        key = (self.state, self.homed, self.busy, self.fault)
-        if key != self._published_state or now >= self._next_state:
-            self._published_state = key
-            self._next_state = now + self._state_period
-            self.publish(P.OPERATING_STATE, self.operating_state())
-        if now < self._next_feedback:
-            return
-        self._next_feedback = max(self._next_feedback + self._feedback_period, now)
-        stamp = self.stamp(now)
-        q = st.position
-        sp = self.setpoint
-        self.publish(P.MEASURED_JS, {"stamp": stamp, "seq": self.seq, "position": list(q),
-                                     "velocity": list(st.velocity), "wires": list(wire_displacements(q))})
-        if sp is not None:
-            self.publish(P.SETPOINT_JS, {"stamp": stamp, "seq": self.seq, "position": list(sp.position),
-                                         "velocity": list(sp.velocity), "acceleration": list(sp.acceleration)})
-        m = self._pose(q)
-        m.update(stamp=stamp, seq=self.seq, source="model")
-        if self.tracker is not None:
-            truth = self.tracker.measure(self.backend.load_positions())  # type: ignore[attr-defined]
-            if truth is not None:
-                m = {"stamp": stamp, "seq": self.seq, "source": "tracker",
-                     "position": truth.position.tolist(), "orientation": quaternion(truth.theta, truth.phi).tolist(),
-                     "direction": truth.rotation[:, 2].tolist(), "theta": truth.theta, "phi": truth.phi,
-                     "model_position": m["position"], "model_direction": m["direction"],
-                     "model_theta": m["theta"], "model_phi": m["phi"]}
-        self.publish(P.MEASURED_CP, m)
-        g = self._pose(self.goal.q)
-        g.update(stamp=stamp, seq=self.seq, saturated=self.goal.saturated)
-        self.publish(P.SETPOINT_CP, g)
-
-    def _pose(self, q: tuple[float, float]) -> dict:
-        """Cartesian feedback of q, clipped into the joint limits the model is defined on."""
-        qc = (max(-self.limits[0], min(self.limits[0], q[0])), max(-self.limits[1], min(self.limits[1], q[1])))
-        pose = self.model.forward(qc)
-        d = pose.rotation[:, 2]
-        return {"position": pose.position.tolist(), "orientation": quaternion(pose.theta, pose.phi).tolist(),
-                "direction": d.tolist(), "theta": pose.theta, "phi": pose.phi}

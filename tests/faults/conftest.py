@@ -16,15 +16,13 @@ import pytest
 
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
+from wristctl.controller.states import PUBLISHED_PAIRS
 from tests.sim.conftest import WRISTCTL, Recorder, free_port
 
 MOTION = load_config().controller.motion
 DL_MAX = load_config().wrist.limits.dl_max
 
-#: CRTK transitions a published state sequence may show; anything else means a change went unpublished.
-TRANSITIONS = {("DISABLED", "ENABLED"), ("ENABLED", "PAUSED"), ("PAUSED", "ENABLED"), ("ENABLED", "DISABLED"),
-               ("PAUSED", "DISABLED"), ("FAULT", "DISABLED"), ("ENABLED", "FAULT"), ("PAUSED", "FAULT"),
-               ("DISABLED", "FAULT")}
+TRANSITIONS = PUBLISHED_PAIRS  # the pairs of successive published states the state machine allows
 
 
 class ControllerProcess:
@@ -86,6 +84,7 @@ def operator_process(endpoint: str, seconds: float, rate: float = 500.0, seq0: i
     code = textwrap.dedent(f"""
         import math, sys, time
         from wristctl.controller.client import WristClient
+from wristctl.controller.states import PUBLISHED_PAIRS
         with WristClient(connect=["{endpoint}"]) as c:
             c.wait_connected(15)
             start = time.monotonic(); k = 0

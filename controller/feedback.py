@@ -1,0 +1,128 @@
+"""The feedback messages of one tick: operating_state, measured_js, setpoint_js, measured_cp, setpoint_cp.
+
+`Feedback` assembles them from what the tick measured and decided, stamps them with the
+wall-clock time their values were sampled at, and hands them to `publish(name, message)`.
+Joint and Cartesian feedback go out at `feedback_rate_hz`; `operating_state` on every change
+(the core calls `state` for each transition, in order) and at `state_rate_hz`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol
+
+from wristctl.controller import protocol as P
+from wristctl.controller.smoothing import Setpoint
+from wristctl.hal import MotorState, wire_displacements
+from wristctl.kinematics import WristModel, quaternion
+
+Publish = Callable[[str, dict], None]
+
+
+class Tracker(Protocol):
+    """A source of the true tip pose (a simulated or real tracker); None when it has no sample."""
+
+    def measure(self, q: tuple[float, float]) -> Any: ...
+
+
+class Feedback:
+    """Assembles and publishes the feedback of each tick (see the module docstring).
+
+    Parameters
+    ----------
+    model : WristModel
+        For the Cartesian feedback of measured and commanded joint positions.
+    limits : tuple of 2 float
+        Joint limits (mm): the model is evaluated on positions clipped into them.
+    publish : callable
+        ``publish(name, message)``.
+    wall, clock : callable
+        The wall clock of stamps, and the loop's clock whose times the tick receives.
+    feedback_rate_hz, state_rate_hz : float
+        Rates of the joint/Cartesian feedback and of the periodic operating_state.
+    tracker : Tracker, optional
+        Measures the true tip; then measured_cp carries it (source "tracker") with the model's estimate.
+    truth : callable, optional
+        Where the wires really are (the tracker's input), e.g. the simulated drive's load positions.
+    """
+
+    def __init__(self, model: WristModel, limits: tuple[float, float], publish: Publish,
+                 wall: Callable[[], float], clock: Callable[[], float], feedback_rate_hz: float,
+                 state_rate_hz: float, tracker: Tracker | None = None,
+                 truth: Callable[[], tuple[float, float]] | None = None) -> None:
+        self.model = model
+        self.limits = limits
+        self.publish = publish
+        self.wall = wall
+        self.clock = clock
+        self.tracker = tracker
+        self.truth = truth
+        self._feedback_period = 1.0 / feedback_rate_hz
+        self._state_period = 1.0 / state_rate_hz
+        self._next_feedback = 0.0
+        self._next_state = 0.0
+        self._published: tuple | None = None
+        self._wall_offset: float | None = None  # wall clock minus the loop's clock, resynchronised each second
+        self._next_sync = 0.0
+
+    # ------------------------------------------------------------ operating_state
+    def state(self, state: str, homed: bool, busy: bool, fault: str | None, now: float | None = None) -> None:
+        """Publish operating_state now (a transition, or a change of homed/busy)."""
+        self._published = (state, homed, busy, fault)
+        if now is not None:
+            self._next_state = now + self._state_period
+        self.publish(P.OPERATING_STATE, {"stamp": self.wall(), "state": str(state), "is_homed": homed,
+                                         "is_busy": busy, "fault": fault})
+
+    def state_if_due(self, now: float, state: str, homed: bool, busy: bool, fault: str | None) -> None:
+        """Publish operating_state if it changed since it was last published, or periodically."""
+        if (state, homed, busy, fault) != self._published or now >= self._next_state:
+            self.state(state, homed, busy, fault, now)
+
+    # ------------------------------------------------------------------ stamps
+    def stamp(self, now: float) -> float:
+        """Wall-clock time of the loop time `now`: feedback carries the time its values were sampled."""
+        if self._wall_offset is None or now >= self._next_sync:
+            # both clocks read together: any delay since the tick began must not leak into the offset
+            self._wall_offset = self.wall() - self.clock()
+            self._next_sync = now + 1.0
+        return now + self._wall_offset
+
+    # ---------------------------------------------------------- joint, Cartesian
+    def joints_and_pose(self, now: float, st: MotorState, setpoint: Setpoint | None, goal_q: tuple[float, float],
+                        saturated: bool, seq: int | None) -> None:
+        """Publish measured_js, setpoint_js, measured_cp and setpoint_cp, if they are due at `now`."""
+        if now < self._next_feedback:
+            return
+        self._next_feedback = max(self._next_feedback + self._feedback_period, now)
+        stamp = self.stamp(now)
+        q = st.position
+        self.publish(P.MEASURED_JS, {"stamp": stamp, "seq": seq, "position": list(q),
+                                     "velocity": list(st.velocity), "wires": list(wire_displacements(q))})
+        if setpoint is not None:
+            self.publish(P.SETPOINT_JS, {"stamp": stamp, "seq": seq, "position": list(setpoint.position),
+                                         "velocity": list(setpoint.velocity),
+                                         "acceleration": list(setpoint.acceleration)})
+        m = self.pose(q)
+        m.update(stamp=stamp, seq=seq, source="model")
+        if self.tracker is not None and self.truth is not None:
+            true_tip = self.tracker.measure(self.truth())
+            if true_tip is not None:
+                m = {"stamp": stamp, "seq": seq, "source": "tracker",
+                     "position": true_tip.position.tolist(),
+                     "orientation": quaternion(true_tip.theta, true_tip.phi).tolist(),
+                     "direction": true_tip.rotation[:, 2].tolist(), "theta": true_tip.theta, "phi": true_tip.phi,
+                     "model_position": m["position"], "model_direction": m["direction"],
+                     "model_theta": m["theta"], "model_phi": m["phi"]}
+        self.publish(P.MEASURED_CP, m)
+        g = self.pose(goal_q)
+        g.update(stamp=stamp, seq=seq, saturated=saturated)
+        self.publish(P.SETPOINT_CP, g)
+
+    def pose(self, q: tuple[float, float]) -> dict:
+        """Cartesian feedback of q, clipped into the joint limits the model is defined on."""
+        lim = self.limits
+        qc = (max(-lim[0], min(lim[0], q[0])), max(-lim[1], min(lim[1], q[1])))
+        pose = self.model.forward(qc)
+        d = pose.rotation[:, 2]
+        return {"position": pose.position.tolist(), "orientation": quaternion(pose.theta, pose.phi).tolist(),
+                "direction": d.tolist(), "theta": pose.theta, "phi": pose.phi}
