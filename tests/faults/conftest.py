@@ -84,7 +84,6 @@ def operator_process(endpoint: str, seconds: float, rate: float = 500.0, seq0: i
     code = textwrap.dedent(f"""
         import math, sys, time
         from wristctl.controller.client import WristClient
-from wristctl.controller.states import PUBLISHED_PAIRS
         with WristClient(connect=["{endpoint}"]) as c:
             c.wait_connected(15)
             start = time.monotonic(); k = 0
