@@ -14,7 +14,6 @@ Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S]`.
 from __future__ import annotations
 
 import argparse
-import socket
 import subprocess
 import sys
 import time
@@ -28,6 +27,7 @@ sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
 
 from wristctl.config import load_config  # noqa: E402
+from wristctl.controller.launcher import free_port  # noqa: E402
 from wristctl.controller.service import ControllerService  # noqa: E402
 from wristctl.controller.transport import Bus, session_config  # noqa: E402
 from wristctl.hal import create_backend  # noqa: E402
@@ -67,12 +67,6 @@ else:
             if d > 0: time.sleep(d)
             c.servo_cp(theta=math.radians(45), phi=2 * math.pi * 0.5 * (t - start)); k += 1
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def bare_loop(seconds: float, rate: float, late_s: float) -> np.ndarray:

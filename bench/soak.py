@@ -13,7 +13,6 @@ import argparse
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -30,6 +29,7 @@ from bench.common import machine  # noqa: E402
 from wristctl.config import load_config  # noqa: E402
 from wristctl.controller import protocol as P  # noqa: E402
 from wristctl.controller.client import WristClient, angle_between  # noqa: E402
+from wristctl.controller.launcher import free_endpoint  # noqa: E402
 
 
 def rss_mib(pid: int) -> float:
@@ -48,9 +48,7 @@ def main() -> int:
     cfg = load_config()
     m = cfg.controller.motion
     dl_max = cfg.wrist.limits.dl_max
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    endpoint = free_endpoint()
     log = open(Path(os.environ.get("TMPDIR", "/tmp")) / "wristctl-soak.log", "wb")
     proc = subprocess.Popen([str(Path(sys.executable).with_name("wristctl")), "run", "--listen", endpoint],
                             stdout=log, stderr=log)

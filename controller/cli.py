@@ -29,9 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"wristctl {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     kin_cli.add_parser(sub)
-    from wristctl.controller import runner
+    from wristctl.controller import scenario_cli
 
-    runner.add_parsers(sub)
+    scenario_cli.add_parsers(sub)
     from wristctl.controller import teleop
 
     teleop.add_parser(sub)

@@ -14,7 +14,8 @@ from pathlib import Path
 
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
-from wristctl.controller.runner import free_endpoint, print_metrics_table, run_scenario, start_controller
+from wristctl.controller.launcher import free_endpoint, start_controller
+from wristctl.controller.scenario_runner import print_metrics_table, run_scenario
 from wristctl.kinematics import load_model
 from wristctl.kinematics.workspace import plot_workspace
 

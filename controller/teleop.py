@@ -14,6 +14,7 @@ import curses
 import math
 import time
 
+from wristctl.controller import options
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
 
@@ -121,9 +122,9 @@ def add_parser(sub) -> None:
     t = sub.add_parser("teleop", help="operator consoles")
     ts = t.add_subparsers(dest="teleop_kind", required=True)
     kb = ts.add_parser("keyboard", help="drive the wrist from the terminal")
-    kb.add_argument("--connect", metavar="EP", default="tcp/127.0.0.1:7447")
-    kb.add_argument("--prefix", metavar="NAME")
-    kb.add_argument("--secrets", metavar="DIR", help="connect in the secured profile as the operator")
+    options.add_connect(kb)
+    options.add_prefix(kb)
+    options.add_secrets(kb)
     kb.set_defaults(func=cmd_keyboard)
 
 

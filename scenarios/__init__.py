@@ -1,7 +1,7 @@
 """Scripted surgical motion: scenarios as data and pure generators, their metrics, plots and recordings.
 
 Pure: no zenoh, no hardware. `load_scenario(name_or_file)` gives a `Scenario`, a function of
-time; `controller.runner` streams one to a controller and hands back a `RunRecord`.
+time; `controller.scenario_runner` streams one to a controller and hands back a `RunRecord`.
 """
 
 from wristctl.scenarios.loader import ScenarioError, builtin_names, load_scenario

@@ -7,7 +7,6 @@ import gc
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,18 +17,13 @@ import pytest
 
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
+from wristctl.controller.launcher import free_port
 from wristctl.controller.service import ControllerService
 from wristctl.controller.transport import session_config
 from wristctl.hal import create_backend
 from wristctl.kinematics import load_model
 
 WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Recorder:

@@ -8,7 +8,7 @@ import pytest
 
 from wristctl.controller.client import WristClient
 from wristctl.controller.run import build_service
-from wristctl.controller.runner import run_scenario
+from wristctl.controller.scenario_runner import run_scenario
 from tests.sim.conftest import free_port
 
 SCENARIO = '''name = "twin-plant"

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from wristctl.config import load_config
-from wristctl.controller.runner import run_scenario
+from wristctl.controller.scenario_runner import run_scenario
 from wristctl.scenarios.recording import read_mcap
 
 #: Bounds on the tracking error (deg) outside declared saturation, settling and dropouts: RMS and
@@ -28,7 +28,7 @@ BOUNDS = {  # name: (rms, p99, max)
 def shared(tmp_path_factory):
     """One controller (a `wristctl run` process) and one client for all scenarios."""
     from wristctl.controller.client import WristClient
-    from wristctl.controller.runner import free_endpoint, start_controller
+    from wristctl.controller.launcher import free_endpoint, start_controller
 
     endpoint = free_endpoint()
     ctl = start_controller(endpoint)
