@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench soak clean
+.PHONY: install demo test test-fast fuzz lint bench soak clean
 
 install: $(STAMP)
 
@@ -20,6 +20,23 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+# The logic tests: no zenoh sessions, no processes (about a minute).
+test-fast: install
+	$(BIN)/python -m pytest -q tests/unit
+
+# The command-path fuzz at ten times the messages of `make test`.
+fuzz: install
+	WRISTCTL_FUZZ_SCALE=10 $(BIN)/python -m pytest -q tests/unit/controller/test_fuzz.py
+
+# mypy reads the package as it is installed, wristctl.*: a tree of links under build/ gives it that layout.
+TYPECHECK := build/typecheck
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	@mkdir -p $(TYPECHECK)/wristctl
+	@for d in config controller hal kinematics scenarios; do ln -sfn ../../../$$d $(TYPECHECK)/wristctl/$$d; done
+	cd $(TYPECHECK) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p wristctl
 
 bench: install
 	@for b in $(filter-out bench/common.py bench/__init__.py bench/soak.py,$(wildcard bench/*.py)); do echo "== $$b"; $(BIN)/python $$b || exit 1; done
