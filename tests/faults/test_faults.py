@@ -10,12 +10,13 @@ import time
 
 import pytest
 
+from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
 from tests.faults.conftest import MOTION, operator_process
 
 T_BRAKE = MOTION.max_velocity[0] / MOTION.max_acceleration[0] + MOTION.max_acceleration[0] / MOTION.max_jerk[0]
-TIMEOUT = 0.05  # command_timeout_s
+TIMEOUT = load_config().controller.command_timeout_s  # the watchdog's timeout, as the controller runs it
 
 
 def _ready(c: WristClient) -> None:

@@ -118,7 +118,8 @@ def test_watchdog_stops_within_braking_time_reports_once_and_resumes_without_jum
     vmax, amax, jmax = m.max_velocity[0], m.max_acceleration[0], m.max_jerk[0]
     t_brake = v_before / amax + amax / jmax
     moving = [t for t, sp in h.samples if t > t_last and np.abs(sp.velocity).max() > 1e-9]
-    assert moving and moving[-1] - t_last <= 0.05 + 0.002 + t_brake + 0.002
+    timeout = h.cfg.controller.command_timeout_s
+    assert moving and moving[-1] - t_last <= timeout + 0.002 + t_brake + 0.002
     held = h.core.setpoint.position
     # resume: the first setpoints continue from where the wrist holds
     k0 = len(h.samples)
@@ -217,14 +218,19 @@ def test_any_servo_jp_stream_stays_within_joint_and_motion_limits(targets):
 
 def test_limit_guard_refuses_plans_that_would_overshoot(ready):
     h = ready
+    n = len(h.out)
+    refused0 = h.core.smoother.refused
     # run fast towards +3 mm, then ask for 3 mm exactly: braking would overshoot if the guard did not hold
     for k in range(300):
         h.send(P.SERVO_JP, {"position": [min(3.0, -2.0 + 0.02 * k), 0.0]})
         h.step()
     h.run(0.5)
+    assert h.core.smoother.refused > refused0, "the ramp's last plans end moving at the limit: some must be refused"
+    refusals = [e for e in h.errors(n) if "beyond the joint limit" in e and "following the previous plan" in e]
+    assert len(refusals) == 1  # reported once for the span
     _check_motion_limits(h.samples)
     assert max(sp.position[0] for _, sp in h.samples) <= 3.0 + 1e-9
-    assert max(s[1] for s in [(0, h.backend.truth().screw[0])]) <= 3.1
+    assert h.backend.truth().screw[0] - h.backend.truth().encoder_zero[0] <= 3.0 + 0.01
 
 
 @pytest.mark.parametrize("name, payload, expected", [
@@ -257,11 +263,20 @@ def test_bad_input_is_rejected_naming_the_field_and_nothing_moves(ready, name, p
     assert h.core.setpoint.position == before
 
 
-def test_orientation_quaternion_gives_the_tip_axis_and_roll_is_reported_once(ready):
+def _qmul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2]
+
+
+@pytest.mark.parametrize("roll", [0.0, 0.9, -2.5])
+def test_orientation_quaternion_gives_the_tip_axis_and_roll_is_reported_once(ready, roll):
     h = ready
     th, ph = 0.7, -1.2
     q = [math.cos(th / 2), -math.sin(ph) * math.sin(th / 2), math.cos(ph) * math.sin(th / 2), 0.0]
-    # add a roll about the tip axis: it must be ignored
+    # a roll about the tip's own z axis (applied in the tip frame) leaves the tip axis where it is: ignored
+    q = _qmul(q, [math.cos(roll / 2), 0.0, 0.0, math.sin(roll / 2)])
     n = len(h.out)
     for _ in range(3):
         h.send(P.MOVE_CP, {"orientation": q})
