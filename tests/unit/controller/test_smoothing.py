@@ -1,0 +1,129 @@
+"""JointSmoother on its own: holds, plans within the joint and motion limits, refuses what would overshoot
+and keeps the previous plan, brakes, and samples any time without a jump."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from wristctl.config import load_config
+from wristctl.controller.smoothing import JointSmoother
+
+MOTION = load_config().controller.motion
+LIMITS = (3.0, 3.0)
+V, A, J = MOTION.max_velocity[0], MOTION.max_acceleration[0], MOTION.max_jerk[0]
+
+
+def _smoother() -> JointSmoother:
+    s = JointSmoother(MOTION, LIMITS)
+    s.hold((0.0, 0.0))
+    return s
+
+
+def _samples(s: JointSmoother, t0: float, t1: float, dt: float = 1e-3):
+    return [(t, s.sample(t)) for t in np.arange(t0, t1, dt)]
+
+
+def _within_limits(samples) -> None:
+    for _, sp in samples:
+        for i in range(2):
+            assert abs(sp.position[i]) <= LIMITS[i] + 1e-9
+            assert abs(sp.velocity[i]) <= V * (1 + 1e-9)
+            assert abs(sp.acceleration[i]) <= A * (1 + 1e-9)
+    for (t0, a), (t1, b) in zip(samples, samples[1:]):
+        for i in range(2):
+            assert abs(b.acceleration[i] - a.acceleration[i]) <= J * (t1 - t0) * (1 + 1e-6) + 1e-9
+
+
+def test_hold_is_still_and_not_busy():
+    s = _smoother()
+    s.hold((1.0, -0.5))
+    sp = s.sample(12.3)
+    assert sp.position == (1.0, -0.5) and sp.velocity == (0.0, 0.0) and sp.acceleration == (0.0, 0.0)
+    assert not s.busy(12.3)
+
+
+def test_a_plan_reaches_its_target_within_the_limits_and_is_busy_until_then():
+    s = _smoother()
+    assert s.plan(0.0, (2.0, -1.0)).accepted
+    assert s.busy(0.01)
+    samples = _samples(s, 0.0, 2.0)
+    _within_limits(samples)
+    end = s.sample(2.0)
+    np.testing.assert_allclose(end.position, (2.0, -1.0), atol=1e-12)
+    assert not s.busy(2.0)
+    # both axes arrive together (time synchronisation)
+    moving = [t for t, sp in samples if max(abs(v) for v in sp.velocity) > 1e-9]
+    last = [max(t for t, sp in samples if abs(sp.velocity[i]) > 1e-9) for i in range(2)]
+    assert abs(last[0] - last[1]) < 2e-3 and moving
+
+
+def test_a_target_beyond_the_joint_limits_is_refused_and_the_previous_plan_goes_on():
+    s = _smoother()
+    s.plan(0.0, (1.0, 0.0))
+    before = [s.sample(t) for t in (0.1, 0.2, 0.5)]
+    r = s.plan(0.05, (3.5, 0.0))
+    assert not r.accepted and "beyond the joint limit" in r.reason and s.refused == 1
+    assert [s.sample(t) for t in (0.1, 0.2, 0.5)] == before
+
+
+def test_a_plan_whose_stop_would_pass_the_limit_is_refused():
+    s = _smoother()
+    r = s.plan(0.0, (2.95, 0.0), velocity=(V, 0.0))  # arriving at full speed 0.05 mm short of the limit
+    assert not r.accepted and "would reach" in r.reason
+    ok = s.plan(0.0, (2.0, 0.0), velocity=(1.0, 0.0))
+    assert ok.accepted
+    _within_limits(_samples(s, 0.0, 3.0))  # the plan and its braking tail
+
+
+def test_brake_stops_within_the_motion_limits_and_the_braking_distance():
+    s = _smoother()
+    s.plan(0.0, (-2.5, 2.5))
+    t_brake = 0.25
+    v0 = s.sample(t_brake).velocity
+    x0 = s.sample(t_brake).position
+    assert max(abs(v) for v in v0) > 0.5 * V
+    assert s.brake(t_brake).accepted
+    samples = _samples(s, t_brake, t_brake + 1.0)
+    _within_limits(samples)
+    x1 = s.sample(t_brake + 1.0).position
+    assert not s.busy(t_brake + 1.0)
+    for i in range(2):
+        bound = v0[i] ** 2 / (2 * A) + abs(v0[i]) * A / J + 1e-6  # the jerk-limited stop's distance, bounded
+        assert abs(x1[i] - x0[i]) <= bound
+
+
+def test_sampling_late_continues_the_plan_without_a_jump():
+    s = _smoother()
+    s.plan(0.0, (2.0, 0.0))
+    a, b = s.sample(0.100), s.sample(0.107)  # a 7 ms late tick
+    assert abs(b.position[0] - a.position[0]) <= V * 0.007 + 1e-12
+
+
+@settings(max_examples=40, deadline=None, derandomize=True)
+@given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(-12, 12), st.floats(-12, 12),
+                          st.integers(1, 80)), min_size=1, max_size=20))
+def test_any_sequence_of_plans_keeps_the_setpoint_within_the_limits(plans):
+    s = _smoother()
+    t = 0.0
+    samples = []
+    for p1, p2, v1, v2, ticks in plans:
+        vel = (max(-V, min(V, v1)), max(-V, min(V, v2)))
+        tgt = (max(-3.0, min(3.0, p1)), max(-3.0, min(3.0, p2)))
+        s.plan(t, tgt, vel)
+        for _ in range(ticks):
+            t += 1e-3
+            samples.append((t, s.sample(t)))
+    samples += _samples(s, t + 1e-3, t + 1.0)
+    _within_limits(samples)
+
+
+@pytest.mark.parametrize("target", [(3.0, 3.0), (-3.0, 3.0), (0.0, -3.0)])
+def test_targets_on_the_limit_are_reached_exactly_and_never_passed(target):
+    s = _smoother()
+    assert s.plan(0.0, target).accepted
+    samples = _samples(s, 0.0, 2.0)
+    _within_limits(samples)
+    np.testing.assert_allclose(s.sample(2.0).position, target, atol=1e-12)
