@@ -38,9 +38,9 @@ lint: install
 	@for d in config controller hal kinematics scenarios; do ln -sfn ../../../$$d $(TYPECHECK)/wristctl/$$d; done
 	cd $(TYPECHECK) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p wristctl
 
+# Every benchmark runs to the end and prints its figures; then the goals missed are listed (exit 1 if any).
 bench: install
-	@for b in $(filter-out bench/common.py bench/__init__.py bench/soak.py,$(wildcard bench/*.py)); do echo "== $$b"; $(BIN)/python $$b || exit 1; done
-	@echo "== bench/soak.py (60 s; make soak runs 10 minutes)"; $(BIN)/python bench/soak.py --seconds 60
+	$(BIN)/python bench/all.py
 
 soak: install
 	$(BIN)/python bench/soak.py
