@@ -6,15 +6,29 @@ position servo of finite bandwidth (velocity = feed-forward + 2 pi f_bw * error)
 velocity and acceleration saturation, integrated in fixed sub-steps; backlash between screw
 and wire; software limits (setpoints clamped), limit switches and mechanical hard stops beyond
 them; following-error detection; a drive watchdog; and a homing motion that searches the
-home flag, latches its edge slowly and settles there.
+home flag, latches its edge slowly and settles there (`halt` abandons it).
 
-Time advances only by the dt given to `read`: the simulation never sleeps, so tests run it
-faster than real time. Faults can be injected (`inject_*`) for tests.
+Time advances only by the dt given to `read` (the watchdog counts it; `t` is only reported;
+a dt over 1 s is integrated as 1 s, a non-finite or negative one as 0), so tests run faster
+than real time. Faults can be injected (`FaultInjectable`) and latch by the contract's rules
+(hal.interface); per cause, when it is detected and how long it persists (blocking enable and
+reset):
+
+- encoder dropout: in any state, DISABLED too (-> FAULT, not homed); while the signal is lost.
+- limit switch: a level, in any state; while the switch reads active.
+- drive watchdog: ENABLED and no setpoint for ``watchdog_timeout_s``; while communication is lost.
+- following error: ENABLED, not homing or halting; never (a jam at rest cannot be seen; it
+  faults again at the next motion).
+
+While communication is lost, enable, reset, home and halt are not delivered (refused, saying
+so; a DISABLED drive expects no setpoints and does not fault); disable acts through the drive's
+hard-wired enable input and always works.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 import random
 from dataclasses import dataclass
 
@@ -22,6 +36,7 @@ from wristctl.config import HalConfig, JointLimits, SimDriveConfig
 from wristctl.hal.interface import (
     AxisState,
     FaultCode,
+    HalError,
     Lifecycle,
     MotorBackend,
     MotorCommand,
@@ -34,6 +49,7 @@ from wristctl.hal.registry import register_backend
 _SEARCH, _LATCH, _SETTLE = 1, 2, 3
 _SETTLED_MM = 2e-3
 _SETTLED_MM_S = 0.05
+_MAX_DT_S = 1.0  # a longer read period is integrated as this (the watchdog has tripped long before)
 
 
 @dataclass(frozen=True)
@@ -51,7 +67,7 @@ class _Axis:
     """Physical state of one axis, in true coordinates (the home flag's edge at 0)."""
 
     __slots__ = (
-        "x", "v", "load", "sp", "ff", "offset", "homed", "homing", "fault", "fault_text",
+        "x", "v", "load", "sp", "ff", "offset", "homed", "homing", "braking", "fault", "causes",
         "fe_time", "switch", "stalled", "dropout", "noise", "trip", "reading", "sp0", "ff0", "sp_now", "ff_now",
     )
 
@@ -68,10 +84,11 @@ class _Axis:
         self.ff_now = 0.0
         self.homed = False
         self.homing = 0        # 0 or the homing phase
-        self.fault = FaultCode.NONE
-        self.fault_text: str | None = None
+        self.braking = False   # halted: braking to rest, then holding where it stopped
+        self.fault = FaultCode.NONE                  # the first cause latched since the last reset
+        self.causes: dict[FaultCode, str] = {}       # every cause latched since then, in order
         self.fe_time = 0.0     # how long the following error has been above threshold (s)
-        self.switch = False    # limit switch state at the previous check
+        self.switch = False    # limit switch state at the last check
         self.stalled = False
         self.dropout = False
         self.noise = 0.0       # encoder noise, standard deviation in counts
@@ -81,7 +98,7 @@ class _Axis:
 
 @register_backend("sim")
 class SimBackend(MotorBackend):
-    """Simulated two-axis lead-screw drive (see the module docstring).
+    """Simulated two-axis lead-screw drive (see the module docstring); implements `FaultInjectable`.
 
     Parameters
     ----------
@@ -97,6 +114,10 @@ class SimBackend(MotorBackend):
         self.limits = (float(limits.dl_max[0]), float(limits.dl_max[1]))
         self._switch = tuple(m + c.limit_switch_margin for m in self.limits)
         self._stop = tuple(m + c.hard_stop_margin for m in self.limits)
+        for i, x in enumerate(c.initial_position):
+            if not abs(x) <= self._stop[i]:
+                raise HalError(f"hal.toml: sim.initial_position[{i}] = {x!r} mm is beyond the hard stop at "
+                               f"+/-{self._stop[i]!r} mm")
         self._quantum = c.pitch / c.encoder_counts
         self._kp = 2.0 * math.pi * c.servo_bandwidth_hz
         self._rng = random.Random(c.seed)
@@ -108,11 +129,18 @@ class SimBackend(MotorBackend):
         self._stopping = False
         self._comm_lost = False
         self.t = 0.0
-        self._last_write = 0.0
+        self._quiet = 0.0  # time since the last setpoint reached the drive, while ENABLED (s)
 
     # ------------------------------------------------------------ lifecycle
     def enable(self) -> Status:
+        if self._comm_lost:
+            return Status(False, "drive communication lost: enable not delivered")
+        self._sense()
         if self.lifecycle is Lifecycle.FAULT:
+            present = self._present_causes()
+            if present:
+                return Status(False, f"drive in FAULT and the cause persists ({'; '.join(present)}): "
+                                     "enable refused; reset once it is gone")
             return Status(False, f"drive in FAULT ({self._fault_summary()}): reset first")
         if self.lifecycle is Lifecycle.ENABLED:
             return Status(True)
@@ -120,58 +148,85 @@ class SimBackend(MotorBackend):
             a.sp = a.sp0 = a.reading
             a.ff = a.ff0 = 0.0
             a.fe_time = 0.0
+            a.braking = False
         self.lifecycle = Lifecycle.ENABLED
         self._stopping = False
-        self._last_write = self.t
+        self._quiet = 0.0
         return Status(True)
 
     def disable(self) -> Status:
         for a in self._axes:
             a.homing = 0
+            a.braking = False
         if self.lifecycle is Lifecycle.ENABLED:
             self.lifecycle = Lifecycle.DISABLED
             self._stopping = True
         return Status(True)
 
     def reset(self) -> Status:
+        if self._comm_lost:
+            return Status(False, "drive communication lost: reset not delivered" +
+                          ("; fault kept" if self.lifecycle is Lifecycle.FAULT else ""))
+        self._sense()
         if self.lifecycle is not Lifecycle.FAULT:
             return Status(True)
-        for i, a in enumerate(self._axes):
-            if a.dropout:
-                return Status(False, f"axis {i + 1}: encoder signal still lost; fault kept")
+        present = self._present_causes()
+        if present:
+            return Status(False, f"reset refused: the cause persists ({'; '.join(present)}): fault kept")
         for a in self._axes:
-            a.fault, a.fault_text, a.fe_time = FaultCode.NONE, None, 0.0
+            a.causes.clear()
+            a.fault, a.fe_time = FaultCode.NONE, 0.0
         self.lifecycle = Lifecycle.DISABLED
         return Status(True)
 
     def home(self) -> Status:
+        if self._comm_lost:
+            return Status(False, "drive communication lost: home not delivered")
+        self._sense()
         if self.lifecycle is not Lifecycle.ENABLED:
             return Status(False, f"homing needs the drive ENABLED, it is {self.lifecycle.value}")
         for a in self._axes:
             a.homing = _SEARCH
             a.homed = False
+            a.braking = False
         return Status(True)
+
+    def halt(self) -> Status:
+        """Brake a homing motion at max_acceleration, abandon it (not homed) and hold where it stops."""
+        if self._comm_lost:
+            return Status(False, "drive communication lost: halt not delivered")
+        if self.lifecycle is not Lifecycle.ENABLED:
+            return Status(True)
+        stopped = []
+        for i, a in enumerate(self._axes):
+            if a.homing:
+                a.homing, a.homed, a.braking = 0, False, True
+                stopped.append(str(i + 1))
+        return Status(True, f"homing abandoned on axis {', '.join(stopped)}" if stopped else None)
 
     # ---------------------------------------------------------- fault injection
     def inject_stall(self, axis: int, on: bool = True) -> None:
         """Jam axis `axis` (0 or 1): the screw stops moving whatever the motor does."""
-        self._axes[axis].stalled = on
+        self._axes[_axis(axis)].stalled = _on(on)
 
     def inject_encoder_dropout(self, axis: int, on: bool = True) -> None:
         """Lose the encoder signal of `axis`: the drive faults and the reading freezes."""
-        self._axes[axis].dropout = on
+        self._axes[_axis(axis)].dropout = _on(on)
 
     def inject_encoder_noise(self, axis: int, counts: float) -> None:
         """Add Gaussian noise of `counts` standard deviation to the readings of `axis` (0 turns it off)."""
-        self._axes[axis].noise = counts
+        i = _axis(axis)
+        if isinstance(counts, bool) or not isinstance(counts, numbers.Real) or not 0.0 <= counts < math.inf:
+            raise ValueError(f"counts = {counts!r} must be a finite number >= 0")
+        self._axes[i].noise = float(counts)
 
     def inject_comm_loss(self, on: bool = True) -> None:
-        """Writes no longer reach the drive (its watchdog then trips)."""
-        self._comm_lost = on
+        """Setpoints and lifecycle requests no longer reach the drive (its watchdog then trips)."""
+        self._comm_lost = _on(on)
 
     def inject_limit_trip(self, axis: int, on: bool = True) -> None:
         """Make the limit switch of `axis` read active."""
-        self._axes[axis].trip = on
+        self._axes[_axis(axis)].trip = _on(on)
 
     def load_positions(self) -> tuple[float, float]:
         """Where the wires really are (after the backlash), in encoder coordinates (mm): simulation truth."""
@@ -190,26 +245,20 @@ class SimBackend(MotorBackend):
 
     # ------------------------------------------------------------- cyclic
     def write(self, t: float, dt: float, command: MotorCommand) -> WriteStatus:
+        """Send setpoints (t and dt are not used: the watchdog counts the dt given to `read`)."""
         if self._comm_lost:
             return WriteStatus(False, message="drive communication lost: setpoint not delivered")
-        self._last_write = t
-        pos = command.position
-        vel = command.velocity if command.velocity is not None else (0.0, 0.0)
-        try:
-            values = [float(pos[0]), float(pos[1]), float(vel[0]), float(vel[1])]
-        except (TypeError, ValueError, IndexError):
-            return WriteStatus(False, message=f"setpoint {command!r} is not two positions and two velocities: ignored")
-        for i, x in enumerate(values):
-            if not math.isfinite(x):
-                what = f"position[{i}]" if i < 2 else f"velocity[{i - 2}]"
-                return WriteStatus(False, message=f"{what} = {x!r} is not finite: ignored, previous setpoint kept")
+        self._quiet = 0.0
+        values = _plain_setpoint(command) or _setpoint(command)
+        if isinstance(values, str):
+            return WriteStatus(False, message=values)
         if self.lifecycle is not Lifecycle.ENABLED:
             return WriteStatus(False, message=f"drive is {self.lifecycle.value}: setpoint ignored")
         clamped = [False, False]
         notes = []
         for i, a in enumerate(self._axes):
-            if a.homing:
-                notes.append(f"axis {i + 1} homing: setpoint ignored")
+            if a.homing or a.braking:
+                notes.append(f"axis {i + 1} {'homing' if a.homing else 'halting'}: setpoint ignored")
                 continue
             p, lim = values[i], self.limits[i]
             if p > lim or p < -lim:
@@ -223,6 +272,9 @@ class SimBackend(MotorBackend):
 
     def read(self, t: float, dt: float) -> MotorState:
         c = self.config
+        if type(dt) is not float or not 0.0 <= dt <= _MAX_DT_S:  # the common case costs one test
+            f = _finite(dt)
+            dt = 0.0 if f is None or f < 0.0 else min(f, _MAX_DT_S)
         if dt > 0.0:
             n = max(1, math.ceil(dt / c.substep_s - 1e-9))
             h = dt / n
@@ -236,9 +288,14 @@ class SimBackend(MotorBackend):
                 for b00, b10, b01, b11, d00, d10, d01, d11 in self._basis(n):
                     a.sp_now = b00 * p0 + b10 * m0 + b01 * p1 + b11 * m1
                     a.ff_now = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / dt
-                    self._step(a, stop, h, powered)
+                    if self._step(a, stop, h, powered):  # the drive set its own reference: hold it
+                        p0, p1, m0, m1 = a.sp, a.sp, 0.0, 0.0
                 a.sp0, a.ff0 = a.sp, a.ff
-        self.t = t
+        if type(t) is float and math.isfinite(t):
+            self.t = t
+        else:
+            f = _finite(t)
+            self.t = self.t if f is None else f
         self._check(dt)
         return self._state()
 
@@ -257,7 +314,8 @@ class SimBackend(MotorBackend):
             self._bases[n] = cached
         return cached
 
-    def _step(self, a: _Axis, stop: float, h: float, powered: bool) -> None:
+    def _step(self, a: _Axis, stop: float, h: float, powered: bool) -> bool:
+        """One sub-step of axis `a`; true when the drive has just set its own reference (a.sp)."""
         c = self.config
         if powered:
             if a.homing == _SEARCH or a.homing == _LATCH:
@@ -265,13 +323,15 @@ class SimBackend(MotorBackend):
                 # fast, the latch slowly back across it after the search has overshot.
                 speed = c.homing_speed if a.homing == _SEARCH else 0.1 * c.homing_speed
                 v_des = speed if a.x < 0.0 else -speed
+            elif a.braking:
+                v_des = 0.0
             else:
                 v_des = a.ff_now + self._kp * (a.sp_now - (a.x - a.offset))
         elif self._stopping:
             v_des = 0.0
         else:
             a.v = 0.0  # lead screws are not back-drivable: unpowered means at rest
-            return
+            return False
         vmax, dvmax = c.max_velocity, c.max_acceleration * h
         v_des = -vmax if v_des < -vmax else (vmax if v_des > vmax else v_des)
         dv = v_des - a.v
@@ -284,15 +344,22 @@ class SimBackend(MotorBackend):
             a.x, a.v = stop, 0.0
         elif a.x < -stop:
             a.x, a.v = -stop, 0.0
-        if powered and a.homing and (x_prev < 0.0) != (a.x < 0.0):
-            self._homing_edge(a)
         half = 0.5 * c.backlash
         if a.x - a.load > half:
             a.load = a.x - half
         elif a.load - a.x > half:
             a.load = a.x + half
+        if powered:
+            if a.homing and (x_prev < 0.0) != (a.x < 0.0):
+                return self._homing_edge(a)
+            if a.braking and a.v == 0.0:  # halted: hold here
+                a.braking = False
+                a.sp = a.sp0 = a.sp_now = a.x - a.offset
+                a.ff = a.ff0 = a.ff_now = 0.0
+                return True
+        return False
 
-    def _homing_edge(self, a: _Axis) -> None:
+    def _homing_edge(self, a: _Axis) -> bool:
         if a.homing == _SEARCH:
             a.homing = _LATCH
         elif a.homing == _LATCH:
@@ -300,52 +367,86 @@ class SimBackend(MotorBackend):
             a.sp = a.sp0 = a.sp_now = 0.0
             a.ff = a.ff0 = a.ff_now = 0.0
             a.homing = _SETTLE
+            return True
+        return False
+
+    def _sense(self) -> None:
+        """Sample the level-sensitive fault inputs (encoder signal, limit switches); latch the active ones."""
+        for i, a in enumerate(self._axes):
+            a.switch = a.trip or abs(a.x) >= self._switch[i]  # true coordinates, like the stops
+            if a.dropout and FaultCode.ENCODER not in a.causes:
+                self._latch(a, FaultCode.ENCODER, f"axis {i + 1}: encoder signal lost")
+                a.homed = False
+            if a.switch and FaultCode.LIMIT_SWITCH not in a.causes:
+                self._latch(a, FaultCode.LIMIT_SWITCH,
+                            f"axis {i + 1}: limit switch tripped at {a.x - a.offset:.4f} mm")
 
     def _check(self, dt: float) -> None:
         c = self.config
-        enabled = self.lifecycle is Lifecycle.ENABLED
+        if self.lifecycle is Lifecycle.ENABLED:
+            self._quiet += dt
         for i, a in enumerate(self._axes):
-            if a.dropout:
-                if a.fault is FaultCode.NONE:
-                    self._fault(a, FaultCode.ENCODER, f"axis {i + 1}: encoder signal lost")
-                    a.homed = False
-            else:
+            if not a.dropout:
                 a.reading = self._encoder(a)
+            if a.dropout or a.trip or abs(a.x) >= self._switch[i] or a.switch:
+                self._sense()
+        for i, a in enumerate(self._axes):
             pos = a.x - a.offset
-            switch = a.trip or abs(a.x) >= self._switch[i]  # true coordinates, like the stops
-            if switch and not a.switch and enabled:
-                self._fault(a, FaultCode.LIMIT_SWITCH, f"axis {i + 1}: limit switch tripped at {pos:.4f} mm")
-            a.switch = switch
             if a.homing == _SETTLE and abs(a.sp - pos) < _SETTLED_MM and abs(a.v) < _SETTLED_MM_S:
                 a.homing, a.homed = 0, True
-            if enabled and not a.homing:
+            if self.lifecycle is Lifecycle.ENABLED and not a.homing and not a.braking:
                 if abs(a.sp - pos) > c.following_error:
                     a.fe_time += dt
                     if a.fe_time > c.following_error_time_s:
-                        self._fault(
+                        self._latch(
                             a, FaultCode.FOLLOWING_ERROR,
                             f"axis {i + 1}: following error {a.sp - pos:+.3f} mm beyond "
                             f"{c.following_error} mm for {a.fe_time * 1e3:.0f} ms",
                         )
                 else:
                     a.fe_time = 0.0
-        if self.lifecycle is Lifecycle.ENABLED and self.t - self._last_write > c.watchdog_timeout_s:
-            quiet = self.t - self._last_write
+        if self.lifecycle is Lifecycle.ENABLED and self._quiet > c.watchdog_timeout_s:
             for i, a in enumerate(self._axes):
-                self._fault(a, FaultCode.COMM_TIMEOUT, f"axis {i + 1}: no setpoint for {quiet * 1e3:.0f} ms (drive watchdog {c.watchdog_timeout_s * 1e3:.0f} ms): holding")
+                self._latch(a, FaultCode.COMM_TIMEOUT,
+                            f"axis {i + 1}: no setpoint for {self._quiet * 1e3:.0f} ms "
+                            f"(drive watchdog {c.watchdog_timeout_s * 1e3:.0f} ms): holding")
         if self._stopping and all(abs(a.v) < 1e-12 for a in self._axes):
             self._stopping = False
 
-    def _fault(self, a: _Axis, code: FaultCode, text: str) -> None:
+    def _latch(self, a: _Axis, code: FaultCode, text: str) -> None:
+        """Record a fault cause on axis `a` and put the drive in FAULT (from any state)."""
+        if code not in a.causes:
+            a.causes[code] = text
         if a.fault is FaultCode.NONE:
-            a.fault, a.fault_text = code, text
+            a.fault = code
         a.homing = 0
+        a.braking = False
         if self.lifecycle is Lifecycle.ENABLED:
-            self.lifecycle = Lifecycle.FAULT
             self._stopping = True  # quick stop at the acceleration limit, then power off
+        self.lifecycle = Lifecycle.FAULT
+
+    def _persists(self, a: _Axis, code: FaultCode) -> bool:
+        if code is FaultCode.ENCODER:
+            return a.dropout
+        if code is FaultCode.LIMIT_SWITCH:
+            return a.switch
+        if code is FaultCode.COMM_TIMEOUT:
+            return self._comm_lost
+        return False
+
+    def _present_causes(self) -> list[str]:
+        return [text for a in self._axes for code, text in a.causes.items() if self._persists(a, code)]
+
+    def _axis_text(self, a: _Axis) -> str | None:
+        if not a.causes:
+            return None
+        return "; ".join(
+            text if code is FaultCode.FOLLOWING_ERROR or self._persists(a, code) else f"{text} (gone since)"
+            for code, text in a.causes.items()
+        )
 
     def _fault_summary(self) -> str:
-        return "; ".join(a.fault_text for a in self._axes if a.fault_text) or "no cause recorded"
+        return "; ".join(t for t in map(self._axis_text, self._axes) if t) or "no cause recorded"
 
     def _encoder(self, a: _Axis) -> float:
         counts = round((a.x - a.offset) / self._quantum)
@@ -364,9 +465,84 @@ class SimBackend(MotorBackend):
                 homing=a.homing != 0,
                 at_limit=a.switch,
                 fault=a.fault,
-                fault_text=a.fault_text,
+                fault_text=self._axis_text(a) if a.causes else None,
             )
             for a in self._axes
         )
         return MotorState(self.t, self.lifecycle, axes)  # type: ignore[arg-type]
 
+
+def _axis(axis: object) -> int:
+    if isinstance(axis, bool) or not isinstance(axis, numbers.Integral) or axis not in (0, 1):
+        raise ValueError(f"axis = {axis!r} must be the int 0 or 1")
+    return int(axis)
+
+
+def _on(on: object) -> bool:
+    if not isinstance(on, bool):
+        raise ValueError(f"on = {on!r} must be True or False")
+    return on
+
+
+def _finite(x: object) -> float | None:
+    """x as a finite float, or None when it is not a finite real number (never raises)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, bool) or not isinstance(x, numbers.Real):
+        return None
+    try:
+        f = float(x)
+    except Exception:  # noqa: BLE001  (an int too large for a float, a broken __float__)
+        return None
+    return f if math.isfinite(f) else None
+
+
+def _plain_setpoint(command: object) -> list[float] | None:
+    """The common case fast: a MotorCommand of float tuples, all finite; else None (never raises)."""
+    if type(command) is not MotorCommand:
+        return None
+    pos, vel = command.position, command.velocity
+    if type(pos) is not tuple or len(pos) != 2:
+        return None
+    if vel is None:
+        vel = (0.0, 0.0)
+    elif type(vel) is not tuple or len(vel) != 2:
+        return None
+    values = [pos[0], pos[1], vel[0], vel[1]]
+    for x in values:
+        if type(x) is not float or not math.isfinite(x):
+            return None
+    return values
+
+
+def _setpoint(command: object) -> list[float] | str:
+    """[p0, p1, v0, v1] of a command, or why it is not one (never raises)."""
+    try:
+        pos = command.position  # type: ignore[attr-defined]
+        vel = command.velocity  # type: ignore[attr-defined]
+        if vel is None:
+            vel = (0.0, 0.0)
+        text = isinstance(pos, (str, bytes)) or isinstance(vel, (str, bytes))
+        pair = None if text else [list(pos), list(vel)]
+    except Exception:  # noqa: BLE001
+        pair = None
+    if pair is None or len(pair[0]) != 2 or len(pair[1]) != 2:
+        return f"setpoint {_short(command)} is not two positions and two velocities: ignored"
+    values = pair[0] + pair[1]
+    for i, x in enumerate(values):
+        f = _finite(x)
+        if f is None:
+            what = f"position[{i}]" if i < 2 else f"velocity[{i - 2}]"
+            if isinstance(x, numbers.Real) and not isinstance(x, bool):
+                return f"{what} = {_short(x)} is not finite: ignored, previous setpoint kept"
+            return f"{what} = {_short(x)} is not a number: ignored, previous setpoint kept"
+        values[i] = f
+    return values
+
+
+def _short(x: object) -> str:
+    try:
+        r = repr(x)
+    except Exception:  # noqa: BLE001
+        r = f"<{type(x).__name__}>"
+    return r if len(r) <= 80 else r[:77] + "..."

@@ -181,7 +181,7 @@ def test_encoder_dropout_faults_and_blocks_reset(homed):
     st = r.run(0.01, MotorCommand((0.0, 0.0)))
     assert st.axes[0].fault is FaultCode.ENCODER and not st.axes[0].homed
     status = b.reset()
-    assert not status.ok and "encoder signal still lost" in status.message
+    assert not status.ok and "the cause persists (axis 1: encoder signal lost)" in status.message
     b.inject_encoder_dropout(0, False)
     assert b.reset().ok
 
@@ -279,3 +279,45 @@ def test_a_setpoint_that_stops_at_the_limit_is_not_overtravelled(homed):
         peak = max(peak, truth.screw[0] - truth.encoder_zero[0])
     assert r.states[-1].lifecycle.value == "ENABLED"
     assert 2.999 < peak <= 3.0 + 1e-9
+
+
+def test_halt_brakes_homing_at_the_acceleration_limit_and_holds_where_it_stopped():
+    """At 20 mm/s^2 braking from 2 mm/s takes 0.1 s and 0.1 mm: neither instant nor slower."""
+    b = make_sim(initial_position=(1.0, -1.0), max_acceleration=20.0)
+    r = Runner(b)
+    assert b.enable().ok and b.home().ok
+    r.run(0.3, lambda t: MotorCommand(r.states[-1].position))
+    v0 = b.config.homing_speed
+    assert r.states[-1].homing and r.states[-1].velocity == pytest.approx((-v0, v0))
+    x0 = b.truth().screw
+    assert b.halt().ok
+    n0 = len(r.states)
+    r.run(0.4, lambda t: MotorCommand(r.states[-1].position))
+    after = r.states[n0:]
+    t_stop = next(s.t for s in after if max(map(abs, s.velocity)) < 1e-12) - r.states[n0 - 1].t
+    assert t_stop == pytest.approx(v0 / b.config.max_acceleration, abs=0.002)
+    d = v0 * v0 / (2 * b.config.max_acceleration)
+    x1 = b.truth().screw
+    assert abs(x1[0] - x0[0]) == pytest.approx(d, abs=1e-3) and abs(x1[1] - x0[1]) == pytest.approx(d, abs=1e-3)
+    assert all(s.lifecycle is Lifecycle.ENABLED and not s.homing and not s.homed for s in after)
+    assert any("halting: setpoint ignored" in (s.message or "") for s in r.statuses[n0:])
+    stopped = [s.position for s in after if s.t >= r.states[n0 - 1].t + t_stop + 0.01]
+    assert max(abs(p[0] - stopped[0][0]) for p in stopped) < 1e-9  # held, not drifting
+
+
+def test_watchdog_counts_the_read_periods_whatever_the_timestamps(homed):
+    """A stuck or non-finite timestamp must not keep the drive watchdog from tripping."""
+    b = homed.b
+    for k in range(200):
+        st = b.read(math.nan if k % 2 else 5.0, 0.001)
+        if st.lifecycle is Lifecycle.FAULT:
+            break
+    assert st.lifecycle is Lifecycle.FAULT and st.axes[0].fault is FaultCode.COMM_TIMEOUT
+    assert 100 <= k + 1 <= 102
+
+
+def test_initial_position_beyond_the_hard_stop_is_a_set_up_error():
+    from wristctl.hal import HalError
+
+    with pytest.raises(HalError, match=r"initial_position\[1\] = -3.5 mm is beyond the hard stop"):
+        make_sim(initial_position=(0.0, -3.5))
