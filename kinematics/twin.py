@@ -10,14 +10,18 @@ disk pose (centre and rotation vector). Residuals (30): each wire's end meets it
 position and orientation (24), and the disk is in equilibrium under the wires and an optional
 external force and moment on the tool (6). RK4 integrates each rod (one step function applied
 N times); Newton's method on the exact CasADi Jacobian, compiled to native code, solves the
-system, warm-started from the previous solution, with continuation from the straight pose when
-cold. A failed solve raises `TwinSolveError` with its residual; it is never returned as a pose.
-Without external load the shape does not depend on E (the forces scale with it).
+system, warm-started from the previous solution; farther from it, by continuation along the
+segment from the previous solution (the same equilibrium branch), else from the straight pose.
+Every solve is bounded: at most `max_evals` evaluations of the equations and `time_budget_s` of
+wall time, whatever the input. A failed solve raises `TwinSolveError` with its residual; it is
+never returned as a pose. Without external load the shape does not depend on E (the forces scale
+with it).
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -46,7 +50,10 @@ class TwinSolveError(KinematicsError):
 @dataclass(frozen=True)
 class TwinParameters:
     """Material and numerics of the twin: E (N/mm^2, 60 GPa), Poisson's ratio, RK4 steps per rod,
-    Newton tolerance on the scaled residual, iterations, and continuation steps for a cold solve."""
+    Newton tolerance on the scaled residual, iterations of one Newton run, continuation steps for a
+    cold solve, and the bound of one whole solve: evaluations of the equations (with their Jacobian;
+    about 0.2 ms each when compiled), and wall time (None: evaluations only, so that offline results
+    do not depend on the machine's load; `solve` may set one per call)."""
 
     E: float = 60000.0
     poisson: float = 0.3
@@ -54,16 +61,43 @@ class TwinParameters:
     tol: float = 1e-10
     max_iter: int = 25
     continuation: int = 12
+    max_evals: int = 1000
+    time_budget_s: float | None = None
+
+
+class _OverBudget(Exception):
+    pass
+
+
+class _Budget:
+    """What one solve may still spend; `charge` raises `_OverBudget` once it is spent."""
+
+    def __init__(self, evals: int, seconds: float | None) -> None:
+        self.max_evals = evals
+        self.evals = 0
+        self.start = time.perf_counter()
+        self.deadline = None if seconds is None else self.start + seconds
+        self.residual = math.inf  # the last residual norm reached
+
+    def charge(self) -> None:
+        if self.evals >= self.max_evals or (self.deadline is not None and time.perf_counter() > self.deadline):
+            raise _OverBudget
+        self.evals += 1
+
+    def elapsed_ms(self) -> float:
+        return (time.perf_counter() - self.start) * 1e3
 
 
 @dataclass(frozen=True)
 class TwinSolution:
-    """A solved configuration: pose of the tool, the 30 unknowns, the residual norm, Newton iterations."""
+    """A solved configuration: pose of the tool, the 30 unknowns, the residual norm, Newton iterations,
+    and the evaluations of the equations the solve spent."""
 
     pose: Pose
     x: np.ndarray
     residual: float
     iterations: int
+    evaluations: int = 0
 
 
 def _hat(v):
@@ -111,7 +145,7 @@ class Twin:
             compiled = native.compile_functions([self.newton_function], "wristctl_twin")
             if compiled is not None:
                 self._native = compiled["twin_newton"]
-        self._last: tuple[np.ndarray, np.ndarray] | None = None  # (q, x) of the last solution
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (q, wext, x) of the last solution
 
     # ------------------------------------------------------------ equations
     def _build(self) -> None:
@@ -202,12 +236,18 @@ class Twin:
         return x
 
     # ---------------------------------------------------------------- solve
-    def newton(self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None) -> tuple[np.ndarray, float, int]:
-        """Newton's method with backtracking from x0; returns (x, |r|, iterations) (not checked)."""
+    def newton(self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None,
+               budget: _Budget | None = None) -> tuple[np.ndarray, float, int]:
+        """Newton's method with backtracking from x0; returns (x, |r|, iterations) (not checked).
+        With a `budget`, every evaluation is charged to it (`_OverBudget` once it is spent)."""
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
+        charge = budget.charge if budget is not None else (lambda: None)
         x = x0.copy()
+        charge()
         r, J, _ = self._eval(x, q, w)
         norm = float(np.linalg.norm(r))
+        if budget is not None:
+            budget.residual = norm
         for it in range(1, self.params.max_iter + 1):
             if norm < self.params.tol:
                 return x, norm, it - 1
@@ -218,6 +258,7 @@ class Twin:
             t = 1.0
             while t > 1e-4:
                 xn = x + t * dx
+                charge()
                 rn, Jn, _ = self._eval(xn, q, w)
                 nn = float(np.linalg.norm(rn))
                 if np.isfinite(nn) and nn < norm:
@@ -226,10 +267,19 @@ class Twin:
             else:
                 return x, norm, it
             x, r, J, norm = xn, rn, Jn, nn
+            if budget is not None:
+                budget.residual = norm
         return x, norm, self.params.max_iter
 
-    def solve(self, q, wext=None, x0: np.ndarray | None = None) -> TwinSolution:
-        """Solve at q (mm): warm from x0 (or the last solution), else by continuation from straight."""
+    def forget(self) -> None:
+        """Drop the warm start: the next solve starts from the straight pose."""
+        self._last = None
+
+    def solve(self, q, wext=None, x0: np.ndarray | None = None, time_budget_s: float | None = None) -> TwinSolution:
+        """Solve at q (mm): warm from x0 (or the last solution nearby), else by continuation from the
+        last solution or from the straight pose; bounded by `max_evals` evaluations and by
+        `time_budget_s` seconds (this call's, else the parameters'), beyond which it raises
+        `TwinSolveError` saying so."""
         qa = np.asarray(q, dtype=float)
         if qa.shape != (2,) or not np.all(np.isfinite(qa)):
             raise KinematicsError(f"q must be 2 finite numbers (mm), got {q!r}")
@@ -237,35 +287,64 @@ class Twin:
             if abs(qa[i]) > self.dl_max[i] + 1e-9:
                 raise KinematicsError(f"q[{i}] = {float(qa[i])!r} mm is outside the joint limit +/-{float(self.dl_max[i])!r} mm")
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
-        start = x0
-        if start is None and self._last is not None and np.abs(qa - self._last[0]).max() <= WARM_RADIUS:
-            start = self._last[1]  # nearby: the previous equilibrium is on the same branch
+        if w.shape != (6,) or not np.all(np.isfinite(w)):
+            raise KinematicsError(f"wext must be 6 finite numbers (N, N mm), got {wext!r}")
+        seconds = self.params.time_budget_s if time_budget_s is None else time_budget_s
+        budget = _Budget(self.params.max_evals, seconds)
+        try:
+            return self._solve(qa, w, x0, budget)
+        except _OverBudget:
+            raise TwinSolveError(
+                f"twin: gave up at q = {qa.tolist()} after {budget.evals} evaluations in {budget.elapsed_ms():.0f} ms "
+                f"(bound: {self.params.max_evals} evaluations, {seconds} s; residual {budget.residual:.2e})",
+                budget.residual) from None
+
+    def _solve(self, qa: np.ndarray, w: np.ndarray, x0: np.ndarray | None, budget: _Budget) -> TwinSolution:
+        tol = self.params.tol
+        K = self.params.continuation
         total = 0
+        last = self._last if x0 is None else None
+        start = x0
+        if last is not None and max(np.abs(qa - last[0]).max(), np.abs(w - last[1]).max()) <= WARM_RADIUS:
+            start = last[2]  # nearby: the previous equilibrium is on the same branch
+            last = None
         if start is not None:
-            x, norm, it = self.newton(qa, start, w)
+            x, norm, it = self.newton(qa, start, w, budget)
             total += it
-            if norm < self.params.tol:
-                return self._done(qa, x, norm, total, w)
+            if norm < tol:
+                return self._done(qa, x, norm, total, w, budget.evals)
+        if last is not None:
+            # continuation along the segment from the previous solution, in steps a warm start
+            # follows, when that takes fewer steps than from the straight pose
+            q0, w0, x = last
+            n = max(1, math.ceil(max(np.abs(qa - q0).max(), np.abs(w - w0).max()) / WARM_RADIUS))
+            if n <= K:
+                for k in range(1, n + 1):
+                    x, norm, it = self.newton(q0 + (qa - q0) * k / n, x, w0 + (w - w0) * k / n, budget)
+                    total += it
+                    if norm >= tol:
+                        break
+                else:
+                    return self._done(qa, x, norm, total, w, budget.evals)
         # continuation from the straight pose
         x = self.straight()
-        K = self.params.continuation
         for k in range(1, K + 1):
-            x, norm, it = self.newton(qa * k / K, x, w * k / K)
+            x, norm, it = self.newton(qa * k / K, x, w * k / K, budget)
             total += it
             if norm > 1e-6 and k < K:
                 raise TwinSolveError(f"twin: continuation stalled at {k}/{K} of q = {qa.tolist()} (residual {norm:.2e})", norm)
-        if norm >= self.params.tol:
-            raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {self.params.tol:.0e})", norm)
-        return self._done(qa, x, norm, total, w)
+        if norm >= tol:
+            raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {tol:.0e})", norm)
+        return self._done(qa, x, norm, total, w, budget.evals)
 
-    def _done(self, q, x, norm, iterations, w) -> TwinSolution:
+    def _done(self, q, x, norm, iterations, w, evals) -> TwinSolution:
         _, _, pose = self._eval(x, q, w)
         R = pose[3:12].reshape(3, 3, order="F")
         d = R[:, 2]
         theta = math.atan2(math.hypot(d[0], d[1]), d[2])
         phi = math.atan2(d[1], d[0]) if theta > 1e-12 else 0.0
-        self._last = (q.copy(), x.copy())
-        return TwinSolution(Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations)
+        self._last = (q.copy(), w.copy(), x.copy())
+        return TwinSolution(Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations, evals)
 
     def forward(self, q) -> Pose:
         """Pose of the tool at motor displacements q (mm), as the other models give it."""
