@@ -28,7 +28,7 @@ from wristctl.controller.feedback import Feedback, Publish, Tracker
 from wristctl.controller.smoothing import JointSmoother, Setpoint
 from wristctl.controller.states import POWERED, TRANSITIONS, Event, OperatingState, needs
 from wristctl.controller.stream import StreamVelocity
-from wristctl.hal import Lifecycle, MotorBackend, MotorCommand, MotorState
+from wristctl.hal import FaultInjectable, Lifecycle, MotorBackend, MotorCommand, MotorState
 from wristctl.kinematics import KinematicsError, WristModel
 
 log = logging.getLogger(__name__)
@@ -351,16 +351,27 @@ class ControllerCore:
         return None if bad else stamp
 
     def _inject(self, name: str, f: P.InjectFault) -> None:
-        method = getattr(self.backend, f"inject_{f.fault}", None)
-        if method is None:
-            self.error(name, f"{type(self.backend).__name__} cannot inject {f.fault}: ignored")
+        b = self.backend
+        if not isinstance(b, FaultInjectable):
+            self.error(name, f"{type(b).__name__} cannot inject faults: {f.fault} ignored")
             return
-        if f.fault == "comm_loss":
-            method(f.on)
-        elif f.fault == "encoder_noise":
-            method(f.axis, f.counts if f.on else 0.0)
-        else:
-            method(f.axis, f.on)
+        try:
+            if f.fault == "comm_loss":
+                b.inject_comm_loss(f.on)
+            elif f.fault == "encoder_noise":
+                b.inject_encoder_noise(f.axis, f.counts if f.on else 0.0)
+            elif f.fault == "stall":
+                b.inject_stall(f.axis, f.on)
+            elif f.fault == "encoder_dropout":
+                b.inject_encoder_dropout(f.axis, f.on)
+            elif f.fault == "limit_trip":
+                b.inject_limit_trip(f.axis, f.on)
+            else:
+                self.error(name, f"unknown fault {f.fault!r}: ignored")
+                return
+        except ValueError as e:
+            self.error(name, f"{f.fault} not injected: {e}")
+            return
         log.warning("fault injection: %s on axis %d %s", f.fault, f.axis + 1, "on" if f.on else "off")
 
     def _goal(self, name: str, cmd: P.CartesianGoal | P.JointGoal) -> Goal:

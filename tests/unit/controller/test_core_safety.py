@@ -4,6 +4,7 @@ stamps outside their window, one message never reaches another."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -14,7 +15,7 @@ from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import STAMP_WINDOW_S, ControllerCore, Incoming
 from wristctl.controller.states import PUBLISHED_PAIRS, TRANSITIONS, Event, OperatingState
-from wristctl.hal import create_backend
+from wristctl.hal import SimBackend, create_backend
 
 CFG = load_config()
 MOTION = CFG.controller.motion
@@ -71,7 +72,10 @@ def test_several_state_changes_in_one_tick_are_published_in_order(h):
     _pairs_ok(states)
 
 
-def test_pause_halts_homing_within_the_braking_distance_and_resume_needs_a_new_home(h):
+def test_pause_halts_homing_within_the_braking_distance_and_resume_needs_a_new_home():
+    # start far from the home flags, so that the homing is still moving when it is paused
+    sim = dataclasses.replace(CFG.hal.sim, initial_position=(2.0, -2.5))
+    h = Harness(dataclasses.replace(CFG, hal=dataclasses.replace(CFG.hal, sim=sim)))
     h.send(P.STATE_COMMAND, {"command": "enable"})
     h.step()
     h.send(P.STATE_COMMAND, {"command": "home"})
@@ -182,8 +186,7 @@ def test_a_stamp_outside_the_window_is_reported_once_and_left_out_of_the_figures
     assert "stamp outside the window ended after 20 command(s)" in h.errors(n)[-1]
 
 
-def test_a_message_that_breaks_its_handler_is_rejected_alone(ready):
-    """A command whose handling raises is rejected on its key; the pause in the same tick still applies."""
+def test_an_injection_the_backend_refuses_is_reported_and_the_next_command_applies(ready):
     h = ready
     n = len(h.out)
     # bypass the parser: an axis no drive has, as a parser bug would let through
@@ -192,7 +195,31 @@ def test_a_message_that_breaks_its_handler_is_rejected_alone(ready):
     h.step()
     assert h.core.state == "PAUSED"
     errs = [m for _, name, m in h.out[n:] if name == P.ERROR]
-    assert errs and errs[0]["key"] == "wrist/sim/inject" and "rejected" in errs[0]["message"]
+    assert errs and errs[0]["key"] == "wrist/sim/inject" and "not injected" in errs[0]["message"]
+    assert not any(m["state"] == "FAULT" for m in h.states())
+
+
+class _DriverWithABug(SimBackend):
+    """The simulated drive with a bug in one request: `home` raises (a driver's own defect)."""
+
+    def home(self):
+        raise RuntimeError("driver bug in home()")
+
+
+def test_a_message_whose_handling_raises_is_rejected_alone_and_the_next_one_applies():
+    h = Harness()
+    h.backend = _DriverWithABug(CFG.hal, CFG.wrist.limits)
+    h.core = ControllerCore(CFG, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    h.send(P.STATE_COMMAND, {"command": "enable"})
+    h.step()
+    n = len(h.out)
+    for c in ("home", "pause"):
+        h.send(P.STATE_COMMAND, {"command": c})
+    h.step()
+    assert h.core.state == "PAUSED"
+    errs = [m for _, name, m in h.out[n:] if name == P.ERROR]
+    assert len(errs) == 1 and errs[0]["key"] == "wrist/state_command"
+    assert "rejected: internal error while handling it" in errs[0]["message"] and "driver bug" in errs[0]["message"]
     assert not any(m["state"] == "FAULT" for m in h.states())
 
 
