@@ -59,12 +59,17 @@ def build_parser() -> argparse.ArgumentParser:
     router.add_argument("--secrets", metavar="DIR", help="secrets folder (default $WRISTCTL_SECRETS or ./secrets)")
     router.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
     router.add_argument("--config", metavar="DIR", help="configuration directory")
+    router.add_argument("--allow-insecure-permissions", action="store_true",
+                        help="only warn (instead of refusing to start) when its key, password or credentials file "
+                             "is accessible by group or others")
     router.set_defaults(func=lambda a: __import__("wristctl.controller.run", fromlist=["run_router"]).run_router(a))
     secure = sub.add_parser("secure", help="credentials of the secured profile")
     ss = secure.add_subparsers(dest="secure_command", required=True)
     init = ss.add_parser("init", help="create a development CA, certificates and credentials")
     init.add_argument("dir")
     init.add_argument("--host", action="append", help="host name or address the certificates are valid for (repeatable)")
+    init.add_argument("--operator", action="append", metavar="WRIST",
+                      help="also make the principal operator-WRIST, which may command the prefix WRIST only (repeatable)")
     init.set_defaults(func=lambda a: __import__("wristctl.controller.run", fromlist=["run_secure_init"]).run_secure_init(a))
     demo = sub.add_parser("demo", help="show the whole system working on the simulated backend")
     demo.add_argument("--out", default="reports/demo", help="folder for the pictures and reports")

@@ -21,7 +21,7 @@ from typing import Any, Callable, Sequence
 
 from wristctl.config import WristctlError, load_config
 from wristctl.controller import protocol as P
-from wristctl.controller.transport import Bus, session_config
+from wristctl.controller.transport import Bus, query_replies, session_config
 
 
 class ClientError(WristctlError, RuntimeError):
@@ -69,21 +69,37 @@ class WristClient:
         ``on_message(name, message, received)`` for every feedback message, on zenoh's thread.
     secrets : str, optional
         The secured profile's secrets folder: connect with TLS and the credentials of `principal`.
-    principal : str
-        "operator" (may command) or "monitor" (may only read feedback).
+    principal : str, optional
+        "operator" (commands the default prefix), "operator-NAME" (commands the prefix NAME only)
+        or "monitor" (may only read feedback). By default "operator-{prefix}" when the secrets
+        folder holds its certificate, else "operator".
+    allow_insecure_permissions : bool
+        Only warn (instead of refusing) when the key or password file is accessible by others.
+
+    The answer on `config` is taken only when every reply comes from one replier and says the
+    same; otherwise `ClientError` names the repliers and what each said (in the secured profile
+    the access control lets only the controller's reply through).
     """
 
     def __init__(self, connect: Sequence[str] | None = None, prefix: str | None = None,
                  zenoh_config: str | None = None, mode: str = "peer",
                  on_message: Callable[[str, dict, float], None] | None = None,
-                 secrets: str | None = None, principal: str = "operator") -> None:
+                 secrets: str | None = None, principal: str | None = None,
+                 allow_insecure_permissions: bool = False) -> None:
         settings = load_config().controller.zenoh
         self.prefix = prefix or settings.prefix
         endpoints = list(connect) if connect is not None else list(settings.listen)
         if secrets is not None:
-            from wristctl.controller.security import secure_config
+            from pathlib import Path
 
-            conf = secure_config(secrets, principal, "client", connect=endpoints)
+            from wristctl.controller.security import BOUND_OPERATOR, secure_config
+
+            if principal is None:
+                bound = f"operator-{self.prefix}"
+                principal = bound if BOUND_OPERATOR.fullmatch(bound) and (Path(secrets) / f"{bound}.pem").is_file() \
+                    else "operator"
+            conf = secure_config(secrets, principal, "client", connect=endpoints,
+                                 allow_insecure_permissions=allow_insecure_permissions)
         else:
             conf = session_config(settings, mode=mode, listen=[] if zenoh_config is None else None,
                                   connect=endpoints, config_file=zenoh_config)
@@ -172,9 +188,8 @@ class WristClient:
         """Query `config` until the controller answers; return its answer."""
         deadline = time.monotonic() + timeout
         while True:
-            replies = self._bus.query(P.key(self.prefix, P.CONFIG), timeout=min(1.0, max(0.05, deadline - time.monotonic())))
-            if replies:
-                info = P.decode(replies[0])
+            info = self._config_answer(min(1.0, max(0.05, deadline - time.monotonic())))
+            if info is not None:
                 self.wait_for(P.OPERATING_STATE, timeout=max(0.1, deadline - time.monotonic()))
                 return info
             if time.monotonic() >= deadline:
@@ -182,10 +197,15 @@ class WristClient:
             time.sleep(0.05)  # back-off between queries, not synchronisation
 
     def config(self, timeout: float = 2.0) -> dict[str, Any]:
-        replies = self._bus.query(P.key(self.prefix, P.CONFIG), timeout=timeout)
-        if not replies:
+        """The controller's answer on `config` (ClientError if none, or if more than one replier or
+        disagreeing replies were seen)."""
+        info = self._config_answer(timeout)
+        if info is None:
             raise ClientError(f"no answer on {self.prefix}/config within {timeout} s")
-        return P.decode(replies[0])
+        return info
+
+    def _config_answer(self, timeout: float) -> dict[str, Any] | None:
+        return config_answer(self._bus, P.key(self.prefix, P.CONFIG), timeout)
 
     # ------------------------------------------------------------ commands
     def command(self, command: str, wait: bool = True, timeout: float = 5.0) -> dict[str, Any] | None:
@@ -284,6 +304,35 @@ class WristClient:
     def put_raw(self, name: str, payload: bytes) -> None:
         """Publish raw bytes on a command key (for tests of bad input)."""
         self._bus.put(P.key(self.prefix, name), payload)
+
+
+def config_answer(bus: Bus, key: str, timeout: float) -> dict[str, Any] | None:
+    """The one answer on the config key `key`, or None if nobody answered within `timeout`; never the
+    first of several: `ClientError` when the replies come from more than one replier or disagree
+    (naming each replier and what it said), when the answer is an error or not a JSON object."""
+    replies = query_replies(bus, key, timeout)
+    if not replies:
+        return None
+    repliers = {r for r, _, _ in replies}
+    payloads = {(ok, data) for _, ok, data in replies}
+    if len(repliers) > 1 or len(payloads) > 1:
+        seen = "; ".join(f"{'replier ' + r if r else 'an unnamed replier'} "
+                         f"{'answered' if ok else 'replied with the error'} {_excerpt(data)}"
+                         for r, ok, data in replies)
+        raise ClientError(f"refusing the answer on {key}: only the controller may answer, with one answer, but "
+                          f"{len(replies)} replies came from {len(repliers)} replier(s): {seen}")
+    (ok, data), = payloads
+    if not ok:
+        raise ClientError(f"{key} answered with an error: {_excerpt(data)}")
+    try:
+        return P.decode(data)
+    except ValueError as e:
+        raise ClientError(f"{key} answered with what is not a JSON object ({e}): {_excerpt(data)}") from None
+
+
+def _excerpt(data: bytes, limit: int = 160) -> str:
+    text = data.decode("utf-8", "replace")
+    return repr(text if len(text) <= limit else text[:limit] + "...")
 
 
 def angle_between(a: Sequence[float], b: Sequence[float]) -> float:

@@ -84,10 +84,20 @@ def run_service(args: argparse.Namespace) -> int:
 
 def run_router(args: argparse.Namespace) -> int:
     """`wristctl router`: a zenoh router (a session in router mode) until SIGINT or SIGTERM."""
+    from wristctl.controller import security
     from wristctl.controller.transport import Bus
 
     cfg = load_config(getattr(args, "config", None))
-    conf = zenoh_config(args, cfg, "router", router=True)
+    template = getattr(args, "zenoh_config", None)
+    if getattr(args, "allow_insecure_permissions", False) and (
+            getattr(args, "secure", False) or (template is not None and security.is_template(template))):
+        # what zenoh_config does for the secured profile, with the refusal of private files that others
+        # may read turned into a warning, as asked on the command line
+        conf = security.secure_config(security.secrets_dir(getattr(args, "secrets", None)), "router", "router",
+                                      listen=getattr(args, "listen", None), template=template,
+                                      allow_insecure_permissions=True)
+    else:
+        conf = zenoh_config(args, cfg, "router", router=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -104,11 +114,17 @@ def run_router(args: argparse.Namespace) -> int:
 
 
 def run_secure_init(args: argparse.Namespace) -> int:
-    from wristctl.controller.security import PRINCIPALS, init_secrets
+    from wristctl.controller.security import PRINCIPALS, init_secrets, operator_principal
 
-    d = init_secrets(args.dir, tuple(args.host or ("localhost", "127.0.0.1")))
-    print(f"wrote a development CA, certificates, keys and passwords for {', '.join(PRINCIPALS)} in {d}")
+    wrists = tuple(getattr(args, "operator", None) or ())
+    d = init_secrets(args.dir, tuple(args.host or ("localhost", "127.0.0.1")), operators=wrists)
+    names = list(dict.fromkeys(wrists))
+    bound = [operator_principal(w) for w in names]
+    print(f"wrote a development CA, certificates, keys and passwords for {', '.join(PRINCIPALS + tuple(bound))} in {d} "
+          "(the folder 0700, keys and passwords 0600)")
     print("keep this folder out of version control; for a real theatre, use certificates from your own CA")
+    print("  `operator` commands the default prefix only"
+          + "".join(f"; `{b}` commands the prefix {w} only" for b, w in zip(bound, names, strict=True)))
     print(f"  controller: wristctl run --secure --secrets {d} --listen tls/0.0.0.0:7447")
     print(f"  operator:   wristctl scenario run esd-marking --secrets {d} --connect tls/ROBOT_HOST:7447")
     print(f"  router:     wristctl router --secure --secrets {d} --listen tls/0.0.0.0:7447")

@@ -181,3 +181,23 @@ class Bus:
             log.debug("session close: %s", e)
         for th in self._threads:
             th.join(timeout=1.0)
+
+
+def query_replies(bus: Bus, key: str, timeout: float) -> list[tuple[str | None, bool, bytes]]:
+    """Every reply to a query on `key` within `timeout` seconds, from every matching queryable and
+    none merged (target ALL, no consolidation: by default zenoh asks only the "best" queryable and
+    keeps one reply per key, which can hide a second replier): ``(replier, ok, payload)`` each, the
+    replier being the zenoh id of the session that answered (None if zenoh does not say)."""
+    out: list[tuple[str | None, bool, bytes]] = []
+    for reply in bus.session.get(key, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                                 timeout=timeout):
+        try:
+            rid = reply.replier_id  # unstable in zenoh-python 1.x
+            replier = None if rid is None else str(rid.zid)
+        except Exception:  # an older zenoh without it
+            replier = None
+        if reply.ok is not None:
+            out.append((replier, True, reply.ok.payload.to_bytes()))
+        else:
+            out.append((replier, False, reply.err.payload.to_bytes()))
+    return out

@@ -12,14 +12,14 @@ from pathlib import Path
 
 import pytest
 
-from wristctl.config import load_config
+from tests.sim.conftest import WRISTCTL, free_port
+from wristctl.config import ConfigError, load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
 from wristctl.controller.security import init_secrets, secure_config
 from wristctl.controller.service import ControllerService
 from wristctl.hal import create_backend
 from wristctl.kinematics import load_model
-from tests.sim.conftest import WRISTCTL, free_port
 
 
 @pytest.fixture(scope="module")
@@ -112,6 +112,7 @@ def test_controller_refuses_to_start_when_a_secret_is_missing(secrets, tmp_path)
     assert out.returncode == 2
     assert f"private key {partial / 'controller.key'} is missing" in out.stderr
     (partial / "controller.key").write_text("not a key")  # present but unusable
+    (partial / "controller.key").chmod(0o600)
     template = Path(__file__).resolve().parents[2] / "config" / "zenoh-secure.json5"
     out = subprocess.run([WRISTCTL, "run", "--zenoh-config", str(template), "--secrets", str(partial)],
                          capture_output=True, text=True, timeout=60)
@@ -174,3 +175,136 @@ def test_router_controller_and_client_as_three_processes(secrets, tmp_path):
                 p.send_signal(signal.SIGTERM)
                 p.wait(timeout=20)
     assert controller.returncode == 0 and router.returncode == 0
+
+
+# ---------------------------------------------------------------- secrets are private (finding 14)
+
+def _mode(path: Path) -> int:
+    import stat
+
+    return stat.S_IMODE(path.stat().st_mode)
+
+
+SECRET_FILES = ("ca.key", "credentials.txt") + tuple(f"{who}.{ext}" for who in ("controller", "operator", "monitor",
+                                                                                  "router", "operator-left")
+                                                     for ext in ("key", "password"))
+
+
+@pytest.fixture()
+def permissive_umask():
+    import os
+
+    old = os.umask(0o022)
+    try:
+        yield
+    finally:
+        os.umask(old)
+
+
+def test_init_makes_the_folder_and_every_secret_private_from_the_start(tmp_path, permissive_umask, monkeypatch):
+    """Under a permissive umask, and with os.chmod doing nothing (a secret must not depend on being
+    fixed after it was written), the folder is 0700 and every key and password 0600; a second
+    init over files someone made 0644 leaves them 0600 too."""
+    import os
+
+    monkeypatch.setattr(os, "chmod", lambda *a, **k: None)
+    d = init_secrets(tmp_path / "new" / "secrets", operators=("left",))
+    assert _mode(d) == 0o700
+    for name in SECRET_FILES:
+        assert _mode(d / name) == 0o600, name
+    assert _mode(d / "ca.pem") == 0o644 and _mode(d / "operator-left.pem") == 0o644  # certificates are public
+    monkeypatch.undo()
+    for name in SECRET_FILES:
+        os.chmod(d / name, 0o644)
+    os.chmod(d, 0o755)
+    init_secrets(d, operators=("left",))
+    assert _mode(d) == 0o700
+    assert {name: _mode(d / name) for name in SECRET_FILES} == {name: 0o600 for name in SECRET_FILES}
+    assert not [p.name for p in d.iterdir() if p.name.startswith(".")]  # no temporary file left behind
+
+
+def test_secure_init_command_line(tmp_path, permissive_umask):
+    d = tmp_path / "cli-secrets"
+    out = subprocess.run([WRISTCTL, "secure", "init", str(d), "--operator", "left", "--operator", "right"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "operator-left" in out.stdout and "operator-right" in out.stdout
+    assert _mode(d) == 0o700
+    for who in ("controller", "operator", "monitor", "router", "operator-left", "operator-right"):
+        assert _mode(d / f"{who}.key") == 0o600 and _mode(d / f"{who}.password") == 0o600, who
+    users = [line.split(":")[0] for line in (d / "credentials.txt").read_text().splitlines()]
+    assert users == ["controller", "operator", "monitor", "router", "operator-left", "operator-right"]
+    bad = subprocess.run([WRISTCTL, "secure", "init", str(tmp_path / "x"), "--operator", "le/ft"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "'le/ft' cannot name an operator's wrist" in bad.stderr
+
+
+def test_secrets_that_others_may_read_are_refused(secrets, tmp_path):
+    import os
+
+    copy = tmp_path / "copy"
+    shutil.copytree(secrets, copy)
+    os.chmod(copy / "controller.key", 0o644)
+    out = subprocess.run([WRISTCTL, "run", "--secure", "--secrets", str(copy)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2
+    assert (f"private key {copy / 'controller.key'} is accessible by group or others (mode 0644); "
+            f"run `chmod 600 {copy / 'controller.key'}`") in out.stderr
+    os.chmod(copy / "controller.key", 0o600)
+    for name, what, principal, role in (("controller.password", "password file", "controller", "listen"),
+                                        ("credentials.txt", "credentials file", "router", "router"),
+                                        ("operator.key", "private key", "operator", "client"),
+                                        ("monitor.password", "password file", "monitor", "client")):
+        os.chmod(copy / name, 0o640)
+        with pytest.raises(ConfigError, match=rf"{what} {copy / name} is accessible by group or others \(mode 0640\)"):
+            secure_config(copy, principal, role, connect=["tls/127.0.0.1:1"])
+        os.chmod(copy / name, 0o600)
+    secure_config(copy, "controller", "listen")  # all private again: accepted
+
+
+def _lines_until(proc: subprocess.Popen, text: str, timeout: float) -> list[str]:
+    """The lines of `proc`'s stderr up to the first containing `text` (AssertionError at the deadline or
+    if the process ends first)."""
+    import queue
+    import threading
+
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr] + [lines.put(None)], daemon=True).start()
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            line = lines.get(timeout=max(0.0, deadline - time.monotonic()))
+        except queue.Empty:
+            raise AssertionError(f"no line with {text!r} within {timeout} s: {seen}") from None
+        if line is None:
+            raise AssertionError(f"the process ended before a line with {text!r}: {seen}")
+        seen.append(line)
+        if text in line:
+            return seen
+
+
+def test_insecure_permissions_can_be_allowed_explicitly(secrets, tmp_path, caplog):
+    import logging
+    import os
+
+    copy = tmp_path / "copy"
+    shutil.copytree(secrets, copy)
+    os.chmod(copy / "router.key", 0o644)
+    with caplog.at_level(logging.WARNING, logger="wristctl.security"):
+        secure_config(copy, "router", "router", allow_insecure_permissions=True)
+    assert f"private key {copy / 'router.key'} is accessible by group or others (mode 0644)" in caplog.text
+    ep = f"tls/127.0.0.1:{free_port()}"
+    refused = subprocess.run([WRISTCTL, "router", "--secure", "--secrets", str(copy), "--listen", ep],
+                             capture_output=True, text=True, timeout=60)
+    assert refused.returncode == 2 and "--allow-insecure-permissions" in refused.stderr
+    router = subprocess.Popen([WRISTCTL, "router", "--secure", "--secrets", str(copy), "--listen", ep,
+                               "--allow-insecure-permissions"], stderr=subprocess.PIPE, text=True)
+    try:
+        seen = _lines_until(router, "router up", timeout=30.0)
+        assert any("router.key" in s and "used anyway" in s for s in seen), seen
+        assert router.poll() is None, seen
+    finally:
+        router.send_signal(signal.SIGTERM)
+        router.wait(timeout=20)  # its stderr is drained by _lines_until's reader
+    assert router.returncode == 0
