@@ -1,11 +1,27 @@
 """The controller as a running service: the fixed-rate loop on absolute deadlines, wired to zenoh.
 
-Two threads of its own beside zenoh's: commands wait in zenoh's channels until the loop
+Three threads of its own beside zenoh's: commands wait in zenoh's channels until the loop
 thread polls them (`Inbox`); the loop thread ticks `ControllerCore` at
 `rate_hz` on absolute deadlines (a late tick is counted, missed deadlines are skipped, never
-caught up in a burst, and the tick's dt is the time that really passed); a publisher thread
-encodes and sends what the core publishes, so a slow network never stalls the loop. Errors
-are rate-limited per key: beyond `errors_per_second`, a summary says how many were held back.
+caught up in a burst, and the tick's dt is the time that really passed); two publisher threads
+encode and send what the core publishes, so a slow network never stalls the loop: one for the
+streams (measured_*, setpoint_*: dropping puts, and under a backlog only the newest message of
+each is sent) and one for the reliable keys (operating_state, error, stats: blocking puts). A
+subscriber that stops reading can make a blocking put wait, but only on the reliable thread
+and on the reliable keys' own zenoh priority, so the streams to everyone else go on; after
+`BLOCK_TIMEOUT_S` zenoh closes that subscriber's link and the reliable keys go on too.
+Errors are rate-limited per key: beyond `errors_per_second`, a summary says how many were held
+back.
+
+Memory the command channels can hold: zenoh refuses every message larger than `max_message`
+(the smallest power of two >= max_payload_bytes + 1 KiB, so 8 KiB for 4096-byte payloads)
+before it is copied, the links' batches and receive buffers are that size too, and a payload
+between max_payload_bytes and that is handed to the inbox as `Oversized`, never copied. A
+sample waiting in a channel keeps at most two receive buffers alive (a message split across
+two batches) plus zenoh's own record of it, about 2 KiB: `sample_bound = 2 * max_message +
+2 KiB` (18 KiB). Every channel gets `capacity = CHANNEL_MEMORY // (channels * sample_bound)`
+samples: 16 MiB / (6 * 18 KiB) = 151 each with fault injection's channel, 182 without, so all
+of them together never hold more than 16 MiB however they are flooded.
 """
 
 from __future__ import annotations
@@ -24,17 +40,32 @@ from wristctl.config import Config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore
 from wristctl.controller.inbox import SERVO, Inbox
-from wristctl.controller.transport import Bus, SessionConfig
+from wristctl.controller.transport import Bus, SessionConfig, limit_session
 from wristctl.hal import MotorBackend
 from wristctl.kinematics import WristModel
 
 log = logging.getLogger(__name__)
 
 _RELIABLE = (P.OPERATING_STATE, P.ERROR, P.STATS)
-SERVO_RING = 1024     # servo samples kept between two ticks (older ones are overwritten): 50 ms of a 20 kHz flood
-QUEUE = 10000         # state and move commands kept between two ticks (then zenoh pushes back)
-PER_TICK = 128        # most samples parsed per key in one tick: a tick stays short while a backlog drains
+CHANNEL_MEMORY = 16 * 2**20   # what all command channels together may hold (bytes; see the module docstring)
+SAMPLE_OVERHEAD = 2048        # zenoh's record of one waiting sample, beside its buffers (bytes, measured ~1.3 KiB)
+PER_TICK = 128                # most samples parsed per key in one tick: a tick stays short while a backlog drains
+BLOCK_TIMEOUT_S = 0.1         # a reliable put waits this long on a subscriber that stopped reading, then
+                              # zenoh closes that subscriber's link (zenoh's default: 5 s)
+DROP_TIMEOUT_S = 0.0002       # a stream put waits this long on a full queue before it is dropped (default 1 ms)
+_SANE_S = 86400.0             # a measured duration beyond a day is no measurement (a stamp from elsewhere)
 _STOP = object()
+
+
+def max_message(max_payload_bytes: int) -> int:
+    """The largest zenoh message the controller receives: the smallest power of two >= payload + 1 KiB."""
+    return 1 << (int(max_payload_bytes) + 1024 - 1).bit_length()
+
+
+def channel_capacity(max_payload_bytes: int, channels: int) -> int:
+    """Samples each command channel holds, so that all `channels` together hold at most CHANNEL_MEMORY."""
+    bound = 2 * max_message(max_payload_bytes) + SAMPLE_OVERHEAD
+    return max(8, CHANNEL_MEMORY // (channels * bound))
 
 
 class LoopStats:
@@ -85,7 +116,8 @@ class ControllerService:
         self.backend = backend
         self.model = model
         self._zconf = zenoh_config
-        self._out: queue.SimpleQueue = queue.SimpleQueue()
+        self._streams: queue.SimpleQueue = queue.SimpleQueue()
+        self._reliable: queue.SimpleQueue = queue.SimpleQueue()
         self.core = ControllerCore(cfg, backend, model, self._enqueue, tracker=tracker, prefix=self.prefix)
         self.inbox: Inbox | None = None
         self.stats = LoopStats()
@@ -93,26 +125,35 @@ class ControllerService:
         self._stopped = threading.Event()
         self._bus: Bus | None = None
         self._loop_thread: threading.Thread | None = None
-        self._pub_thread: threading.Thread | None = None
+        self._pub_threads: list[threading.Thread] = []
         self.published = 0
         self.fault_injection = fault_injection
+        self._said: set[str] = set()   # figures already logged as unusable (once each)
 
     # ------------------------------------------------------------ lifecycle
-    def start(self) -> "ControllerService":
+    def start(self) -> ControllerService:
         """Open the session, declare every key, start the publisher and the loop."""
+        limit_session(self._zconf, max_message_bytes=max_message(self.c.max_payload_bytes),
+                      block_timeout_s=BLOCK_TIMEOUT_S, drop_timeout_s=DROP_TIMEOUT_S)
         self._bus = bus = Bus(self._zconf)
         self._pubs = {name: bus.publisher(P.key(self.prefix, name), reliable=name in _RELIABLE)
                       for name in P.FEEDBACK_KEYS}
         names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if self.fault_injection else ())
-        self.inbox = Inbox({name: bus.channel(P.key(self.prefix, name), SERVO_RING if name in SERVO else QUEUE,
-                                              ring=name in SERVO)
-                            for name in names}, self.c.max_payload_bytes, per_take=PER_TICK)
+        capacity = channel_capacity(self.c.max_payload_bytes, len(names))
+        self.inbox = Inbox({name: bus.channel(P.key(self.prefix, name), capacity, ring=name in SERVO,
+                                              max_bytes=self.c.max_payload_bytes)
+                            for name in names}, self.c.max_payload_bytes, per_take=PER_TICK,
+                           budget_s=self.c.parse_budget_s)
         if self.fault_injection:
             log.warning("fault injection is on: %s accepts faults for the backend", P.key(self.prefix, P.SIM_INJECT))
         info = P.encode(self.describe())
         bus.serve(P.key(self.prefix, P.CONFIG), lambda: info)
-        self._pub_thread = threading.Thread(target=self._publisher, name="wristctl publisher", daemon=True)
-        self._pub_thread.start()
+        self._pub_threads = [
+            threading.Thread(target=self._stream_publisher, name="wristctl stream publisher", daemon=True),
+            threading.Thread(target=self._reliable_publisher, name="wristctl reliable publisher", daemon=True),
+        ]
+        for th in self._pub_threads:
+            th.start()
         self._loop_thread = threading.Thread(target=self._loop, name="wristctl loop", daemon=True)
         self._loop_thread.start()
         log.info("controller up: prefix %r, model %s, %g Hz, backend %s",
@@ -124,16 +165,17 @@ class ControllerService:
         self._stop.set()
         if self._loop_thread is not None:
             self._loop_thread.join(timeout)
-        self._out.put(_STOP)
-        if self._pub_thread is not None:
-            self._pub_thread.join(timeout)
+        self._streams.put(_STOP)
+        self._reliable.put(_STOP)
+        for th in self._pub_threads:
+            th.join(timeout)
         if self._bus is not None:
             self._bus.close()
             self._bus = None
         self._stopped.set()
         log.info("controller stopped")
 
-    def __enter__(self) -> "ControllerService":
+    def __enter__(self) -> ControllerService:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -214,7 +256,9 @@ class ControllerService:
         st, times = self.stats, self.core.times
         window = sum(st.periods)
         us = 1e6
-        self._enqueue(P.STATS, {
+        ik = self._sane(times.ik, "ik")
+        latency = self._sane(times.latency, "command_latency")
+        figures = {
             "stamp": time.time(),
             "rate_hz": len(st.periods) / window if window > 0 else 0.0,
             "period_p50_us": _pct(st.periods, 50) * us,
@@ -224,36 +268,79 @@ class ControllerService:
             "ticks": st.ticks,
             "tick_compute_p50_us": _pct(st.compute, 50) * us,
             "tick_compute_p99_us": _pct(st.compute, 99) * us,
-            "ik_p50_us": _pct(times.ik, 50) * us,
-            "command_latency_p50_us": _pct(times.latency, 50) * us,
-            "command_latency_p99_us": _pct(times.latency, 99) * us,
+            "ik_p50_us": _pct(ik, 50) * us,
+            "command_latency_p50_us": _pct(latency, 50) * us,
+            "command_latency_p99_us": _pct(latency, 99) * us,
             "commands_received": self.inbox.received if self.inbox else 0,
             "servo_replaced": self.inbox.replaced if self.inbox else 0,
             "plans_refused": self.core.smoother.refused,
-        })
+        }
+        for k, v in figures.items():  # whatever went into a figure, the message is published
+            if isinstance(v, float) and not math.isfinite(v):
+                self._say_once(k, f"stats figure {k} was {v!r}: published as 0")
+                figures[k] = 0.0
+        self._enqueue(P.STATS, figures)
         st.reset_window()
         if st.history is not None:
-            st.history["latency"].extend(times.latency)
+            st.history["latency"].extend(latency)
         times.ik.clear()
         times.latency.clear()
 
+    def _sane(self, values: list[float], what: str) -> list[float]:
+        """The measured durations (s) that can be: finite and within a day (the rest is logged once)."""
+        ok = [v for v in values if math.isfinite(v) and -_SANE_S <= v <= _SANE_S]
+        if len(ok) != len(values):
+            bad = next(v for v in values if not (math.isfinite(v) and -_SANE_S <= v <= _SANE_S))
+            self._say_once(what, f"{len(values) - len(ok)} {what} sample(s) left out of stats, e.g. {bad!r} s")
+        return ok
+
+    def _say_once(self, what: str, message: str) -> None:
+        if what not in self._said:
+            self._said.add(what)
+            log.warning("%s (said once)", message)
+
     # ------------------------------------------------------------ publisher
     def _enqueue(self, name: str, message: dict) -> None:
-        self._out.put((name, message))
+        (self._reliable if name in _RELIABLE else self._streams).put((name, message))
 
-    def _publisher(self) -> None:
+    def _stream_publisher(self) -> None:
+        """Sends the streams; when it has fallen behind, only the newest message of each stream."""
+        q = self._streams
+        while True:
+            items = [q.get()]
+            while True:  # whatever else is waiting: a backlog is coalesced, newest wins
+                try:
+                    items.append(q.get_nowait())
+                except queue.Empty:
+                    break
+            newest: dict[str, dict] = {}
+            stop = False
+            for item in items:
+                if item is _STOP:
+                    stop = True
+                else:
+                    newest.pop(item[0], None)
+                    newest[item[0]] = item[1]
+            for name, message in newest.items():
+                self._send(name, message)
+            if stop:
+                return
+
+    def _reliable_publisher(self) -> None:
+        """Sends operating_state, error and stats in order, errors rate-limited per key."""
         limit = self.c.errors_per_second
         window_start = time.monotonic()
         sent: dict[str, int] = {}
         held: dict[str, int] = {}
         while True:
             try:
-                item = self._out.get(timeout=0.2)
+                item = self._reliable.get(timeout=0.2)
             except queue.Empty:
                 item = None
             now = time.monotonic()
             if now - window_start >= 1.0:
-                self._report_held(held, "in the last second (flood); each of those commands was rejected or altered as above")
+                self._report_held(held, "in the last second (flood); each of those commands was rejected or "
+                                        "altered as above")
                 sent.clear()
                 window_start = now
             if item is None:
@@ -273,7 +360,8 @@ class ControllerService:
     def _report_held(self, held: dict[str, int], why: str) -> None:
         """One summary per key of the errors the rate limit held back, with their count; then forget them."""
         for k, n in held.items():
-            self._send(P.ERROR, {"stamp": time.time(), "key": k, "message": f"{n} more error(s) on {k} held back {why}"})
+            self._send(P.ERROR, {"stamp": time.time(), "key": k,
+                                 "message": f"{n} more error(s) on {k} held back {why}"})
         held.clear()
 
     def _send(self, name: str, message: dict) -> None:

@@ -1,10 +1,29 @@
 """The zenoh session and its endpoints: the only module that imports zenoh.
 
 `session_config` builds a zenoh configuration from the defaults in ``controller.toml``, a
-JSON5 file and command-line overrides. `Bus` wraps an open session with what wristctl
-needs: JSON publishers (reliable and blocking for states and errors, dropping for streams),
-subscribers that buffer inside zenoh for the loop to poll (or, for clients, callbacks that
-only hand bytes on), a queryable served from its own thread, and a one-shot query.
+JSON5 file and command-line overrides; `limit_session` adds the controller's receive limits
+and congestion settings to it. `Bus` wraps an open session with what wristctl needs: JSON
+publishers (reliable and blocking for states and errors, dropping for streams, each kind on a
+zenoh priority of its own), subscribers that buffer inside zenoh for the loop to poll (or, for
+clients, callbacks that only hand bytes on), a queryable served from its own thread, and a
+one-shot query.
+
+Receive limits (zenoh 1.x, measured with eclipse-zenoh 1.10): a message larger than
+``transport/link/rx/max_message_size`` arrives in fragments and zenoh drops it while
+reassembling, before any of it reaches a subscriber (its defragmentation buffer is that size);
+the link and the sender's session stay up and its next messages arrive. A message that fits
+one batch is never fragmented, so the batch is bounded too: the batch size is negotiated as the
+smaller of the two sides' ``transport/link/tx/batch_size``, and the receive buffer
+(``transport/link/rx/buffer_size``), which a waiting sample keeps alive, is the same size.
+Shared memory is off: between two local processes zenoh would otherwise hand over payloads above
+3 KiB through a shared segment that none of these limits sees.
+
+Congestion (zenoh's transmission pipeline): each priority of each link has its own queue and
+lock; a blocking put on a link whose peer stopped reading holds that queue's lock for up to
+``congestion_control/block/wait_before_close`` and then zenoh closes that link; a dropping put
+waits up to ``congestion_control/drop/wait_before_drop`` once, and while that queue stays
+congested, later dropping puts are dropped at once. So streams and reliable keys must be
+on different priorities, or a stream put waits behind a blocked reliable one.
 """
 
 from __future__ import annotations
@@ -18,10 +37,15 @@ from typing import Callable, Sequence
 import zenoh
 
 from wristctl.config import ConfigError, ZenohSettings
+from wristctl.controller.protocol import Oversized
 
 log = logging.getLogger(__name__)
 
 _JSON = zenoh.Encoding.APPLICATION_JSON
+#: The priorities of the two kinds of publication (separate transmission queues on every link).
+_STREAM_PRIORITY = zenoh.Priority.DATA
+_RELIABLE_PRIORITY = zenoh.Priority.DATA_HIGH
+_MAX_BATCH = 65535  # zenoh's largest batch (a 16-bit length)
 
 
 def session_config(
@@ -73,6 +97,37 @@ def session_config(
 SessionConfig = zenoh.Config
 
 
+def limit_session(conf: zenoh.Config, *, max_message_bytes: int, block_timeout_s: float,
+                  drop_timeout_s: float) -> None:
+    """Receive limits and congestion settings for the controller's session (see the module docstring).
+
+    Parameters
+    ----------
+    max_message_bytes : int
+        No message larger than this is received (whole zenoh message: payload, key and
+        headers); it is also the batch size and the receive buffer of every link.
+    block_timeout_s : float
+        How long a blocking put waits on a peer that stopped reading before zenoh closes that
+        peer's link (zenoh's default is 5 s).
+    drop_timeout_s : float
+        How long a dropping put waits on a full queue before it is dropped (zenoh's default 1 ms).
+    """
+    batch = min(_MAX_BATCH, int(max_message_bytes))
+    settings = {
+        "transport/link/rx/max_message_size": int(max_message_bytes),
+        "transport/link/rx/buffer_size": batch,
+        "transport/link/tx/batch_size": batch,
+        "transport/shared_memory/enabled": False,
+        "transport/link/tx/queue/congestion_control/block/wait_before_close": max(1, round(block_timeout_s * 1e6)),
+        "transport/link/tx/queue/congestion_control/drop/wait_before_drop": max(1, round(drop_timeout_s * 1e6)),
+    }
+    try:
+        for key, value in settings.items():
+            conf.insert_json5(key, json.dumps(value))
+    except Exception as e:
+        raise ConfigError(f"zenoh configuration rejected the controller's limits: {e}") from None
+
+
 def config_from_json5(text: str) -> zenoh.Config:
     """A zenoh configuration from JSON5 text (raises zenoh's error when invalid)."""
     return zenoh.Config.from_json5(text)
@@ -101,11 +156,13 @@ class Bus:
         self.close()
 
     def publisher(self, key: str, *, reliable: bool, express: bool = False):
-        """A JSON publisher. `reliable`: blocking congestion control (never dropped); else stale samples may drop."""
+        """A JSON publisher. `reliable`: blocking congestion control (never dropped), on a priority of
+        its own; else stale samples may drop (a stream), on the data priority."""
         pub = self.session.declare_publisher(
             key,
             encoding=_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
+            priority=_RELIABLE_PRIORITY if reliable else _STREAM_PRIORITY,
             reliability=zenoh.Reliability.RELIABLE,
             express=express,
         )
@@ -120,32 +177,54 @@ class Bus:
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def channel(self, key: str, capacity: int, *, ring: bool) -> Callable[[], bytes | None]:
+    def channel(self, key: str, capacity: int, *, ring: bool,
+                max_bytes: int | None = None) -> Callable[[], bytes | Oversized | None]:
         """Buffer samples of `key` inside zenoh (no Python runs on zenoh's threads); returns a
-        non-blocking poll giving the next payload or None.
+        non-blocking poll giving the next payload, or None when nothing waits.
 
         `ring`: when full, the oldest sample is overwritten (a stream where the newest wins);
         otherwise a FIFO that pushes back on the sender when full (nothing dropped).
+        `max_bytes`: a payload longer than this is never copied out of zenoh; the poll gives
+        ``Oversized(size)`` for it instead.
         """
         handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
         sub = self.session.declare_subscriber(key, handler)
         self._declared.append(sub)
+        limit = max_bytes
 
-        def poll() -> bytes | None:
+        def poll() -> bytes | Oversized | None:
             sample = sub.try_recv()
-            return None if sample is None else sample.payload.to_bytes()
+            if sample is None:
+                return None
+            payload = sample.payload
+            if limit is not None:
+                n = len(payload)  # the length of zenoh's buffer, read without copying it
+                if n > limit:
+                    return Oversized(n)
+            return payload.to_bytes()
 
         return poll
 
     def serve(self, key: str, answer: Callable[[], bytes]) -> None:
-        """Answer queries on `key` with ``answer()`` from a thread of its own."""
+        """Answer queries on `key` with ``answer()`` from a thread of its own.
+
+        Each query is finalised (dropped) as soon as it has its reply, so the querier's get ends
+        then, with that one reply, instead of waiting for its timeout (a zenoh Query that is
+        still referenced keeps the get open, and Python's finaliser of a loop variable is no
+        prompt release).
+        """
         queryable = self.session.declare_queryable(key)
         self._declared.append(queryable)
+        reply_key = key
 
         def loop() -> None:
             try:
                 for query in queryable:
-                    query.reply(query.key_expr, answer(), encoding=_JSON)
+                    with query:  # drops the query on exit: the get is finalised right after the reply
+                        try:
+                            query.reply(reply_key, answer(), encoding=_JSON)
+                        except Exception as e:  # the querier went away; the next query is served as usual
+                            log.debug("reply on %s failed: %s", key, e)
             except Exception as e:  # the queryable is undeclared at close
                 log.debug("queryable %s stopped: %s", key, e)
 
