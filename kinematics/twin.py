@@ -12,8 +12,8 @@ external force and moment on the tool (6). RK4 integrates each rod (one step fun
 N times); Newton's method on the exact CasADi Jacobian, compiled to native code, solves the
 system, warm-started from the previous solution; farther from it, by continuation along the
 segment from the previous solution (the same equilibrium branch), else from the straight pose.
-Every solve is bounded: at most `max_evals` evaluations of the equations and `time_budget_s` of
-wall time, whatever the input. A failed solve raises `TwinSolveError` with its residual; it is
+Every solve is bounded, whatever the input: at most `max_evals` evaluations of the equations and,
+when one is set, `time_budget_s` of wall time. A failed solve raises `TwinSolveError` with its residual; it is
 never returned as a pose. Without external load the shape does not depend on E (the forces scale
 with it).
 """
