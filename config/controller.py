@@ -42,6 +42,7 @@ class ControllerConfig:
     late_tick_s: float
     homing_timeout_s: float
     max_payload_bytes: int
+    parse_budget_s: float
     errors_per_second: int
     motion: MotionLimits
     zenoh: ZenohSettings
@@ -55,6 +56,10 @@ def load_controller(path: Path) -> ControllerConfig:
     feedback = top.number("feedback_rate_hz", positive=True)
     if feedback > rate:
         raise ConfigError(f"{top.where('feedback_rate_hz')}: {feedback!r} Hz exceeds the loop rate {rate!r} Hz")
+    budget = top.number("parse_budget_s", positive=True)
+    if budget >= 1.0 / rate:
+        raise ConfigError(f"{top.where('parse_budget_s')}: {budget!r} s is not shorter than the loop period "
+                          f"{1.0 / rate!r} s")
     m = top.section("motion")
     motion = MotionLimits(
         max_velocity=m.numbers("max_velocity", 2, positive=True),  # type: ignore[arg-type]
@@ -84,7 +89,8 @@ def load_controller(path: Path) -> ControllerConfig:
         command_timeout_s=top.number("command_timeout_s", positive=True),
         late_tick_s=top.number("late_tick_s", positive=True),
         homing_timeout_s=top.number("homing_timeout_s", positive=True),
-        max_payload_bytes=top.integer("max_payload_bytes", minimum=64),
+        max_payload_bytes=top.integer("max_payload_bytes", minimum=64, maximum=65536),
+        parse_budget_s=budget,
         errors_per_second=top.integer("errors_per_second", minimum=1),
         motion=motion,
         zenoh=zs,

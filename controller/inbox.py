@@ -7,12 +7,21 @@ the newest wins), every other key from a FIFO (nothing dropped; a full FIFO push
 the sender). Every sample taken is parsed, so a malformed one is reported even when a newer
 sample supersedes it; of the valid servo samples only the newest is applied. State commands
 come first in a tick, then moves, then the servo stream.
+
+The work of one `take` is bounded by count (`per_take` samples per key) and by time (`budget_s`
+for all keys together, polling and parsing included): key i of n in the handling order may
+use the budget up to (i + 1) / n of it, so the time one key leaves unused goes to the keys
+after it, and a flood on one key cannot starve the others. Each key always gets its first
+sample, so every key makes progress even when one parse alone exceeds the budget. What is
+left waits for the next tick (FIFO keys) or is overwritten (servo rings). `take` never
+raises: a poll that raises, or hands over something that is not a payload, is reported as a
+rejected message of its key.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from wristctl.controller import protocol as P
 from wristctl.controller.core import Incoming
@@ -20,7 +29,10 @@ from wristctl.controller.core import Incoming
 SERVO = (P.SERVO_CP, P.SERVO_JP)
 ORDER = (P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP)
 
-Poll = Callable[[], "bytes | None"]
+#: Default time budget of one take (s): a quarter of a 1 kHz period (controller.toml: parse_budget_s).
+BUDGET_S = 0.00025
+
+Poll = Callable[[], "bytes | P.Oversized | None"]
 
 
 class Inbox:
@@ -29,36 +41,55 @@ class Inbox:
     Parameters
     ----------
     sources : dict
-        Command key name -> non-blocking poll returning the next payload or None.
+        Command key name -> non-blocking poll returning the next payload (bytes), a `P.Oversized`
+        marker for a payload the transport refused to copy, or None when nothing waits.
     max_bytes : int
         Payloads above this are rejected unread.
     per_take : int
-        Most samples taken from one key in one tick, so a flood cannot stall the loop (the rest
-        wait for the next tick, or are overwritten in a servo ring).
+        Most samples taken from one key in one tick (the rest wait for the next tick, or are
+        overwritten in a servo ring).
+    budget_s : float
+        Time (s) one take may spend polling and parsing, shared by the keys as the module
+        docstring says (each key still gets its first sample).
+    clock : callable
+        The clock the budget is measured on (default time.perf_counter).
     """
 
-    def __init__(self, sources: dict[str, Poll], max_bytes: int, per_take: int = 64) -> None:
+    def __init__(self, sources: dict[str, Poll], max_bytes: int, per_take: int = 64,
+                 budget_s: float = BUDGET_S, clock: Callable[[], float] = time.perf_counter) -> None:
         self._sources = [(name, sources[name]) for name in ORDER if name in sources]
         self._max_bytes = max_bytes
-        self._per_take = per_take
+        self._per_take = max(1, per_take)
+        self._budget = budget_s
+        self._clock = clock
         self.replaced = 0      # valid servo samples superseded within a tick
-        self.received = 0
+        self.received = 0      # samples taken (payloads, oversized markers and junk alike)
+        self.deferred = 0      # times a key's take stopped on the time budget (the rest waits or is overwritten)
 
     def take(self) -> list[Incoming]:
-        """Everything that has arrived, in the order the loop handles it."""
+        """Everything taken this tick, in the order the loop handles it (never raises)."""
         now = time.monotonic()
         items: list[Incoming] = []
         newest_servo: Incoming | None = None
-        for name, poll in self._sources:
-            for _ in range(self._per_take):
-                payload = poll()
+        n = len(self._sources)
+        t0 = self._clock()
+        for i, (name, poll) in enumerate(self._sources):
+            deadline = t0 + self._budget * (i + 1) / n
+            for k in range(self._per_take):
+                if k > 0 and self._clock() >= deadline:
+                    self.deferred += 1
+                    break
+                try:
+                    payload = poll()
+                except Exception as e:  # a broken source is reported on its key, never propagated
+                    items.append(Incoming(name, P.ProtocolError(
+                        f"reading the key failed ({type(e).__name__}: {_short(e)}): nothing taken, "
+                        "polled again next tick"), now))
+                    break
                 if payload is None:
                     break
                 self.received += 1
-                try:
-                    cmd: P.Command | P.ProtocolError = P.parse(name, payload, self._max_bytes)
-                except P.ProtocolError as e:
-                    cmd = e
+                cmd = self._parse(name, payload)
                 inc = Incoming(name, cmd, now)
                 if name in SERVO and not isinstance(cmd, P.ProtocolError):
                     if newest_servo is not None:
@@ -69,3 +100,19 @@ class Inbox:
         if newest_servo is not None:
             items.append(newest_servo)
         return items
+
+    def _parse(self, name: str, payload: object) -> P.Command | P.ProtocolError:
+        try:
+            return P.parse(name, payload, self._max_bytes)  # type: ignore[arg-type]  # parse refuses non-bytes
+        except P.ProtocolError as e:
+            return e
+        except Exception as e:  # parse is total; this is the last line should that ever change
+            return P.ProtocolError(f"internal error while parsing ({type(e).__name__}): rejected")
+
+
+def _short(e: BaseException) -> str:
+    try:
+        r = str(e)
+    except Exception:
+        return "?"
+    return r if len(r) <= 60 else r[:57] + "..."
