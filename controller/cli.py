@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import logging.handlers
+import queue
 import sys
+import time
+from typing import Callable
 
 from wristctl.config import ConfigError, WristctlError
 
@@ -19,6 +23,7 @@ def _version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from wristctl.controller import options
     from wristctl.kinematics import cli as kin_cli
 
     parser = argparse.ArgumentParser(
@@ -38,18 +43,20 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
-    run.add_argument("--prefix", metavar="NAME", help="device prefix of every key (default wrist)")
+    options.add_prefix(run)
     run.add_argument("--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")
-    run.add_argument("--connect", action="append", metavar="EP", help="zenoh endpoint to connect to (repeatable)")
+    options.add_connect(run, repeatable=True)
     run.add_argument("--mode", choices=("peer", "client"), help="zenoh session mode")
     run.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
     run.add_argument("--config", metavar="DIR", help="configuration directory (default: the embedded one)")
     run.add_argument("--secure", action="store_true", help="the secured profile: TLS, user/password, access control")
-    run.add_argument("--secrets", metavar="DIR", help="secrets folder of the secured profile (default $WRISTCTL_SECRETS or ./secrets)")
-    run.add_argument("--plant", choices=("motors", "twin"), default="motors",
-                     help="twin: the Cosserat twin is the plant and a simulated tracker publishes its tip")
+    options.add_secrets(run, role="controller")
+    options.add_plant(run)
     run.add_argument("--tracker-noise-mm", type=float, default=0.0, help="tracker position noise (mm, std)")
     run.add_argument("--tracker-noise-deg", type=float, default=0.0, help="tracker direction noise (deg, std)")
+    run.add_argument("--allow-insecure-permissions", action="store_true",
+                     help="only warn (instead of refusing to start) when its key, password or credentials file "
+                          "is accessible by group or others")
     run.add_argument("--fault-injection", action="store_true",
                      help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)")
     run.set_defaults(func=_run)
@@ -93,11 +100,7 @@ def _demo(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    flush = _log_to_stderr(logging.DEBUG if args.verbose else logging.INFO)
     try:
         if args.command == "kin":
             from wristctl.kinematics import cli as kin_cli
@@ -110,6 +113,44 @@ def main(argv: list[str] | None = None) -> int:
     except WristctlError as e:
         print(f"wristctl: {e}", file=sys.stderr)
         return 1
+    finally:
+        flush()
+
+
+class _DroppingQueueHandler(logging.handlers.QueueHandler):
+    """Hands records to the writer thread; when its bounded queue is full the record is counted, not waited for."""
+
+    def __init__(self, q: queue.Queue[logging.LogRecord]) -> None:
+        super().__init__(q)
+        self.dropped = 0
+
+    def enqueue(self, record: logging.LogRecord) -> None:
+        try:
+            self.queue.put_nowait(record)
+        except queue.Full:
+            self.dropped += 1
+
+
+def _log_to_stderr(level: int) -> Callable[[], None]:
+    """Log to stderr from a writer thread of its own, so that no thread of the controller (the control
+    loop above all) ever blocks on a slow or unread stderr; returns a bounded flush for the exit."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    q: queue.Queue[logging.LogRecord] = queue.Queue(maxsize=10000)
+    front = _DroppingQueueHandler(q)
+    front.setFormatter(logging.Formatter("%(message)s"))  # the writer's handler adds time, level and name
+    logging.basicConfig(level=level, handlers=[front], force=True)
+    listener = logging.handlers.QueueListener(q, handler)
+    listener.start()  # a daemon thread: one stuck in write() never keeps the process from exiting
+
+    def flush(deadline_s: float = 2.0) -> None:
+        end = time.monotonic() + deadline_s
+        while not q.empty() and time.monotonic() < end:
+            time.sleep(0.01)
+        if front.dropped:
+            print(f"wristctl: {front.dropped} log record(s) dropped while stderr was not read", file=sys.stderr)
+
+    return flush
 
 
 if __name__ == "__main__":

@@ -172,7 +172,8 @@ class ControllerCore:
 
     def _enter_fault(self, why: str, now: float | None = None) -> None:
         """FAULT: power off at once (the drive stops at its own deceleration limit), published with its cause."""
-        log.warning("FAULT: %s", why)
+        if self.state is not S.FAULT or why != self.fault:
+            log.warning("FAULT: %s", why)  # only a new fault or a new cause: a latched one is seen every tick
         self.backend.disable()
         self._stop_motion_flags()
         if self.state is S.FAULT:

@@ -21,7 +21,7 @@ Publish = Callable[[str, dict], None]
 class Tracker(Protocol):
     """A source of the true tip pose (a simulated or real tracker); None when it has no sample."""
 
-    def measure(self, q: tuple[float, float]) -> Any: ...
+    def measure(self, q: tuple[float, float], token: Any = None) -> Any: ...
 
 
 class Feedback:
@@ -105,14 +105,17 @@ class Feedback:
         m = self.pose(q)
         m.update(stamp=stamp, seq=seq, source="model")
         if self.tracker is not None and self.truth is not None:
-            true_tip = self.tracker.measure(self.truth())
+            # the tracker answers with its newest sample, of a q a tick or so old: it carries back the
+            # stamp and the model's estimate of the tick it was asked in, so the pair stays consistent
+            true_tip = self.tracker.measure(self.truth(), token=(stamp, m))
             if true_tip is not None:
-                m = {"stamp": stamp, "seq": seq, "source": "tracker",
+                sampled, est = getattr(true_tip, "token", None) or (stamp, m)
+                m = {"stamp": sampled, "seq": seq, "source": "tracker",
                      "position": true_tip.position.tolist(),
                      "orientation": quaternion(true_tip.theta, true_tip.phi).tolist(),
                      "direction": true_tip.rotation[:, 2].tolist(), "theta": true_tip.theta, "phi": true_tip.phi,
-                     "model_position": m["position"], "model_direction": m["direction"],
-                     "model_theta": m["theta"], "model_phi": m["phi"]}
+                     "model_position": est["position"], "model_direction": est["direction"],
+                     "model_theta": est["theta"], "model_phi": est["phi"]}
         self.publish(P.MEASURED_CP, m)
         g = self.pose(goal_q)
         g.update(stamp=stamp, seq=seq, saturated=saturated)

@@ -4,66 +4,105 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import faulthandler
 import gc
 import logging
 import signal
 import threading
 
-from wristctl.config import ConfigError, load_config
+from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller.service import ControllerService
-from wristctl.controller.transport import session_config
+from wristctl.controller.transport import SessionConfig, session_config
 from wristctl.hal import create_backend
 from wristctl.kinematics import load_model
 
 log = logging.getLogger("wristctl.run")
 
 
-def build_service(args: argparse.Namespace) -> ControllerService:
-    """Configuration, backend, model and zenoh session settings from the command line."""
-    cfg = load_config(getattr(args, "config", None))
-    if getattr(args, "rate", None) is not None:
-        if not 0 < args.rate <= 10000:
-            raise ConfigError(f"--rate {args.rate!r}: must be in (0, 10000] Hz")
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """What `wristctl run` (and `wristctl router`) are asked for on the command line, typed.
+
+    Build one directly (tests, embedding) or from parsed arguments with `from_args`; every field
+    has the default the command line has.
+    """
+
+    config: str | None = None
+    backend: str | None = None
+    rate: float | None = None
+    prefix: str | None = None
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+    mode: str | None = None
+    zenoh_config: str | None = None
+    secure: bool = False
+    secrets: str | None = None
+    allow_insecure_permissions: bool = False
+    plant: str = "motors"
+    tracker_noise_mm: float = 0.0
+    tracker_noise_deg: float = 0.0
+    fault_injection: bool = False
+    realtime: bool | None = None
+    emulate_drives: bool = False
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> RunOptions:
+        """The options of a parsed command line (the fields its parser does not declare keep their defaults)."""
+        given = vars(args)
+        return cls(**{f.name: given[f.name] for f in dataclasses.fields(cls) if f.name in given})
+
+
+def build_service(opts: RunOptions) -> ControllerService:
+    """Configuration, backend, model and zenoh session settings from the options."""
+    cfg = load_config(opts.config)
+    if opts.rate is not None:
+        if not 0 < opts.rate <= 10000:
+            raise ConfigError(f"--rate {opts.rate!r}: must be in (0, 10000] Hz")
         c = cfg.controller
         cfg = dataclasses.replace(cfg, controller=dataclasses.replace(
-            c, rate_hz=args.rate, feedback_rate_hz=min(c.feedback_rate_hz, args.rate)))
-    backend = create_backend(cfg.hal, cfg.wrist.limits, getattr(args, "backend", None))
+            c, rate_hz=opts.rate, feedback_rate_hz=min(c.feedback_rate_hz, opts.rate)))
+    backend = create_backend(cfg.hal, cfg.wrist.limits, opts.backend)
     model = load_model(cfg.wrist, cfg.controller.model)
-    zconf = zenoh_config(args, cfg, "controller")
+    zconf = zenoh_config(opts, cfg, "controller")
     tracker = None
-    if getattr(args, "plant", "motors") == "twin":
+    if opts.plant == "twin":
         from wristctl.controller.plant import TwinTracker
         from wristctl.kinematics.twin import Twin
 
         if not hasattr(backend, "load_positions"):
             raise ConfigError(f"--plant twin needs a simulated backend, not {type(backend).__name__}")
-        tracker = TwinTracker(Twin(cfg.wrist), args.tracker_noise_mm, args.tracker_noise_deg)
-    return ControllerService(cfg, backend, model, zconf, prefix=getattr(args, "prefix", None),
-                             fault_injection=getattr(args, "fault_injection", False), tracker=tracker)
+        tracker = TwinTracker(Twin(cfg.wrist), opts.tracker_noise_mm, opts.tracker_noise_deg)
+    return ControllerService(cfg, backend, model, zconf, prefix=opts.prefix,
+                             fault_injection=opts.fault_injection, tracker=tracker)
 
 
-def zenoh_config(args: argparse.Namespace, cfg, principal: str, router: bool = False):
-    """The session configuration from the command line: the secured profile (--secure, or a
-    --zenoh-config template of it) or the plain one."""
+def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = False) -> SessionConfig:
+    """The session configuration of the options: the secured profile (--secure, or a --zenoh-config
+    template of it) or the plain one."""
     from wristctl.controller import security
 
-    template = getattr(args, "zenoh_config", None)
-    secure = getattr(args, "secure", False) or (template is not None and security.is_template(template))
-    listen, connect = getattr(args, "listen", None), getattr(args, "connect", None)
+    template = opts.zenoh_config
+    secure = opts.secure or (template is not None and security.is_template(template))
     if secure:
-        role = "router" if router else ("client" if connect or getattr(args, "mode", None) == "client" else "listen")
-        return security.secure_config(security.secrets_dir(getattr(args, "secrets", None)), principal, role,
-                                      listen=listen, connect=connect, template=template if template else None)
-    mode = "router" if router else getattr(args, "mode", None)
-    return session_config(cfg.controller.zenoh, mode=mode, listen=listen, connect=connect, config_file=template)
+        role = "router" if router else ("client" if opts.connect or opts.mode == "client" else "listen")
+        return security.secure_config(security.secrets_dir(opts.secrets), principal, role,
+                                      listen=opts.listen, connect=opts.connect, template=template or None,
+                                      allow_insecure_permissions=opts.allow_insecure_permissions)
+    mode = "router" if router else opts.mode
+    return session_config(cfg.controller.zenoh, mode=mode, listen=opts.listen, connect=opts.connect,
+                          config_file=template)
 
 
 def run_service(args: argparse.Namespace) -> int:
-    service = build_service(args)
+    service = build_service(RunOptions.from_args(args))
     stop = threading.Event()
+    received: list[int] = []
+    # `kill -USR1 PID` dumps every thread's stack to stderr: what a stalled controller is doing
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
     def on_signal(signum: int, _frame: object) -> None:
-        log.info("received %s: stopping", signal.Signals(signum).name)
+        # nothing here may take a lock (no logging): a handler that waited on one would never set `stop`
+        received.append(signum)
         stop.set()
 
     signal.signal(signal.SIGINT, on_signal)
@@ -78,26 +117,25 @@ def run_service(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 1
     stop.wait()
+    log.info("received %s: stopping", signal.Signals(received[0]).name if received else "a stop request")
     service.stop()
+    tracker = service.core.feedback.tracker
+    close = getattr(tracker, "close", None)
+    if close is not None:
+        close()
+    # let the interpreter free what was frozen, so that native objects are released before it exits
+    del service, tracker, close
+    gc.unfreeze()
+    gc.collect()
     return 0
 
 
 def run_router(args: argparse.Namespace) -> int:
     """`wristctl router`: a zenoh router (a session in router mode) until SIGINT or SIGTERM."""
-    from wristctl.controller import security
     from wristctl.controller.transport import Bus
 
-    cfg = load_config(getattr(args, "config", None))
-    template = getattr(args, "zenoh_config", None)
-    if getattr(args, "allow_insecure_permissions", False) and (
-            getattr(args, "secure", False) or (template is not None and security.is_template(template))):
-        # what zenoh_config does for the secured profile, with the refusal of private files that others
-        # may read turned into a warning, as asked on the command line
-        conf = security.secure_config(security.secrets_dir(getattr(args, "secrets", None)), "router", "router",
-                                      listen=getattr(args, "listen", None), template=template,
-                                      allow_insecure_permissions=True)
-    else:
-        conf = zenoh_config(args, cfg, "router", router=True)
+    opts = RunOptions.from_args(args)
+    conf = zenoh_config(opts, load_config(opts.config), "router", router=True)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

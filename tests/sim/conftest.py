@@ -112,15 +112,18 @@ def client_of():
 
 
 @pytest.fixture()
-def process():
-    """`wristctl run` as a user starts it, on a free port; yields (Popen, endpoint)."""
+def process(tmp_path):
+    """`wristctl run` as a user starts it, on a free port; yields (Popen, endpoint). Its output goes to
+    a file (`p.log`), never to a pipe nobody reads, which would fill and block the controller."""
     port = free_port()
     env = dict(os.environ)
-    p = subprocess.Popen([WRISTCTL, "run", "--listen", f"tcp/127.0.0.1:{port}"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    log = tmp_path / "wristctl-run.log"
+    with open(log, "wb") as f:
+        p = subprocess.Popen([WRISTCTL, "run", "--listen", f"tcp/127.0.0.1:{port}"], stdout=f, stderr=f, env=env)
+    p.log = log  # type: ignore[attr-defined]
     try:
         yield p, f"tcp/127.0.0.1:{port}"
     finally:
         if p.poll() is None:
             p.send_signal(signal.SIGKILL)
-        p.communicate(timeout=10)
+        p.wait(timeout=10)

@@ -107,7 +107,7 @@ def test_process_follows_a_cone_stops_on_watchdog_resumes_and_shuts_down(process
     proc.send_signal(signal.SIGTERM)
     c.wait_for(P.OPERATING_STATE, lambda s: s["state"] == "DISABLED", timeout=10.0)
     assert proc.wait(timeout=15) == 0
-    stderr = proc.stderr.read()
+    stderr = proc.log.read_text()
     assert "received SIGTERM: stopping" in stderr and "controller stopped" in stderr
 
 

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-import argparse
-
 import pytest
 
 from wristctl.controller.client import WristClient
-from wristctl.controller.run import build_service
+from wristctl.controller.run import RunOptions, build_service
 from wristctl.controller.scenario_runner import run_scenario
 from tests.sim.conftest import free_port
 
@@ -33,9 +31,9 @@ duration_s = 2.0
 def test_scenario_with_the_twin_as_plant_reports_the_model_error(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     # the controller `wristctl run --plant twin --listen EP` builds, here in this process
-    args = argparse.Namespace(listen=[ep], plant="twin", tracker_noise_mm=0.0, tracker_noise_deg=0.0)
-    service = build_service(args)
-    assert service.core.tracker is not None
+    opts = RunOptions(listen=[ep], plant="twin")
+    service = build_service(opts)
+    assert service.core.feedback.tracker is not None
     service.start()
     try:
         (tmp_path / "s.toml").write_text(SCENARIO)
