@@ -70,7 +70,9 @@ SENDER = textwrap.dedent("""
             p.put(body)
             sent[k] += 1
         n += 1
-    print(json.dumps({"sent": sent, "seconds": time.monotonic() - start}), flush=True)
+    elapsed = time.monotonic() - start
+    time.sleep(3.0)  # what zenoh still queues for the controller goes out before the session closes
+    print(json.dumps({"sent": sent, "seconds": elapsed}), flush=True)
     s.close()
 """)
 
@@ -210,6 +212,7 @@ def main() -> int:
     with open(log, "wb") as f:
         ctl = subprocess.Popen([WRISTCTL, "run", "--listen", endpoint], stdout=f, stderr=f)
     mon = None
+    rss0 = float("nan")
     rows: list[dict] = []
     crashed = False
     stalled = None
@@ -283,11 +286,15 @@ def main() -> int:
         if mon is not None:
             mon.close()
         alive = ctl.poll() is None
+        code: int | str = ctl.returncode if not alive else 0
         if alive:
             ctl.send_signal(signal.SIGTERM)
-            code = ctl.wait(timeout=20)
-        else:
-            code = ctl.returncode
+            try:
+                code = ctl.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                ctl.kill()
+                ctl.wait()
+                code = "none: it did not stop within 20 s of SIGTERM (killed)"
         crashed = crashed or not alive or code != 0
 
     us = 1e6
