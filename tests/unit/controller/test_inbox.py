@@ -1,0 +1,208 @@
+"""The Inbox: its work per tick is bounded by time as well as by count, and `take` never raises.
+
+Item 2 of the hostile review (a burst of large payloads gave a 5 s tick): the time budget, the
+lowered payload bound and its `Oversized` marker, and the `parse_budget_s` configuration key; and
+item 1's last line at the boundary: a poll that raises or hands over junk is reported, not raised.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import re
+import shutil
+from pathlib import Path
+
+import pytest
+
+from wristctl.config import DEFAULT_DIR, ConfigError, load_config
+from wristctl.controller import protocol as P
+from wristctl.controller.inbox import Inbox
+
+
+class Fifo:
+    """A source: payloads polled in order; `cost` advances a fake clock per poll (the work of a sample)."""
+
+    def __init__(self, items=(), clock=None, cost: float = 0.0) -> None:
+        self.q = collections.deque(items)
+        self.clock, self.cost = clock, cost
+        self.polls = 0
+
+    def __call__(self):
+        self.polls += 1
+        if self.clock is not None:
+            self.clock.t += self.cost
+        return self.q.popleft() if self.q else None
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _inbox(sources, **kw) -> Inbox:
+    """An Inbox whose budget never runs out (a frozen clock), for the tests that are not about it."""
+    kw.setdefault("clock", Clock())
+    return Inbox(sources, max_bytes=4096, **kw)
+
+
+def _jp(k: int) -> bytes:
+    return json.dumps({"position": [0.001 * k, 0.0], "seq": k}).encode()
+
+
+def _state(c: str) -> bytes:
+    return json.dumps({"command": c}).encode()
+
+
+# --------------------------------------------------------------------------- the time budget
+def test_a_burst_of_large_payloads_is_spread_over_ticks_by_the_time_budget():
+    """942 payloads of ~4 kB on a FIFO: one take parses only what fits its budget, on the real clock."""
+    burst = [_jp(k) + b" " * 3900 for k in range(942)]  # valid moves, padded with JSON whitespace
+    assert all(len(b) <= 4096 for b in burst)
+    src = Fifo(burst)
+    inbox = Inbox({P.MOVE_JP: src}, max_bytes=4096, per_take=10_000, budget_s=0.00025)
+    first = inbox.take()
+    assert 1 <= len(first) < 942  # 942 parses of 4 kB never fit in 0.25 ms
+    assert inbox.deferred == 1
+    taken = list(first)
+    for _ in range(2000):
+        if not src.q:
+            break
+        taken += inbox.take()
+    assert [i.command.seq for i in taken] == list(range(942))  # nothing lost: the rest waited, in order
+    assert inbox.received == 942
+
+
+def test_the_budget_is_shared_so_a_flood_on_one_key_cannot_starve_the_others():
+    clock = Clock()
+    u = 2.0**-10  # one sample's cost (s): a binary fraction, so the sums below are exact
+    flood = Fifo([_state("pause")] * 1000, clock, cost=u)
+    moves = Fifo([_jp(k) for k in range(10)], clock, cost=u)
+    servo = Fifo([_jp(k) for k in range(10)], clock, cost=u)
+    inbox = Inbox({P.STATE_COMMAND: flood, P.MOVE_JP: moves, P.SERVO_JP: servo}, max_bytes=4096, per_take=64,
+                  budget_s=6 * u, clock=clock)
+    items = inbox.take()
+    names = [i.name for i in items]
+    # a budget of 6 samples over three keys: the flood may use it up to 2, moves up to 4, the servo stream up to 6
+    assert names.count(P.STATE_COMMAND) == 2
+    assert names.count(P.MOVE_JP) == 2
+    assert names[-1] == P.SERVO_JP and items[-1].command.seq == 1  # two servo samples taken, the newest applied
+    assert inbox.replaced == 1
+    assert len(flood.q) == 998 and len(moves.q) == 8 and len(servo.q) == 8
+    assert inbox.deferred == 3
+
+
+def test_each_key_gets_its_first_sample_even_when_the_budget_is_spent():
+    clock = Clock()
+    srcs = {name: Fifo([_state("home") if name == P.STATE_COMMAND else _jp(1)] * 3, clock, cost=1.0)
+            for name in (P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP)}
+    inbox = Inbox(srcs, max_bytes=4096, per_take=64, budget_s=0.00025, clock=clock)
+    items = inbox.take()
+    assert [i.name for i in items] == [P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP]
+    assert all(len(s.q) == 2 for s in srcs.values())
+
+
+def test_the_count_bound_still_holds():
+    src = Fifo([_state("home")] * 100)
+    inbox = _inbox({P.STATE_COMMAND: src}, per_take=7)
+    assert len(inbox.take()) == 7 and len(src.q) == 93
+
+
+# ------------------------------------------------------------------ the payload bound and Oversized
+def test_oversized_marker_is_rejected_unread_for_its_key():
+    inbox = _inbox({P.SERVO_CP: Fifo([P.Oversized(65536)]), P.MOVE_CP: Fifo([b" " * 5000])})
+    items = inbox.take()
+    assert [(i.name, str(i.command)) for i in items] == [
+        (P.MOVE_CP, "payload of 5000 bytes exceeds 4096: rejected unread"),
+        (P.SERVO_CP, "payload of 65536 bytes exceeds 4096: rejected unread"),
+    ]
+    assert inbox.received == 2
+
+
+def test_a_malformed_servo_sample_is_reported_even_when_a_newer_one_supersedes_it():
+    inbox = _inbox({P.SERVO_JP: Fifo([_jp(1), b"{bad", _jp(2), P.Oversized(10**6), _jp(3)])})
+    items = inbox.take()
+    assert [type(i.command).__name__ for i in items] == ["ProtocolError", "ProtocolError", "JointGoal"]
+    assert items[-1].command.seq == 3 and inbox.replaced == 2
+
+
+# --------------------------------------------------------------------- take never raises
+class Broken:
+    def __init__(self, exc: BaseException) -> None:
+        self.exc = exc
+        self.calls = 0
+
+    def __call__(self):
+        self.calls += 1
+        raise self.exc
+
+
+@pytest.mark.parametrize("exc", [RuntimeError("channel closed"), ValueError(), MemoryError(), KeyError("x")])
+def test_a_poll_that_raises_is_reported_on_its_key_and_the_others_go_on(exc):
+    broken = Broken(exc)
+    inbox = _inbox({P.STATE_COMMAND: broken, P.SERVO_JP: Fifo([_jp(5)])})
+    items = inbox.take()
+    assert items[0].name == P.STATE_COMMAND and isinstance(items[0].command, P.ProtocolError)
+    assert type(exc).__name__ in str(items[0].command) and "reading the key failed" in str(items[0].command)
+    assert items[1].name == P.SERVO_JP and items[1].command.seq == 5
+    assert broken.calls == 1  # not polled again in the same tick
+    inbox.take()
+    assert broken.calls == 2  # but again in the next
+
+
+@pytest.mark.parametrize("junk, needle", [
+    ("text", "payload must be bytes, got str"),
+    (42, "payload must be bytes, got int"),
+    (["x"], "payload must be bytes, got list"),
+    (P.Oversized, "payload must be bytes, got type"),
+])
+def test_a_poll_that_returns_junk_is_reported_on_its_key(junk, needle):
+    inbox = _inbox({P.MOVE_CP: Fifo([junk, b'{"theta": 0.1, "phi": 0}'])})
+    items = inbox.take()
+    assert [i.name for i in items] == [P.MOVE_CP, P.MOVE_CP]
+    assert needle in str(items[0].command) and isinstance(items[1].command, P.CartesianGoal)
+
+
+def test_take_survives_a_parser_that_raises(monkeypatch):
+    """parse is total; should it ever raise something else, the Inbox still reports instead of raising."""
+    def bad_parse(name, payload, max_bytes):
+        raise OverflowError("boom")
+    monkeypatch.setattr(P, "parse", bad_parse)
+    items = _inbox({P.SERVO_CP: Fifo([b"{}"])}).take()
+    assert len(items) == 1 and "internal error while parsing (OverflowError)" in str(items[0].command)
+
+
+# --------------------------------------------------------------------- configuration
+@pytest.fixture()
+def cfgdir(tmp_path: Path) -> Path:
+    for f in DEFAULT_DIR.iterdir():
+        if f.suffix in (".toml", ".json5"):
+            shutil.copy(f, tmp_path / f.name)
+    return tmp_path
+
+
+def test_the_embedded_configuration_bounds_payloads_and_parse_time():
+    c = load_config().controller
+    assert c.max_payload_bytes == 4096
+    assert c.parse_budget_s == 0.00025 and c.parse_budget_s < 1.0 / c.rate_hz
+
+
+@pytest.mark.parametrize("old, new, match", [
+    (r"^parse_budget_s = .*$", "parse_budget_s = 0.0", r"controller.toml: parse_budget_s: must be positive"),
+    (r"^parse_budget_s = .*$", "parse_budget_s = 0.001", r"parse_budget_s: 0.001 s is not shorter than the loop "
+                                                         r"period 0.001 s"),
+    (r"^parse_budget_s = .*$", 'parse_budget_s = "fast"', r"parse_budget_s: must be a number"),
+    (r"^parse_budget_s = .*$", "", r"parse_budget_s: missing key"),
+    (r"^max_payload_bytes = .*$", "max_payload_bytes = 1048576", r"max_payload_bytes: 1048576 is above the maximum"),
+    (r"^max_payload_bytes = .*$", "max_payload_bytes = 4096.0", r"max_payload_bytes: must be an integer"),
+])
+def test_bad_budget_and_payload_bound_are_refused_naming_the_key(cfgdir, old, new, match):
+    path = cfgdir / "controller.toml"
+    text = path.read_text()
+    assert re.search(old, text, flags=re.M), old
+    path.write_text(re.sub(old, new, text, count=1, flags=re.M))
+    with pytest.raises(ConfigError, match=match):
+        load_config(cfgdir)
