@@ -1,7 +1,7 @@
 """Benchmark of the kinematic models through the public API: single FK, IK and Jacobian calls, and bulk throughput.
 
-Goals: a single IK call at most 20 us median; bulk FK and IK at least 2 million points per
-second on one core. Run with `make bench` or `.venv/bin/python bench/kinematics.py`.
+Goals: a single IK call at most 20 us median (the inconstant and the fitted model); bulk FK and
+IK of the inconstant model at least 2 million points per second on one core. Run with `make bench` or `.venv/bin/python bench/kinematics.py`.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ def main() -> int:
     base = baseline_us()
     print(f"baseline (empty call in the same timer loop): p50 {base['p50_us']:.2f} us")
     ok = True
-    for name in ("inconstant", "constant"):
+    for name in ("inconstant", "constant", "fitted"):
         model = load_model(wrist, name)
         q = np.array([1.3, -0.7])
         direction = model.forward(q).direction
@@ -61,6 +61,10 @@ def main() -> int:
             for label, met in goals:
                 print(f"  goal {label}: {'met' if met else 'NOT MET'}")
                 ok = ok and met
+        if name == "fitted":
+            met = ik["p50_us"] <= 20.0
+            print(f"  goal single IK <= 20 us median: {'met' if met else 'NOT MET'}")
+            ok = ok and met
     return 0 if ok else 1
 
 

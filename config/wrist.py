@@ -7,7 +7,7 @@ passed down to `kinematics.load_model`. Units: mm and rad.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from wristctl.config.errors import ConfigError
@@ -80,6 +80,9 @@ class WristConfig:
     geometry: Geometry
     limits: JointLimits
     coefficients: CoefficientTables
+    #: The fitted model's coefficient file (``fitted_coefficients_file``, relative to wrist.toml);
+    #: None: the one shipped with wristctl, fitted to the Cosserat twin of the default geometry.
+    fitted_coefficients: Path | None = None
 
 
 def load_wrist(path: Path) -> WristConfig:
@@ -87,6 +90,8 @@ def load_wrist(path: Path) -> WristConfig:
 
     ``coefficients_file = "FILE"`` (relative to wrist.toml) takes the [coefficients] table from
     another file, e.g. one written by `wristctl kin identify`, instead of wrist.toml's own.
+    ``fitted_coefficients_file = "FILE.json"`` names the fitted model's coefficients (written by
+    `wristctl kin identify --model fitted`); it is read when that model is loaded, not here.
     """
     top = read_toml(path)
     coeffs = None
@@ -96,6 +101,8 @@ def load_wrist(path: Path) -> WristConfig:
         other = (path.parent / top.string("coefficients_file")).resolve()
         coeffs = read_toml(other)
     cfg = parse_wrist(top, coeffs)
+    if top.has("fitted_coefficients_file"):
+        cfg = replace(cfg, fitted_coefficients=(path.parent / top.string("fitted_coefficients_file")).resolve())
     top.finish()
     if coeffs is not None:
         coeffs.finish()

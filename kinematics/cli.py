@@ -1,4 +1,4 @@
-"""`wristctl kin ...`: the kinematic models from the command line (fk, ik, compare, fit, workspace)."""
+"""`wristctl kin ...`: the kinematic models from the command line (fk, ik, compare, fit, identify, plan, workspace)."""
 
 from __future__ import annotations
 
@@ -41,9 +41,13 @@ def add_parser(sub: Any) -> None:
     ik.add_argument("--json", action="store_true", help="print one JSON object")
     ik.set_defaults(func=cmd_ik)
 
-    cmp_ = ks.add_parser("compare", help="both models over the paper's 18 grid points")
+    cmp_ = ks.add_parser("compare", help="both models over the paper's 18 grid points, or every model against the twin")
     cmp_.add_argument("--json", action="store_true")
-    cmp_.add_argument("--reference", choices=("twin",), help="compare both models against the Cosserat twin")
+    cmp_.add_argument("--reference", choices=("twin",),
+                      help="compare the constant, inconstant, identified and fitted models against the Cosserat twin")
+    cmp_.add_argument("--identify-grid", default="7x6", metavar="ROWSxCOLUMNS",
+                      help="the identified model: v and k identified from the twin on this grid (with --reference)")
+    cmp_.add_argument("--fitted", metavar="FILE.json", help="the fitted model's coefficients (default: wrist.toml's)")
     cmp_.add_argument("--grid", type=int, default=25, help="points per axis of the dense grid (with --reference)")
     cmp_.add_argument("--plot", metavar="FILE.png", help="error over the workspace (with --reference)")
     cmp_.set_defaults(func=cmd_compare)
@@ -52,13 +56,28 @@ def add_parser(sub: Any) -> None:
     fit.add_argument("--json", action="store_true")
     fit.set_defaults(func=cmd_fit)
 
-    idf = ks.add_parser("identify", help="fit the v and k tables from the twin's or measured tip poses")
+    idf = ks.add_parser("identify", help="fit the v and k tables (or the fitted model) from the twin's or measured tip poses")
+    idf.add_argument("--model", choices=("inconstant", "fitted"), default="inconstant",
+                     help="inconstant: v and k tables; fitted: the series over the whole square")
     idf.add_argument("--from", dest="source", default="twin", metavar="twin|FILE.csv",
-                     help="the twin, or a CSV with dl1, dl2, theta_deg, x, y, z (a tracker's)")
-    idf.add_argument("--rows", type=int, default=3, help="directions psi in [0, 45] deg (the paper: 3)")
-    idf.add_argument("--columns", type=int, default=6, help="displacements dl_c in [0.5, 3] mm (the paper: 6)")
-    idf.add_argument("--out", default="coefficients-identified.toml", help="coefficient file to write")
+                     help="the twin, or a CSV with dl1, dl2, theta_deg, x, y, z (and, for fitted, phi_deg) (a tracker's)")
+    idf.add_argument("--rows", type=int, default=3, help="inconstant: directions psi in [0, 45] deg (the paper: 3)")
+    idf.add_argument("--columns", type=int, default=6, help="inconstant: displacements dl_c in [0.5, 3] mm (the paper: 6)")
+    idf.add_argument("--nodes", type=int, default=20, help="fitted, from the twin: n x n Chebyshev nodes (default 20)")
+    idf.add_argument("--degree", type=int,
+                     help="fitted: Chebyshev degree in each of dl1, dl2 (default: 12 from the twin, chosen by cross-validation from a CSV)")
+    idf.add_argument("--noise-mm", type=float, default=0.0, help="fitted, from the twin: simulated tracker noise on each coordinate (mm)")
+    idf.add_argument("--noise-deg", type=float, default=0.0, help="fitted, from the twin: simulated tracker noise on the direction (deg)")
+    idf.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    idf.add_argument("--check-grid", type=int, default=49,
+                     help="fitted: the error against the twin on an N x N grid (0: skip)")
+    idf.add_argument("--out", help="file to write (default coefficients-identified.toml, or fitted-identified.json)")
     idf.set_defaults(func=cmd_identify)
+
+    plan = ks.add_parser("plan", help="the motor positions at which to measure the tip for `identify --model fitted`")
+    plan.add_argument("--nodes", type=int, default=16, help="n x n Chebyshev nodes of the joint square (default 16: 256 samples)")
+    plan.add_argument("--out", default="plan.csv", help="CSV with dl1, dl2 (mm), in an order that moves little between samples")
+    plan.set_defaults(func=cmd_plan)
 
     ws = ks.add_parser("workspace", help="theta_max(phi) of both models, and a plot")
     ws.add_argument("--plot", metavar="FILE.png", help="write a picture of the workspace")
@@ -159,30 +178,54 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_compare_twin(args: argparse.Namespace) -> int:
-    from wristctl.kinematics.comparison import compare_with_twin, plot_errors
+    import dataclasses
+    from pathlib import Path
 
-    inc, cc, twin = _models(args, ("inconstant", "constant", "twin"))
-    result = compare_with_twin([inc, cc], twin, grid=args.grid)
+    from wristctl.kinematics.comparison import compare_with_twin, plot_errors
+    from wristctl.kinematics.identification import grid, identify, samples_from_twin
+    from wristctl.kinematics.twin import Twin
+
+    wrist = load_config(args.config).wrist
+    if args.fitted:
+        wrist = dataclasses.replace(wrist, fitted_coefficients=Path(args.fitted).resolve())
+    twin = Twin(wrist)
+    try:
+        n_rows, n_cols = (int(x) for x in args.identify_grid.lower().split("x"))
+    except ValueError:
+        raise KinematicsError(f"--identify-grid must be ROWSxCOLUMNS, e.g. 7x6, got {args.identify_grid!r}") from None
+    rows, cols = grid(n_rows, n_cols, float(min(wrist.limits.dl_max)))
+    tables = identify(samples_from_twin(twin, rows, cols), wrist, rows, cols)
+    labels = ["constant", "inconstant", "identified", "fitted"]
+    models = [load_model(wrist, "constant"), load_model(wrist, "inconstant"),
+              load_model(dataclasses.replace(wrist, coefficients=tables), "inconstant"), load_model(wrist, "fitted")]
+    result = compare_with_twin(models, twin, grid=args.grid, labels=labels)
+    result["identified_from"] = f"the twin on {n_rows} x {n_cols} (psi, dl_c)"
     if args.json:
         print(json.dumps({k: v for k, v in result.items() if k != "dense"}))
     else:
-        l0 = inc.config.geometry.l0
-        print("Tip position error against the Cosserat twin (the form of the paper's Table III), mm and % of l0")
-        print(f"{'dl2/dl1':>10} | " + " | ".join(f"{d:>17.1f}" for d in GRID_DL))
-        for j, ratio in enumerate(("0", "1/sqrt(3)", "1")):
-            row = result["table"][j * len(GRID_DL):(j + 1) * len(GRID_DL)]
-            print(f"{ratio:>10} | " + " | ".join(f"{r['inconstant_mm']:.3f}/{r['constant_mm']:.3f} mm" for r in row))
-            print(f"{'':>10} | " + " | ".join(f"{100 * r['inconstant_mm'] / l0:5.1f}%/{100 * r['constant_mm'] / l0:5.1f}%   " for r in row))
-        for name in ("inconstant", "constant"):
+        l0 = wrist.geometry.l0
+        print("Tip position error against the Cosserat twin, in the form of the paper's Table III (mm, and % of l0)")
+        print(f"identified: the inconstant model with v and k identified from the twin on {n_rows} x {n_cols}; "
+              "fitted: " + str(wrist.fitted_coefficients or "the shipped coefficients"))
+        print(f"{'model':>10} {'dl2/dl1':>10} | " + " | ".join(f"{d:>14.1f}" for d in GRID_DL))
+        for name in labels:
+            for j, ratio in enumerate(("0", "1/sqrt(3)", "1")):
+                row = result["table"][j * len(GRID_DL):(j + 1) * len(GRID_DL)]
+                print(f"{name if j == 0 else '':>10} {ratio:>10} | "
+                      + " | ".join(f"{r[name + '_mm']:.4f} ({100 * r[name + '_mm'] / l0:4.1f}%)" for r in row))
+        print(f"\nOver a {args.grid} x {args.grid} grid of the joint square:")
+        print(f"{'model':>10} | {'max (mm)':>9} | {'RMS (mm)':>9} | {'theta max (deg)':>15} | {'theta RMS (deg)':>15}")
+        for name in labels:
             s = result["summary"][name]
-            print(f"{name:>10} over a {args.grid}x{args.grid} grid of the joint square: max {s['max_mm']:.3f} mm, "
-                  f"RMS {s['rms_mm']:.3f} mm; bending angle max {s['theta_max_deg']:.2f} deg")
+            print(f"{name:>10} | {s['max_mm']:9.4f} | {s['rms_mm']:9.4f} | {s['theta_max_deg']:15.3f} | {s['theta_rms_deg']:15.3f}")
     if args.plot:
         print(f"wrote {plot_errors(result, args.plot)}")
     return 0
 
 
 def cmd_identify(args: argparse.Namespace) -> int:
+    if args.model == "fitted":
+        return cmd_identify_fitted(args)
     import dataclasses
 
     from wristctl.kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
@@ -197,7 +240,7 @@ def cmd_identify(args: argparse.Namespace) -> int:
         samples = samples_from_csv(args.source)
         what = args.source
     tables = identify(samples, wrist, rows, cols)
-    path = write_coefficients(tables, args.out, f"v and k identified from {what} by wristctl kin identify "
+    path = write_coefficients(tables, args.out or "coefficients-identified.toml", f"v and k identified from {what} by wristctl kin identify "
                                                 f"({args.rows} x {args.columns} grid)")
     paper = load_model(wrist, "inconstant")
     refit = load_model(dataclasses.replace(wrist, coefficients=tables), "inconstant")
@@ -212,6 +255,61 @@ def cmd_identify(args: argparse.Namespace) -> int:
     print("  k (sqrt(mm)) by row:")
     for p, row in zip(tables.psi, tables.k):
         print(f"    psi {math.degrees(p):5.1f} deg: " + " ".join(f"{x:.3f}" for x in row))
+    return 0
+
+
+def cmd_identify_fitted(args: argparse.Namespace) -> int:
+    import dataclasses
+    from pathlib import Path
+
+    from wristctl.kinematics.fitted import FittedModel, errors_against, fit, grid_points, samples_from_csv, samples_from_twin, shares_points, twin_on_grid
+    from wristctl.kinematics.twin import Twin
+
+    wrist = load_config(args.config).wrist
+    twin = None
+    if args.source == "twin":
+        twin = Twin(wrist)
+        samples = samples_from_twin(twin, args.nodes, args.noise_mm, args.noise_deg, args.seed)
+        degree = args.degree if args.degree is not None else (12 if args.noise_mm == 0 and args.noise_deg == 0 else None)
+    else:
+        samples = samples_from_csv(args.source)
+        degree = args.degree
+    coeffs = fit(samples, wrist, degree)
+    path = coeffs.write(args.out or "fitted-identified.json")
+    i = coeffs.info
+    print(f"fitted model from {samples.source} ({len(samples)} samples); wrote {path}")
+    print(f"  point wrist.toml at it with: fitted_coefficients_file = \"{path}\"")
+    print(f"  degree {i['bending_degree']} (bending) and {i['position_degree']} (position) in each of dl1, dl2")
+    print(f"  at the samples: position max {i['fit_position_max_mm']:.4f} mm, RMS {i['fit_position_rms_mm']:.4f} mm; "
+          f"direction max {i['fit_direction_max_deg']:.4f} deg, RMS {i['fit_direction_rms_deg']:.4f} deg")
+    if args.check_grid:
+        if twin is None:
+            twin = Twin(wrist)
+        Q = grid_points(args.check_grid, float(wrist.limits.dl_max[0]))
+        model = FittedModel(dataclasses.replace(wrist, fitted_coefficients=Path(path).resolve()), coeffs, fast=False)
+        e = errors_against(model, Q, *twin_on_grid(twin, Q))
+        print(f"  against the twin on a {args.check_grid} x {args.check_grid} grid ({shares_points(Q, samples.q)} points shared with the fit): "
+              f"position max {e['max_mm']:.4f} mm, RMS {e['rms_mm']:.4f} mm; bending angle max {e['theta_max_deg']:.4f} deg, "
+              f"RMS {e['theta_rms_deg']:.4f} deg")
+    return 0
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    import csv
+
+    from wristctl.kinematics.fitted import chebyshev_nodes, serpentine
+
+    wrist = load_config(args.config).wrist
+    L = float(wrist.limits.dl_max[0])
+    Q = serpentine(chebyshev_nodes(args.nodes, L), chebyshev_nodes(args.nodes, L))
+    with open(args.out, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["dl1", "dl2"])
+        for q in Q:
+            w.writerow([f"{q[0]:.6f}", f"{q[1]:.6f}"])
+    print(f"wrote {args.out}: {len(Q)} motor positions ({args.nodes} x {args.nodes} Chebyshev nodes of +/-{L} mm); "
+          "measure the tip at each (dl1, dl2, theta_deg, phi_deg, x, y, z) and run "
+          "`wristctl kin identify --model fitted --from FILE.csv`")
     return 0
 
 

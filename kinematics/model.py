@@ -151,6 +151,10 @@ class WristModel:
         self.profile = profile
         self.dl_max = np.array(wrist.limits.dl_max, dtype=float)
         self._build(wrist, profile)
+        self._compile(fast)
+
+    def _compile(self, fast: bool) -> None:
+        """The fast path: compile the graph's functions to native code (a subclass's graph too)."""
         self._native = None
         if fast:
             fns = [self.fk_function, self.jacobian_function, self.ik_function,
@@ -405,15 +409,20 @@ def _ry(a: SX) -> SX:
     return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
 
 
-MODELS = tuple(PROFILES)
+MODELS = tuple(PROFILES) + ("fitted",)
 
 
 def load_model(wrist: WristConfig, name: str = "inconstant", fast: bool = True) -> WristModel:
-    """Build the kinematic model `name` ("inconstant", the paper's, or "constant") for `wrist`.
+    """Build the kinematic model `name` ("inconstant", the paper's, "constant", or "fitted", the
+    series calibrated over the whole square, from `wrist.fitted_coefficients`) for `wrist`.
 
     The CasADi graph is built here, once; with `fast`, its functions are compiled to native
     code (cached across runs).
     """
+    if name == "fitted":
+        from wristctl.kinematics.fitted import FittedModel, load_fitted
+
+        return FittedModel(wrist, load_fitted(wrist), fast=fast)
     if name == "inconstant":
         profile = PROFILES[name](wrist.geometry, BendingCoefficients.from_tables(wrist.coefficients))
     elif name == "constant":

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-MODELS = ["inconstant", "constant"]
+MODELS = ["inconstant", "constant", "fitted"]
 
 
 @pytest.fixture(params=MODELS)
