@@ -27,7 +27,7 @@ test-fast: install
 
 # The command-path fuzz at ten times the messages of `make test`.
 fuzz: install
-	WRISTCTL_FUZZ_SCALE=10 $(BIN)/python -m pytest -q tests/unit/controller/test_fuzz.py
+	WRISTCTL_FUZZ_EXAMPLES=1200 $(BIN)/python -m pytest -q tests/unit/controller/test_fuzz.py
 
 # mypy reads the package as it is installed, wristctl.*: a tree of links under build/ gives it that layout.
 TYPECHECK := build/typecheck

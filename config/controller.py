@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wristctl.config.errors import ConfigError
-from wristctl.config.reader import read_toml
+from wristctl.config.reader import Section, read_toml
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,73 @@ class ZenohSettings:
 
 
 @dataclass(frozen=True)
+class TremorFilter:
+    """The teleoperation's tremor filter: kind, inverse-Chebyshev design (Hz, dB), 1-euro parameters."""
+
+    kind: str
+    stopband_hz: tuple[float, float]
+    stopband_db: float
+    order: int
+    min_cutoff_hz: float
+    beta: float
+    d_cutoff_hz: float
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """A master device driving the wrist (``[teleop]``): stream rate, scale, timeouts, rate devices, filter."""
+
+    rate_hz: float
+    scale: float
+    master_timeout_s: float
+    max_rate_deg_s: float
+    deadband: float
+    filter: TremorFilter
+
+
+def _teleop(t: Section) -> TeleopConfig:
+    f = t.section("filter")
+    band = f.numbers("stopband_hz", 2, positive=True, increasing=True)
+    rate = t.number("rate_hz", positive=True, maximum=2000.0)
+    if band[1] >= rate / 2:
+        raise ConfigError(f"{f.where('stopband_hz')}: {band[1]!r} Hz is not below half the stream rate {rate!r} Hz")
+    tf = TremorFilter(kind=f.string("kind", choices=("bandstop", "lowpass", "one_euro", "none")),
+                      stopband_hz=band,  # type: ignore[arg-type]
+                      stopband_db=f.number("stopband_db", minimum=3.0, maximum=80.0),
+                      order=f.integer("order", minimum=1, maximum=8),
+                      min_cutoff_hz=f.number("min_cutoff_hz", positive=True),
+                      beta=f.number("beta", nonnegative=True),
+                      d_cutoff_hz=f.number("d_cutoff_hz", positive=True))
+    f.finish()
+    cfg = TeleopConfig(rate_hz=rate, scale=t.number("scale", positive=True, maximum=1.0),
+                       master_timeout_s=t.number("master_timeout_s", positive=True),
+                       max_rate_deg_s=t.number("max_rate_deg_s", positive=True),
+                       deadband=t.number("deadband", nonnegative=True, maximum=0.9), filter=tf)
+    t.finish()
+    return cfg
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """Real-time operation of the loop (``[realtime]``): SCHED_FIFO priority, locked memory, CPUs (empty: any)."""
+
+    enabled: bool
+    priority: int
+    lock_memory: bool
+    cpus: tuple[int, ...]
+
+
+def _realtime(r: Section) -> RealtimeConfig:
+    cpus = r.raw("cpus")
+    if not isinstance(cpus, list) or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus):
+        raise ConfigError(f"{r.where('cpus')}: {cpus!r} is not a list of CPU numbers (integers >= 0)")
+    cfg = RealtimeConfig(enabled=r.boolean("enabled"), priority=r.integer("priority", minimum=1, maximum=99),
+                         lock_memory=r.boolean("lock_memory"), cpus=tuple(cpus))
+    r.finish()
+    return cfg
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """The controller's settings; see ``controller.toml`` for each one's meaning."""
 
@@ -46,12 +113,14 @@ class ControllerConfig:
     errors_per_second: int
     motion: MotionLimits
     zenoh: ZenohSettings
+    teleop: TeleopConfig
+    realtime: RealtimeConfig
 
 
 def load_controller(path: Path) -> ControllerConfig:
     """Load and validate ``controller.toml``."""
     top = read_toml(path)
-    model = top.string("model", choices=("inconstant", "constant"))
+    model = top.string("model", choices=("inconstant", "constant", "fitted"))
     rate = top.number("rate_hz", positive=True, maximum=10000.0)
     feedback = top.number("feedback_rate_hz", positive=True)
     if feedback > rate:
@@ -94,6 +163,8 @@ def load_controller(path: Path) -> ControllerConfig:
         errors_per_second=top.integer("errors_per_second", minimum=1),
         motion=motion,
         zenoh=zs,
+        teleop=_teleop(top.section("teleop")),
+        realtime=_realtime(top.section("realtime")),
     )
     top.finish()
     return cfg

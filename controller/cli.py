@@ -57,6 +57,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--allow-insecure-permissions", action="store_true",
                      help="only warn (instead of refusing to start) when its key, password or credentials file "
                           "is accessible by group or others")
+    run.add_argument("--realtime", action="store_true", default=None,
+                     help="run the loop thread under SCHED_FIFO with locked memory (controller.toml [realtime]); "
+                          "where the system refuses, normal mode, said on the log and in stats")
+    run.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority of the loop (1-99, default 80)")
+    run.add_argument("--cpus", type=int, nargs="+", metavar="N", help="pin the loop thread to these CPUs")
     run.add_argument("--fault-injection", action="store_true",
                      help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)")
     run.set_defaults(func=_run)

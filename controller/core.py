@@ -429,8 +429,11 @@ class ControllerCore:
             self._hold_measured()
             self._transition(Event.ENABLE, None, now)
         elif c == "home":
-            if s is not S.ENABLED or self.busy:
-                self.error(name, f"home rejected: state is {s}" + (" and busy" if self.busy else "") + " (needs ENABLED, idle)")
+            moving = self.streaming or self.smoother.busy(now)  # homing takes over from a setpoint at rest only
+            if s is not S.ENABLED or self.busy or moving:
+                self.error(name, f"home rejected: state is {s}" + (" and busy" if self.busy else "")
+                           + (" and the setpoint is moving" if moving and not self.busy else "")
+                           + " (needs ENABLED, idle, at rest)")
                 return
             status = self.backend.home()
             if not status.ok:

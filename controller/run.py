@@ -11,6 +11,7 @@ import signal
 import threading
 
 from wristctl.config import Config, ConfigError, load_config
+from wristctl.controller.realtime import RealtimeSettings
 from wristctl.controller.service import ControllerService
 from wristctl.controller.transport import SessionConfig, session_config
 from wristctl.hal import create_backend
@@ -43,6 +44,8 @@ class RunOptions:
     tracker_noise_deg: float = 0.0
     fault_injection: bool = False
     realtime: bool | None = None
+    rt_priority: int | None = None
+    cpus: list[int] | None = None
     emulate_drives: bool = False
 
     @classmethod
@@ -72,8 +75,12 @@ def build_service(opts: RunOptions) -> ControllerService:
         if not hasattr(backend, "load_positions"):
             raise ConfigError(f"--plant twin needs a simulated backend, not {type(backend).__name__}")
         tracker = TwinTracker(Twin(cfg.wrist), opts.tracker_noise_mm, opts.tracker_noise_deg)
+    rt = cfg.controller.realtime
+    realtime = RealtimeSettings(enabled=rt.enabled if opts.realtime is None else opts.realtime,
+                                priority=rt.priority if opts.rt_priority is None else opts.rt_priority,
+                                lock_memory=rt.lock_memory, cpus=rt.cpus if opts.cpus is None else tuple(opts.cpus))
     return ControllerService(cfg, backend, model, zconf, prefix=opts.prefix,
-                             fault_injection=opts.fault_injection, tracker=tracker)
+                             fault_injection=opts.fault_injection, tracker=tracker, realtime=realtime)
 
 
 def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = False) -> SessionConfig:
@@ -116,7 +123,8 @@ def run_service(args: argparse.Namespace) -> int:
     except ConnectionError as e:
         log.error("%s", e)
         return 1
-    stop.wait()
+    while not stop.wait(0.5):  # a bounded wait: the main thread wakes to run the signal handler
+        pass
     log.info("received %s: stopping", signal.Signals(received[0]).name if received else "a stop request")
     service.stop()
     tracker = service.core.feedback.tracker

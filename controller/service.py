@@ -40,6 +40,7 @@ from wristctl.config import Config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore
 from wristctl.controller.inbox import SERVO, Inbox
+from wristctl.controller.realtime import MIN_SLEEP_FRACTION, RealtimeSettings, RealtimeStatus, enter_realtime
 from wristctl.controller.transport import Bus, SessionConfig, limit_session
 from wristctl.hal import MotorBackend
 from wristctl.kinematics import WristModel
@@ -106,10 +107,14 @@ class ControllerService:
         The session configuration (see `controller.transport.session_config`).
     prefix : str
         The device prefix of every key.
+    realtime : RealtimeSettings, optional
+        Real-time operation of the loop thread (default: controller.toml's [realtime]); what was
+        granted is `realtime_status`, logged, and carried by `stats`.
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: SessionConfig,
-                 prefix: str | None = None, fault_injection: bool = False, tracker=None) -> None:
+                 prefix: str | None = None, fault_injection: bool = False, tracker=None,
+                 realtime: RealtimeSettings | None = None) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.prefix = prefix or self.c.zenoh.prefix
@@ -129,6 +134,10 @@ class ControllerService:
         self.published = 0
         self.fault_injection = fault_injection
         self._said: set[str] = set()   # figures already logged as unusable (once each)
+        rt = self.c.realtime
+        self.realtime = realtime or RealtimeSettings(rt.enabled, rt.priority, rt.lock_memory, rt.cpus)
+        self.realtime_status = RealtimeStatus(requested=self.realtime.enabled)  # what the loop thread was granted
+        self._loop_ready = threading.Event()
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> ControllerService:
@@ -156,6 +165,7 @@ class ControllerService:
             th.start()
         self._loop_thread = threading.Thread(target=self._loop, name="wristctl loop", daemon=True)
         self._loop_thread.start()
+        self._loop_ready.wait(5.0)  # the loop has asked for its scheduling: realtime_status says what it got
         log.info("controller up: prefix %r, model %s, %g Hz, backend %s",
                  self.prefix, self.model.name, self.c.rate_hz, type(self.backend).__name__)
         return self
@@ -200,7 +210,11 @@ class ControllerService:
 
     # ---------------------------------------------------------------- loop
     def _loop(self) -> None:
+        self.realtime_status = enter_realtime(self.realtime)
+        self._loop_ready.set()
+        fifo = self.realtime_status.fifo
         period = 1.0 / self.c.rate_hz
+        min_sleep = MIN_SLEEP_FRACTION * period
         core, st = self.core, self.stats
         inbox = self.inbox
         assert inbox is not None
@@ -215,6 +229,8 @@ class ControllerService:
             delay = deadline - clock()
             if delay > 0:
                 time.sleep(delay)
+            elif fifo:  # a real-time loop that overruns still leaves the machine a share of each period
+                time.sleep(min_sleep)
             now = clock()
             lateness = now - deadline
             if lateness > self.c.late_tick_s:
@@ -274,6 +290,7 @@ class ControllerService:
             "commands_received": self.inbox.received if self.inbox else 0,
             "servo_replaced": self.inbox.replaced if self.inbox else 0,
             "plans_refused": self.core.smoother.refused,
+            **self.realtime_status.as_stats(),
         }
         for k, v in figures.items():  # whatever went into a figure, the message is published
             if isinstance(v, float) and not math.isfinite(v):

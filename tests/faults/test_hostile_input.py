@@ -72,7 +72,8 @@ def _payloads():
     raw = st.binary(max_size=200)
     objects = st.dictionaries(_fields, _json_values, max_size=4).map(lambda d: json.dumps(d).encode())
     deep = st.integers(1000, 20000).map(lambda n: b"[" * n + b"]" * n)
-    huge = st.integers(70_000, 200_000).map(lambda n: b'{"position": [' + b"1," * (n // 2) + b"1]}")
+    # beyond max_payload_bytes (4096) but within zenoh's 8 KiB message limit: refused unread, and reported
+    huge = st.integers(4_200, 7_000).map(lambda n: b'{"position": [' + b"1," * (n // 2 - 8) + b"1]}")
     constants = st.sampled_from([b'{"direction": [NaN, 0, 1]}', b'{"theta": Infinity, "phi": 0}',
                                  b'{"position": [-Infinity, 0]}', b'{"theta": 1e999, "phi": 0}'])
     return st.one_of(raw, objects, deep, huge, constants)

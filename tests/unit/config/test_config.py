@@ -3,20 +3,11 @@
 from __future__ import annotations
 
 import re
-import shutil
 from pathlib import Path
 
 import pytest
 
-from wristctl.config import DEFAULT_DIR, ConfigError, load_config
-
-
-@pytest.fixture()
-def cfgdir(tmp_path: Path) -> Path:
-    for f in DEFAULT_DIR.iterdir():
-        if f.suffix in (".toml", ".json5"):
-            shutil.copy(f, tmp_path / f.name)
-    return tmp_path
+from wristctl.config import ConfigError, load_config
 
 
 def _edit(path: Path, old: str, new: str) -> None:

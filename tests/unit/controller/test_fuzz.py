@@ -21,9 +21,10 @@ with its key and its text in that tick; no error says "internal error"; the publ
 operating_state sequence only shows CRTK transitions (PROTOCOL.md) and ends at the core's state;
 no FAULT unless a drive fault was injected; the setpoint is within +/-dl_max and within the
 velocity and acceleration limits. A second test runs a third as many programs and also asserts,
-between powered ticks, the jerk limit by finite difference of the setpoint's acceleration; it is
-marked xfail while core.py accepts `home` during a servo stream (HOME_WHILE_STREAMING, the case
-this fuzz found, kept as an explicit example of both tests and as a plain regression test).
+between powered ticks, the jerk limit by finite difference of the setpoint's acceleration. The
+case this fuzz found, `home` accepted during a servo stream (the setpoint went on moving while the
+drive homed, then jumped to rest), is kept as an explicit example of both tests
+(HOME_WHILE_STREAMING) and as a plain regression test.
 
 Reproducible: derandomized, no example database. `WRISTCTL_FUZZ_EXAMPLES=N` runs N examples
 instead of the default 120 (about 1.2e5 messages; the message count asserted scales with N).
@@ -39,7 +40,6 @@ import random
 import time
 from dataclasses import dataclass
 
-import pytest
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
@@ -498,8 +498,6 @@ def test_fuzz_the_command_path():
     assert STATS["messages"] >= MIN_MESSAGES * EXAMPLES / DEFAULT_EXAMPLES, STATS
 
 
-@pytest.mark.xfail(strict=False, reason="core.py accepts `home` while a servo stream moves the setpoint: the "
-                   "setpoint keeps moving while the drive homes, then jumps to rest (HOME_WHILE_STREAMING)")
 @settings(max_examples=max(1, EXAMPLES // 3), phases=(Phase.explicit, Phase.generate, Phase.shrink), **_SETTINGS)
 @given(program=programs())
 @example(program=HOME_WHILE_STREAMING)
@@ -508,7 +506,6 @@ def test_fuzz_the_setpoint_stays_jerk_limited(program: Program) -> None:
     Run(program, jerk=True).run()
 
 
-@pytest.mark.xfail(strict=False, reason="core.py accepts `home` while a servo stream moves the setpoint")
 def test_home_while_streaming_keeps_the_setpoint_within_the_motion_limits():
     """The shrunk case of the fuzz, as a plain regression test."""
     h = Harness(CFG).ready()

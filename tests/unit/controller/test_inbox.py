@@ -10,12 +10,10 @@ from __future__ import annotations
 import collections
 import json
 import re
-import shutil
-from pathlib import Path
 
 import pytest
 
-from wristctl.config import DEFAULT_DIR, ConfigError, load_config
+from wristctl.config import ConfigError, load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.inbox import Inbox
 
@@ -176,14 +174,6 @@ def test_take_survives_a_parser_that_raises(monkeypatch):
 
 
 # --------------------------------------------------------------------- configuration
-@pytest.fixture()
-def cfgdir(tmp_path: Path) -> Path:
-    for f in DEFAULT_DIR.iterdir():
-        if f.suffix in (".toml", ".json5"):
-            shutil.copy(f, tmp_path / f.name)
-    return tmp_path
-
-
 def test_the_embedded_configuration_bounds_payloads_and_parse_time():
     c = load_config().controller
     assert c.max_payload_bytes == 4096

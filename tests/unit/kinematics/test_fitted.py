@@ -7,12 +7,12 @@ import csv
 import dataclasses
 import json
 import math
-import shutil
 
 import numpy as np
 import pytest
 
-from wristctl.config import DEFAULT_DIR, load_config
+from tests.conftest import copy_config
+from wristctl.config import load_config
 from wristctl.controller.cli import main
 from wristctl.kinematics import KinematicsError, load_model
 from wristctl.kinematics.fitted import (
@@ -121,9 +121,7 @@ def test_coefficient_file_is_validated(cfg, tmp_path):
 
 
 def test_config_points_at_a_coefficient_file(cfg, twin, tmp_path):
-    for f in DEFAULT_DIR.iterdir():
-        if f.is_file() and f.suffix not in (".py", ".pyc"):
-            shutil.copy(f, tmp_path / f.name)
+    copy_config(tmp_path)
     coeffs = fit(samples_from_twin(twin, 8), cfg.wrist, degree=6)
     coeffs.write(tmp_path / "mine.json")
     text = (tmp_path / "wrist.toml").read_text().replace('"fitted-twin.json"', '"mine.json"')

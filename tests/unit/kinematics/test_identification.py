@@ -5,12 +5,12 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
-import shutil
 
 import numpy as np
 import pytest
 
-from wristctl.config import DEFAULT_DIR, load_config
+from tests.conftest import copy_config
+from wristctl.config import load_config
 from wristctl.kinematics import load_model
 from wristctl.kinematics.comparison import compare_with_twin
 from wristctl.kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
@@ -55,9 +55,7 @@ def test_identify_from_a_tracker_csv_and_point_the_config_at_the_file(cfg, twin,
     a = identify(samples, cfg.wrist, rows, cols)
     b = identify(samples_from_csv(tmp_path / "tracker.csv"), cfg.wrist, rows, cols)
     np.testing.assert_allclose(b.v, a.v, rtol=1e-9)
-    for f in DEFAULT_DIR.iterdir():
-        if f.suffix in (".toml", ".json5"):
-            shutil.copy(f, tmp_path / f.name)
+    copy_config(tmp_path)
     write_coefficients(a, tmp_path / "identified.toml", "test")
     text = (tmp_path / "wrist.toml").read_text()
     head, rest = text.split("[coefficients]", 1)
