@@ -24,6 +24,7 @@ import random
 import threading
 import time
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -62,18 +63,23 @@ class TwinTracker:
         Solve on the tracker's own thread (the default); False: `measure` solves before returning.
     max_age_s : float
         Samples older than this are not returned (background only).
-    time_budget_s : float
-        Wall-time bound of one solve (beyond it the solve fails and is counted in `failures`).
+    time_budget_s : float or None
+        Wall-time bound of one solve (beyond it the solve fails and is counted in `failures`);
+        None: only the twin's bound in evaluations (deterministic, as simulated time needs).
+    clock : callable
+        The clock of `sampled` (default time.monotonic; simulated time passes its own).
     """
 
     def __init__(self, twin: Twin, noise_mm: float = 0.0, noise_deg: float = 0.0, seed: int = 0,
-                 background: bool = True, max_age_s: float = 0.1, time_budget_s: float = 1.0) -> None:
+                 background: bool = True, max_age_s: float = 0.1, time_budget_s: float | None = 1.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.twin = twin
         self.noise_mm = noise_mm
         self.noise_rad = math.radians(noise_deg)
         self.background = background
         self.max_age_s = max_age_s
         self.time_budget_s = time_budget_s
+        self.clock = clock
         self._rng = random.Random(seed)
         self.failures = 0      # solves that failed (no solution, or over their bound)
         self.solves = 0        # solves done
@@ -96,7 +102,7 @@ class TwinTracker:
         Without `background`, the sample at q itself (None when the twin cannot be solved there)."""
         lim = self.twin.dl_max
         qc = (max(-lim[0], min(lim[0], float(q[0]))), max(-lim[1], min(lim[1], float(q[1]))))
-        now = time.monotonic()
+        now = self.clock()
         if not self.background:
             return self._solve(qc, now, token)
         with self._cv:
@@ -187,6 +193,57 @@ class TwinTracker:
         theta = max(0.0, pose.theta + g(0, self.noise_rad))
         phi = pose.phi + (g(0, self.noise_rad) / max(math.sin(pose.theta), 1e-3) if pose.theta > 1e-6 else 0.0)
         return Pose(pos, _rotation(theta, phi), theta, phi)
+
+
+class LockstepTracker:
+    """The twin tracker on simulated time (`controller.simtime`): synchronous and deterministic.
+
+    Each `measure(q)` solves the twin at q before it returns (no thread, no wall-time bound: only
+    the twin's bound in evaluations) and returns the sample of the previous call, which is what
+    the threaded `TwinTracker` returns when every solve finishes within a feedback period (a warm
+    solve takes about 0.5 ms, a period is 5 ms): a sample one period old. A sample older than
+    `max_age_s` on the simulated clock is not returned, as in the threaded tracker.
+
+    Parameters
+    ----------
+    twin : Twin
+        Owned from now on; its warm start is forgotten first, so that a run does not depend on
+        what the twin solved before it.
+    clock : callable
+        The simulated clock (s).
+    noise_mm, noise_deg, seed, max_age_s
+        As `TwinTracker`'s.
+    """
+
+    def __init__(self, twin: Twin, clock: Callable[[], float], noise_mm: float = 0.0, noise_deg: float = 0.0,
+                 seed: int = 0, max_age_s: float = 0.1) -> None:
+        twin.forget()
+        self.tracker = TwinTracker(twin, noise_mm, noise_deg, seed, background=False, max_age_s=max_age_s,
+                                   time_budget_s=None, clock=clock)
+        self.clock = clock
+        self.max_age_s = max_age_s
+        self.stale = 0
+        self._previous: TrackedPose | None = None
+
+    @property
+    def failures(self) -> int:
+        return self.tracker.failures
+
+    @property
+    def solves(self) -> int:
+        return self.tracker.solves
+
+    def measure(self, q: tuple[float, float], token: object = None) -> TrackedPose | None:
+        """The sample of the previous call (None at the first, after a failed solve, or when too old); solves q now."""
+        fresh = self.tracker.measure(q, token)
+        out, self._previous = self._previous, fresh
+        if out is None or self.clock() - out.sampled > self.max_age_s:
+            self.stale += 1
+            return None
+        return out
+
+    def close(self) -> None:
+        """Nothing runs on a thread: nothing to stop."""
 
 
 def _rotation(theta: float, phi: float) -> np.ndarray:

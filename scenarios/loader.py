@@ -127,6 +127,8 @@ def _parse(top: Section, path: Path) -> Scenario:
             tremor_hz=o.number("tremor_hz", positive=True) if o.has("tremor_hz") else 10.0,
             dropouts=tuple(drops),
             seed=o.integer("seed", minimum=0) if o.has("seed") else 0,
+            delay_s=o.number("delay_s", nonnegative=True, maximum=1.0) if o.has("delay_s") else 0.0,
+            delay_jitter_s=o.number("delay_jitter_s", nonnegative=True, maximum=0.1) if o.has("delay_jitter_s") else 0.0,
         )
         o.finish()
     raw_segments = top.raw("segment") if top.has("segment") else None

@@ -3,7 +3,8 @@ tremor, dropouts), as a pure, seeded function of time.
 
 `Scenario.direction(t)` is the intended motion; `Scenario.commands()` is what an operator's
 console would send: one (send time, theta, phi) per stream period, with physiological tremor
-on top, jittered send times, and nothing during dropouts. `Scenario.spans()` names the time
+on top, jittered send times, and nothing during dropouts; `Scenario.arrivals()` adds the
+transport delay that simulated time (`controller.simtime`) applies. `Scenario.spans()` names the time
 spans that tracking metrics leave out (declared saturation, settling after steps, dropouts).
 """
 
@@ -36,6 +37,12 @@ class Operator:
         Gaps in the stream (s).
     seed : int
         Seed of the jitter and of the tremor's phases.
+    delay_s : float
+        Transport delay from the console to the controller (s), on simulated time only
+        (`controller.simtime`); over a real network the network has its own.
+    delay_jitter_s : float
+        Standard deviation of an extra, half-normal transport delay (s), simulated time only;
+        drawn from its own generator, so it changes neither the send times nor the tremor.
     """
 
     rate_hz: float = 200.0
@@ -44,6 +51,8 @@ class Operator:
     tremor_hz: float = 10.0
     dropouts: tuple[tuple[float, float], ...] = ()
     seed: int = 0
+    delay_s: float = 0.0
+    delay_jitter_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -122,6 +131,14 @@ class Scenario:
             out.append((ts, float(t), theta, phi))
         out.sort(key=lambda c: c[0])
         return out
+
+    def arrivals(self, commands: list[tuple[float, float, float, float]]) -> list[float]:
+        """When each of `commands` (as `commands()` gives them) reaches the controller: its send time
+        plus the operator's transport delay (s), seeded; for simulated time."""
+        op = self.operator
+        rng = random.Random(f"{op.seed}/transport")
+        extra = (lambda: abs(rng.gauss(0.0, op.delay_jitter_s))) if op.delay_jitter_s > 0 else (lambda: 0.0)
+        return [c[0] + op.delay_s + extra() for c in commands]
 
     def _tremor(self, d: np.ndarray, t: float, pa: float, pb: float) -> np.ndarray:
         op = self.operator

@@ -1,0 +1,496 @@
+"""Scenarios on simulated time: lockstep in one process, deterministic, faster than real time.
+
+One simulated clock steps everything a real-time run has: the operator's console (the
+scenario's send times, jitter, dropouts, and a simulated transport delay), the controller's
+logic (`ControllerCore`, the very class the real-time service ticks), its smoother, the motor
+backend and, with ``plant="twin"``, the twin tracker measured synchronously
+(`controller.plant.LockstepTracker`). There is no zenoh and no thread: each operator message
+is encoded with `protocol.encode` as a client would, waits in its key's channel until the tick
+after it arrives, and is taken and parsed by the same `Inbox` the service polls (servo keys in
+a ring where the newest wins, the others in a FIFO); `received` is the time of the tick that
+took it, as in the service. The core ticks at ``rate_hz`` with dt = 1 / rate_hz and publishes
+into a `SimRecorder`, which keeps the feedback as the real-time runner's `Recorder` does, with
+the simulated time as the receive time. `simulate` gives the same `RunRecord` the real-time
+runner builds, and `run_scenario_sim` the same report (`scenario_runner.write_report`).
+
+Nothing reads a wall clock (ControllerCore gets ``wall = clock = the simulated clock``) and every
+random draw is seeded, so a run is bit-for-bit the same for a seed: the metrics and every
+recorded message (the MCAP file also names the wall-clock time it was written at). The clock
+starts at 0 when the controller starts; stamps are seconds on it.
+
+What the real-time path has and this one leaves out: the loop's timer jitter and late ticks
+(every tick is on time: stats say 0 late ticks, and the compute and IK figures, measured on a
+wall clock, are published as 0), the publisher threads' coalescing of a backlog, the rate limit
+of `error` messages (`errors_per_second`, applied by the service's publisher) and the network's
+return delay of feedback (each message is received when it is published).
+
+Overrides (`apply_overrides`, the sweep's keys and ``--set``): ``model``, ``plant``,
+``controller.FIELD`` (controller.toml's top level), ``motion.FIELD`` (a number sets both
+motors), ``hal.sim.FIELD``, ``operator.FIELD`` (``rate_hz``, ``jitter_s``, ``tremor_amplitude_deg``,
+``tremor_hz``, ``seed``, ``delay_s``, ``delay_jitter_s``), ``tracker.noise_mm``, ``tracker.noise_deg``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import math
+import pickle
+import time
+from collections import deque
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable
+
+from wristctl.config import Config, ConfigError, load_config
+from wristctl.controller import protocol as P
+from wristctl.controller.core import ControllerCore, Incoming
+from wristctl.controller.inbox import SERVO, Inbox
+from wristctl.controller.recorder import Recorder
+from wristctl.hal import create_backend
+from wristctl.kinematics import WristModel, load_model
+from wristctl.scenarios import RunRecord, Scenario, ScenarioError, compute, load_scenario
+
+#: An operator message that arrives within this of a tick's time is taken by that tick (s): the
+#: float sums of send times and tick times must not decide which tick takes a message.
+ARRIVAL_EPS_S = 1e-9
+#: Longest simulated wait for a state the runner asks for (enable, homing, a move) (s).
+WAIT_S = 30.0
+#: After the last command, the run goes on until a measured_js stamped this much later (s), as the
+#: real-time runner waits for it.
+TAIL_S = 0.5
+
+
+class SimTimeError(ScenarioError):
+    """The simulated controller did not reach a state the runner waited for."""
+
+
+class SimRecorder(Recorder):
+    """The real-time runner's `Recorder`, with the simulated clock as the receive time (one thread)."""
+
+    def __init__(self, prefix: str, clock: Callable[[], float]) -> None:
+        super().__init__(prefix)
+        self.clock = clock
+
+    def __call__(self, name: str, msg: dict, received: float) -> None:
+        self.feedback.append((name, msg))
+        self.timeline.append((_ns(self.clock()), name, msg))
+
+    def command(self, name: str, msg: dict, at: float | None = None) -> None:
+        self.timeline.append((_ns(self.clock() if at is None else at), name, msg))
+
+
+def _ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+# ------------------------------------------------------------------ caches (per process)
+_MODELS: dict[tuple[str, bytes], WristModel] = {}
+_TWINS: dict[bytes, Any] = {}
+
+
+def cached_model(cfg: Config, name: str | None = None) -> WristModel:
+    """The kinematic model `name` (default controller.toml's) for cfg.wrist, built once per process."""
+    name = name or cfg.controller.model
+    key = (name, pickle.dumps(cfg.wrist))
+    if key not in _MODELS:
+        _MODELS[key] = load_model(cfg.wrist, name)
+    return _MODELS[key]
+
+
+def _cached_twin(cfg: Config):
+    from wristctl.kinematics.twin import Twin
+
+    key = pickle.dumps(cfg.wrist)
+    if key not in _TWINS:
+        _TWINS[key] = Twin(cfg.wrist)
+    return _TWINS[key]
+
+
+# ------------------------------------------------------------------ the lockstep loop
+class Lockstep:
+    """The controller on a simulated clock (see the module docstring).
+
+    Parameters
+    ----------
+    cfg : Config
+    plant : str
+        "motors" or "twin" (the twin tracker measures the tip behind the simulated motors).
+    prefix : str, optional
+        Device prefix (default controller.toml's).
+    tracker_noise_mm, tracker_noise_deg : float
+        The twin tracker's noise (seeded with `tracker_seed`).
+    fault_injection : bool
+        Accept `sim/inject` as `wristctl run --fault-injection` does.
+    on_publish : callable, optional
+        ``on_publish(name, message, received)`` for everything the controller publishes.
+    """
+
+    def __init__(self, cfg: Config, plant: str = "motors", prefix: str | None = None,
+                 tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0, tracker_seed: int = 0,
+                 fault_injection: bool = False, on_publish: Callable[[str, dict, float], None] | None = None) -> None:
+        from wristctl.controller.service import PER_TICK, channel_capacity
+
+        c = cfg.controller
+        self.cfg = cfg
+        self.period = 1.0 / c.rate_hz
+        self.ticks = 0
+        self.now = 0.0
+        self.on_publish = on_publish
+        self.backend = create_backend(cfg.hal, cfg.wrist.limits)
+        self.model = cached_model(cfg)
+        self.tracker = None
+        if plant == "twin":
+            from wristctl.controller.plant import LockstepTracker
+
+            if not hasattr(self.backend, "load_positions"):
+                raise ConfigError(f"plant twin needs a simulated backend, not {type(self.backend).__name__}")
+            self.tracker = LockstepTracker(_cached_twin(cfg), self.clock, tracker_noise_mm, tracker_noise_deg,
+                                           tracker_seed)
+        elif plant != "motors":
+            raise ConfigError(f"plant: {plant!r} is neither motors nor twin")
+        self.core = ControllerCore(cfg, self.backend, self.model, self._publish, wall=self.clock,
+                                   tracker=self.tracker, clock=self.clock, prefix=prefix)
+        self.prefix = self.core.prefix
+        names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if fault_injection else ())
+        capacity = channel_capacity(c.max_payload_bytes, len(names))
+        self._channels: dict[str, deque] = {n: deque(maxlen=capacity if n in SERVO else None) for n in names}
+        # the service's Inbox, on channels that this loop fills; its time budget never runs out here
+        # (the budget's clock stands still within a take), so what it takes does not depend on the machine
+        self.inbox = Inbox({n: _poll(ch) for n, ch in self._channels.items()}, c.max_payload_bytes,
+                           per_take=PER_TICK, budget_s=c.parse_budget_s, clock=lambda: 0.0)
+        self._pending: list[tuple[float, int, str, bytes]] = []
+        self._order = 0
+        self._queued = False
+        self._stats_period = 1.0 / c.stats_rate_hz
+        self._next_stats = self._stats_period
+        self._window = 0
+        self.dropped = 0  # messages the wire would refuse (non-finite numbers), as the service drops them
+        self.backend.read(0.0, 0.0)  # as the service's loop reads once before its first tick
+
+    def clock(self) -> float:
+        return self.now
+
+    # ------------------------------------------------------------ the operator's side
+    def send(self, name: str, message: dict | bytes, at: float | None = None) -> None:
+        """An operator message on key `name`, arriving at simulated time `at` (default: now)."""
+        payload = message if isinstance(message, bytes) else P.encode(message)
+        self._order += 1
+        heapq.heappush(self._pending, (self.now if at is None else at, self._order, name, payload))
+
+    # ------------------------------------------------------------ stepping
+    def step(self) -> None:
+        """One tick: deliver what has arrived, take it through the inbox, tick the core."""
+        self.ticks += 1
+        now = self.now = self.ticks * self.period
+        pending = self._pending
+        while pending and pending[0][0] <= now + ARRIVAL_EPS_S:
+            _, _, name, payload = heapq.heappop(pending)
+            self._channels[name].append(payload)
+            self._queued = True
+        items: list[Incoming] = []
+        if self._queued:  # a take of empty channels takes nothing and counts nothing: skipped
+            items = [replace(i, received=now) for i in self.inbox.take()]  # stamped on the loop's clock, as the service's
+            self._queued = any(self._channels.values())
+        self.core.tick(now, self.period, items)
+        self._window += 1
+        if now >= self._next_stats - ARRIVAL_EPS_S:
+            self._next_stats += self._stats_period
+            self._publish_stats(now)
+
+    def run_until(self, t: float) -> None:
+        while self.now < t - ARRIVAL_EPS_S:
+            self.step()
+
+    def wait(self, done: Callable[[], bool], what: str, timeout: float = WAIT_S) -> None:
+        """Step until `done()`; SimTimeError after `timeout` simulated seconds."""
+        end = self.now + timeout
+        while not done():
+            if self.now >= end:
+                core = self.core
+                raise SimTimeError(f"simulated time: {what} did not happen within {timeout} s (state {core.state}, "
+                                   f"homed {core.homed}, busy {core.busy}, fault {core.fault})")
+            self.step()
+
+    # ------------------------------------------------------------ what a client does
+    def command(self, command: str) -> None:
+        self.send(P.STATE_COMMAND, {"command": command})
+        self.step()
+
+    def prepare(self) -> None:
+        """ENABLED and homed, as `scenario_runner.prepare` brings a fresh controller."""
+        core = self.core
+        if core.state != "ENABLED":
+            self.command("enable")
+            self.wait(lambda: core.state == "ENABLED", "enable")
+        if not core.homed:
+            self.command("home")
+            self.wait(lambda: core.homed and not core.busy, "homing")
+
+    def move_cp(self, theta: float, phi: float) -> None:
+        """A complete move_cp, waited for (busy, then idle), as the client's move_cp does."""
+        self.send(P.MOVE_CP, {"theta": float(theta), "phi": float(phi)})
+        self.step()
+        self.wait(lambda: not self.core.busy, "move_cp")
+
+    def describe(self) -> dict[str, Any]:
+        """The `config` answer the real-time service would give (its own `describe`)."""
+        from wristctl.controller.service import ControllerService
+
+        return ControllerService(self.cfg, self.backend, self.model, None, prefix=self.prefix).describe()  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------ publishing
+    def _publish(self, name: str, message: dict) -> None:
+        if self.on_publish is not None:
+            self.on_publish(name, message, self.now)
+
+    def _publish_stats(self, now: float) -> None:
+        """`stats` with the service's fields; on simulated time every tick is on time, and the figures the
+        service measures on a wall clock (tick compute, IK) are 0."""
+        core, times = self.core, self.core.times
+        lat = sorted(times.latency)
+        us = 1e6
+        figures = {
+            "stamp": now, "rate_hz": self._window / self._stats_period,
+            "period_p50_us": self.period * us, "period_p99_us": self.period * us,
+            "late_ticks": 0, "skipped_deadlines": 0, "ticks": self.ticks,
+            "tick_compute_p50_us": 0.0, "tick_compute_p99_us": 0.0, "ik_p50_us": 0.0,
+            "command_latency_p50_us": _pct(lat, 50) * us, "command_latency_p99_us": _pct(lat, 99) * us,
+            "commands_received": self.inbox.received, "servo_replaced": self.inbox.replaced,
+            "plans_refused": core.smoother.refused,
+        }
+        self._window = 0
+        times.ik.clear()
+        times.latency.clear()
+        self._publish(P.STATS, figures)
+
+
+def _poll(ch: deque) -> Callable[[], bytes | None]:
+    def poll() -> bytes | None:
+        return ch.popleft() if ch else None
+
+    return poll
+
+
+def _pct(values: list[float], p: float) -> float:
+    """The p-th percentile of sorted values (nearest rank; 0 when there are none)."""
+    if not values:
+        return 0.0
+    k = min(len(values) - 1, max(0, math.ceil(p / 100.0 * len(values)) - 1))
+    return float(values[k])
+
+
+# ------------------------------------------------------------------ a scenario on simulated time
+@dataclass
+class SimRun:
+    """What `simulate` gives: the run's record, its recorder, and how long it took (wall clock, s)."""
+
+    record: RunRecord
+    recorder: SimRecorder
+    simulated_s: float
+    wall_s: float
+    cpu_s: float
+    stream_wall_s: float = 0.0   # the stream alone: from the first command to the end of the tail
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def simulate(scenario: Scenario, cfg: Config | None = None, plant: str = "motors", prefix: str | None = None,
+             tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0) -> SimRun:
+    """Run `scenario` against the controller on simulated time; the same RunRecord as the real-time runner."""
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    cfg = cfg or load_config()
+    recorder = SimRecorder(prefix or cfg.controller.zenoh.prefix, lambda: ls.now)
+    ls = Lockstep(cfg, plant, prefix, tracker_noise_mm, tracker_noise_deg, tracker_seed=scenario.operator.seed,
+                  on_publish=recorder)
+    recorder.prefix = ls.prefix
+    ls.prepare()
+    ls.move_cp(*scenario.initial())
+    start = ls.now
+    stream0 = time.perf_counter()
+    commands = scenario.commands()
+    arrivals = scenario.arrivals(commands)
+    sent: list[tuple[float, float, float]] = []
+    sent_at: list[float] = []
+    for seq, ((ts, tsample, theta, phi), arrival) in enumerate(zip(commands, arrivals), start=1):
+        stamp = start + tsample
+        msg = {"theta": theta, "phi": phi, "seq": seq, "stamp": stamp}
+        ls.send(P.SERVO_CP, msg, at=start + arrival)
+        recorder.command(P.SERVO_CP, msg, at=start + ts)
+        sent.append((stamp, theta, phi))
+        sent_at.append(ts)
+    end = sent[-1][0] if sent else start
+    # as the real-time runner: until a measured_js stamped TAIL_S after the last command, and stats after it
+    ls.run_until(end + TAIL_S)
+    ls.wait(lambda: ls.now >= end and ls._next_stats - ls._stats_period >= end, "stats after the stream", 2.0)
+    rec = RunRecord(scenario=scenario, t0=start, commands=sent, feedback=list(recorder.feedback), limits=ls.describe())
+    rec.sent_at = sent_at
+    rec.extra["clock"] = "simulated"
+    rec.extra["simulated"] = {"ticks": ls.ticks, "seconds": ls.now, "plant": plant,
+                              "transport_delay_s": scenario.operator.delay_s,
+                              "transport_delay_jitter_s": scenario.operator.delay_jitter_s}
+    if ls.tracker is not None:
+        rec.extra["simulated"]["tracker_solves"] = ls.tracker.solves
+        rec.extra["simulated"]["tracker_failures"] = ls.tracker.failures
+    wall1 = time.perf_counter()
+    return SimRun(rec, recorder, ls.now, wall1 - wall0, time.process_time() - cpu0, wall1 - stream0)
+
+
+def run_scenario_sim(name: str, rate: float | None = None, report: Path | None = None, prefix: str | None = None,
+                     plant: str = "motors", overrides: dict[str, Any] | None = None, cfg: Config | None = None,
+                     write: bool = True, tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0
+                     ) -> dict[str, Any]:
+    """`wristctl scenario run NAME --sim-time`: the scenario on simulated time, and the same report as in real time.
+
+    Returns the metrics (with ``files`` when `write`); `overrides` as `apply_overrides` takes them.
+    """
+    from wristctl.controller.scenario_runner import write_report
+
+    scenario = load_scenario(name)
+    if rate is not None:
+        if not 0 < rate <= 5000:
+            raise ScenarioError(f"--rate {rate!r}: must be in (0, 5000] Hz")
+        scenario = replace(scenario, operator=replace(scenario.operator, rate_hz=rate))
+    setup = apply_overrides(cfg or load_config(), scenario, overrides or {}, plant=plant,
+                            tracker_noise_mm=tracker_noise_mm, tracker_noise_deg=tracker_noise_deg)
+    run = simulate(setup.scenario, setup.cfg, setup.plant, prefix, setup.tracker_noise_mm, setup.tracker_noise_deg)
+    if not write:
+        return compute(run.record)
+    return write_report(run.record, run.recorder, report or Path("reports") / scenario.name, source=name)
+
+
+# ------------------------------------------------------------------ overrides (--set, sweeps)
+@dataclass(frozen=True)
+class Setup:
+    """A configuration, a scenario and a plant, after overrides."""
+
+    cfg: Config
+    scenario: Scenario
+    plant: str = "motors"
+    tracker_noise_mm: float = 0.0
+    tracker_noise_deg: float = 0.0
+
+
+#: operator.KEY -> (Operator field, conversion of the value given)
+_OPERATOR = {
+    "rate_hz": ("rate_hz", float), "jitter_s": ("jitter_s", float), "tremor_hz": ("tremor_hz", float),
+    "tremor_amplitude_deg": ("tremor_amplitude", lambda v: math.radians(float(v))),
+    "seed": ("seed", int), "delay_s": ("delay_s", float), "delay_jitter_s": ("delay_jitter_s", float),
+}
+
+
+def parse_value(text: Any) -> Any:
+    """A value given on the command line: an int, a float, true/false, or the text itself."""
+    if not isinstance(text, str):
+        return text
+    t = text.strip()
+    if t.lower() in ("true", "false"):
+        return t.lower() == "true"
+    for conv in (int, float):
+        try:
+            return conv(t)
+        except ValueError:
+            pass
+    return t
+
+
+def _coerce(key: str, old: Any, value: Any) -> Any:
+    """`value` in the type of the field's present value `old`; a number for a pair sets both."""
+    v = parse_value(value)
+    try:
+        if isinstance(old, bool):
+            if not isinstance(v, bool):
+                raise ValueError
+            return v
+        if isinstance(old, int):
+            if isinstance(v, bool) or float(v) != int(float(v)):
+                raise ValueError
+            return int(float(v))
+        if isinstance(old, float):
+            if isinstance(v, bool):
+                raise ValueError
+            x = float(v)
+            if not math.isfinite(x):
+                raise ValueError
+            return x
+        if isinstance(old, tuple) and old and all(isinstance(x, (int, float)) for x in old):
+            xs = [float(x) for x in (v if isinstance(v, (list, tuple)) else [v] * len(old))]
+            if len(xs) != len(old) or not all(math.isfinite(x) for x in xs):
+                raise ValueError
+            return tuple(xs)
+        if isinstance(old, str):
+            return str(v)
+    except (TypeError, ValueError):
+        pass
+    raise ConfigError(f"--set {key}={value!r}: not a value of this key (its default is {old!r})")
+
+
+def _replace_field(obj: Any, key: str, fld: str, value: Any) -> Any:
+    names = {f.name for f in dataclasses.fields(obj)}
+    if fld not in names:
+        raise ConfigError(f"--set {key}: unknown key {fld!r} (known: {', '.join(sorted(names))})")
+    return replace(obj, **{fld: _coerce(key, getattr(obj, fld), value)})
+
+
+def apply_overrides(cfg: Config, scenario: Scenario, overrides: dict[str, Any], plant: str = "motors",
+                    tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0) -> Setup:
+    """The configuration and scenario with `overrides` (KEY -> value; the keys of the module docstring)."""
+    c, op = cfg.controller, scenario.operator
+    hal = cfg.hal
+    for key, value in overrides.items():
+        parts = key.split(".")
+        if key == "model":
+            c = replace(c, model=str(value))
+        elif key == "plant":
+            plant = str(value)
+        elif key in ("tracker.noise_mm", "tracker.noise_deg"):
+            x = _coerce(key, 0.0, value)
+            if key.endswith("mm"):
+                tracker_noise_mm = x
+            else:
+                tracker_noise_deg = x
+        elif parts[0] == "controller" and len(parts) == 2:
+            if parts[1] in ("motion", "zenoh", "teleop"):
+                raise ConfigError(f"--set {key}: give one of its keys, e.g. motion.max_jerk")
+            c = _replace_field(c, key, parts[1], value)
+        elif parts[0] == "motion" and len(parts) == 2:
+            m = _replace_field(c.motion, key, parts[1], value)
+            if not all(x > 0 for x in getattr(m, parts[1])):
+                raise ConfigError(f"--set {key}={value!r}: must be positive")
+            c = replace(c, motion=m)
+        elif parts[:2] == ["hal", "sim"] and len(parts) == 3:
+            hal = replace(hal, sim=_replace_field(hal.sim, key, parts[2], value))
+        elif parts[0] == "operator" and len(parts) == 2:
+            if parts[1] not in _OPERATOR:
+                raise ConfigError(f"--set {key}: unknown operator key (known: {', '.join(sorted(_OPERATOR))})")
+            fld, conv = _OPERATOR[parts[1]]
+            try:
+                x = conv(parse_value(value))
+            except (TypeError, ValueError):
+                raise ConfigError(f"--set {key}={value!r}: not a number") from None
+            if not (math.isfinite(x) and x >= 0) or (fld == "rate_hz" and not 0 < x <= 5000):
+                raise ConfigError(f"--set {key}={value!r}: out of range")
+            op = replace(op, **{fld: x})
+        else:
+            raise ConfigError(f"--set {key}: unknown key (model, plant, controller.KEY, motion.KEY, hal.sim.KEY, "
+                              "operator.KEY, tracker.noise_mm, tracker.noise_deg)")
+    for name in ("rate_hz", "feedback_rate_hz", "state_rate_hz", "stats_rate_hz", "command_timeout_s",
+                 "homing_timeout_s", "parse_budget_s"):
+        if not getattr(c, name) > 0:
+            raise ConfigError(f"controller.{name} = {getattr(c, name)!r}: must be positive")
+    if c.feedback_rate_hz > c.rate_hz:
+        raise ConfigError(f"controller.feedback_rate_hz {c.feedback_rate_hz!r} exceeds the loop rate {c.rate_hz!r}")
+    if plant not in ("motors", "twin"):
+        raise ConfigError(f"plant: {plant!r} is neither motors nor twin")
+    cfg = replace(cfg, controller=c, hal=hal)
+    return Setup(cfg, replace(scenario, operator=op), plant, tracker_noise_mm, tracker_noise_deg)
+
+
+def parse_sets(items: list[str] | None) -> dict[str, str]:
+    """``KEY=VALUE`` strings (``--set``) as a dict."""
+    out: dict[str, str] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        out[key.strip()] = value.strip()
+    return out

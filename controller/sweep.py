@@ -1,0 +1,282 @@
+"""Parameter sweeps of a scenario on simulated time, in parallel processes or on a dask.distributed cluster.
+
+`wristctl scenario sweep NAME --set KEY=V1,V2 ... [--random N --seed S] [--jobs J] [--dask ADDR]`:
+the variants are a grid over every ``--set`` (or, with ``--random N``, N variants drawn with a
+seeded generator: a value from each list, or uniformly from a ``LO..HI`` range); the keys are
+`controller.simtime.apply_overrides`'s (``motion.max_jerk``, ``controller.command_timeout_s``,
+``operator.tremor_amplitude_deg``, ``model``, ...). Each variant runs on simulated time
+(`controller.simtime.simulate`), deterministic for its seed, so a variant gives the same
+metrics wherever it runs.
+
+`run_variant` is the one function that runs a variant: a top-level function of a picklable
+dict, mapped over the variants by a local process pool (``--jobs``) or by dask.distributed's
+``Client.map`` (``--dask SCHEDULER_ADDRESS``), the same function either way. The sweep writes
+``sweep.csv``, ``sweep.json`` and ``sweep.md`` (one row per variant: its parameters and the
+metrics of `METRICS`) and ``plots/KEY.png`` for each parameter (each metric against it).
+"""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import math
+import multiprocessing
+import os
+import random as _random
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from wristctl.config import Config, ConfigError, load_config
+from wristctl.scenarios import Scenario, compute, load_scenario
+
+#: The table's metric columns: name -> how it is read from a run's metrics (None when it does not apply).
+METRICS: dict[str, Callable[[dict[str, Any]], Any]] = {
+    "rms_deg": lambda m: m["tracking"]["rms_deg"],
+    "p99_deg": lambda m: m["tracking"]["p99_deg"],
+    "max_deg": lambda m: m["tracking"]["max_deg"],
+    "lag_ms": lambda m: m["tracking"]["lag_ms"],
+    "peak_velocity_mm_s": lambda m: max(m["joints"]["peak_velocity"]),
+    "peak_acceleration_mm_s2": lambda m: max(m["joints"]["peak_acceleration"]),
+    "peak_jerk_mm_s3": lambda m: max(m["joints"]["peak_jerk"]),
+    "limit_violations": lambda m: m["joints"]["limit_violations"],
+    "time_saturated_s": lambda m: m["time_saturated_s"],
+    "watchdog_events": lambda m: m["watchdog_events"],
+    "errors": lambda m: m["errors"],
+    "faults": lambda m: len(m["faults"]),
+    "model_position_rms_mm": lambda m: (m["model_error"] or {}).get("position_rms_mm"),
+}
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept key: its values, or (with --random) a range to draw from uniformly."""
+
+    key: str
+    values: tuple[Any, ...] = ()
+    low: float | None = None
+    high: float | None = None
+
+
+def parse_axes(sets: list[str], random: bool = False) -> list[Axis]:
+    """``KEY=V1,V2,...`` (and, for random sampling, ``KEY=LO..HI``) as axes."""
+    from wristctl.controller.simtime import parse_value
+
+    axes = []
+    for item in sets:
+        key, sep, spec = item.partition("=")
+        key, spec = key.strip(), spec.strip()
+        if not sep or not key or not spec:
+            raise ConfigError(f"--set {item!r}: expected KEY=V1,V2,... or KEY=LO..HI")
+        if any(a.key == key for a in axes):
+            raise ConfigError(f"--set {key}: given twice")
+        if ".." in spec and "," not in spec:
+            lo, hi = (parse_value(x) for x in spec.split("..", 1))
+            if not random:
+                raise ConfigError(f"--set {item}: a range LO..HI needs --random N")
+            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (lo, hi)) \
+                    or lo > hi:
+                raise ConfigError(f"--set {item}: a range needs two finite numbers, LO <= HI")
+            axes.append(Axis(key, low=float(lo), high=float(hi)))
+        else:
+            axes.append(Axis(key, tuple(parse_value(v) for v in spec.split(",") if v.strip())))
+    if not axes:
+        raise ConfigError("a sweep needs at least one --set KEY=V1,V2,...")
+    return axes
+
+
+def variants(axes: list[Axis], random: int | None = None, seed: int = 0) -> list[dict[str, Any]]:
+    """The grid over every axis, or `random` variants drawn with `seed`."""
+    if random is None:
+        return [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*(a.values for a in axes))]
+    if random < 1:
+        raise ConfigError(f"--random {random}: needs at least 1 variant")
+    rng = _random.Random(seed)
+    return [{a.key: (rng.uniform(a.low, a.high) if a.low is not None else rng.choice(a.values)) for a in axes}
+            for _ in range(random)]
+
+
+def run_variant(task: dict[str, Any]) -> dict[str, Any]:
+    """Run one variant on simulated time; the worker function of the local pool and of dask alike.
+
+    `task`: ``index``, ``scenario`` (a Scenario), ``cfg`` (a Config), ``params`` (KEY -> value),
+    ``plant``, ``report`` (a folder for the variant's full report, or None), ``source``.
+    Returns ``index``, ``params``, ``metrics`` (the run's, as `scenarios.compute` gives them),
+    ``error`` (None, or why the variant could not run), ``wall_s``, ``cpu_s`` and ``host``.
+    """
+    from wristctl.controller.simtime import apply_overrides, simulate
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    out: dict[str, Any] = {"index": task["index"], "params": dict(task["params"]), "metrics": None, "error": None}
+    try:
+        setup = apply_overrides(task["cfg"], task["scenario"], task["params"], plant=task.get("plant", "motors"))
+        run = simulate(setup.scenario, setup.cfg, setup.plant, None, setup.tracker_noise_mm, setup.tracker_noise_deg)
+        if task.get("report"):
+            from wristctl.controller.scenario_runner import write_report
+
+            metrics = write_report(run.record, run.recorder, Path(task["report"]), source=task.get("source"))
+        else:
+            metrics = compute(run.record)
+        out["metrics"] = json.loads(json.dumps(metrics, default=_plain))
+    except Exception as e:  # one variant that cannot run is a row saying why, not the end of the sweep
+        out["error"] = f"{type(e).__name__}: {e}"
+    out.update(wall_s=time.perf_counter() - t0, cpu_s=time.process_time() - c0, host=os.uname().nodename)
+    return out
+
+
+def _plain(o: Any) -> Any:
+    if hasattr(o, "tolist"):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
+
+
+@dataclass
+class SweepResult:
+    """The variants' results in variant order, the table's rows, and the files written."""
+
+    results: list[dict[str, Any]]
+    rows: list[dict[str, Any]]
+    keys: list[str]
+    wall_s: float
+    files: list[Path] = field(default_factory=list)
+
+
+def tasks_for(scenario: Scenario, cfg: Config, params: list[dict[str, Any]], plant: str = "motors",
+              report_root: Path | None = None, source: str | None = None) -> list[dict[str, Any]]:
+    """The picklable tasks of `run_variant`, one per variant."""
+    return [{"index": i, "scenario": scenario, "cfg": cfg, "params": p, "plant": plant, "source": source,
+             "report": str(report_root / f"variant-{i:04d}") if report_root is not None else None}
+            for i, p in enumerate(params)]
+
+
+def run_tasks(tasks: list[dict[str, Any]], jobs: int | None = None, dask: str | None = None) -> list[dict[str, Any]]:
+    """`run_variant` over every task: on a dask.distributed scheduler, in a pool of `jobs` processes, or here (jobs 1)."""
+    if dask:
+        from distributed import Client
+
+        with Client(dask) as client:
+            return list(client.gather(client.map(run_variant, tasks, pure=False)))
+    jobs = jobs or os.cpu_count() or 1
+    if jobs < 1:
+        raise ConfigError(f"--jobs {jobs}: needs at least 1")
+    if jobs == 1 or len(tasks) == 1:
+        return [run_variant(t) for t in tasks]
+    methods = multiprocessing.get_all_start_methods()
+    ctx = multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+    if ctx.get_start_method() == "forkserver":
+        ctx.set_forkserver_preload(["wristctl.controller.simtime"])  # each worker forks with it imported
+    with ProcessPoolExecutor(max_workers=min(jobs, len(tasks)), mp_context=ctx) as pool:
+        return list(pool.map(run_variant, tasks))
+
+
+def sweep(name: str, axes: list[Axis], random: int | None = None, seed: int = 0, jobs: int | None = None,
+          dask: str | None = None, out: Path | None = None, plant: str = "motors", reports: bool = False,
+          cfg: Config | None = None, plots: bool = True) -> SweepResult:
+    """Run the variants of scenario `name` and write the table and the plots to `out`."""
+    from wristctl.controller.simtime import apply_overrides
+
+    scenario = load_scenario(name)
+    cfg = cfg or load_config()
+    params = variants(axes, random, seed)
+    for p in params:  # a bad key or value is refused before anything runs
+        apply_overrides(cfg, scenario, p, plant=plant)
+    out = out or Path("reports") / f"sweep-{scenario.name}"
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results = run_tasks(tasks_for(scenario, cfg, params, plant, out if reports else None, name), jobs, dask)
+    wall = time.perf_counter() - t0
+    keys = [a.key for a in axes]
+    rows = [_row(r, keys) for r in results]
+    res = SweepResult(results, rows, keys, wall)
+    res.files = write_table(res, out, scenario.name)
+    if plots:
+        res.files += plot_sweep(res, out / "plots")
+    return res
+
+
+def _row(r: dict[str, Any], keys: list[str]) -> dict[str, Any]:
+    row: dict[str, Any] = {"variant": r["index"], **{k: r["params"][k] for k in keys}}
+    m = r["metrics"]
+    for name, get in METRICS.items():
+        row[name] = get(m) if m is not None else None
+    row["error"] = r["error"] or ""
+    row["wall_s"] = round(r["wall_s"], 3)
+    return row
+
+
+def write_table(res: SweepResult, out: Path, name: str) -> list[Path]:
+    """sweep.csv, sweep.json (every variant's full metrics too) and sweep.md."""
+    cols = list(res.rows[0]) if res.rows else ["variant"]
+    with open(out / "sweep.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(res.rows)
+    (out / "sweep.json").write_text(json.dumps({"scenario": name, "keys": res.keys, "wall_s": res.wall_s,
+                                                "rows": res.rows, "variants": res.results}, indent=1, default=_plain))
+    lines = [f"# sweep of {name}: {len(res.rows)} variants", "", "| " + " | ".join(cols) + " |",
+             "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(_cell(row[c]) for c in cols) + " |" for row in res.rows]
+    (out / "sweep.md").write_text("\n".join(lines) + "\n")
+    return [out / "sweep.csv", out / "sweep.json", out / "sweep.md"]
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def plot_sweep(res: SweepResult, out: Path) -> list[Path]:
+    """One figure per parameter: every metric (that has a value) against it."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    names = [n for n in METRICS if any(isinstance(r[n], (int, float)) and not isinstance(r[n], bool) for r in res.rows)]
+    files = []
+    for key in res.keys:
+        xs = [r[key] for r in res.rows]
+        numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs)
+        labels = sorted({str(x) for x in xs}) if not numeric else []
+        xv = xs if numeric else [labels.index(str(x)) for x in xs]
+        ncol = 4
+        nrow = max(1, math.ceil(len(names) / ncol))
+        fig, axs = plt.subplots(nrow, ncol, figsize=(4 * ncol, 2.8 * nrow), squeeze=False)
+        for ax, n in itertools.zip_longest(axs.flat, names):
+            if n is None:
+                ax.axis("off")
+                continue
+            pts = [(x, r[n]) for x, r in zip(xv, res.rows) if isinstance(r[n], (int, float)) and r[n] is not None]
+            ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=14)
+            ax.set_title(n, fontsize=9)
+            ax.set_xlabel(key, fontsize=8)
+            if labels:
+                ax.set_xticks(range(len(labels)), labels, fontsize=7)
+            ax.tick_params(labelsize=7)
+        fig.tight_layout()
+        path = out / f"{key.replace('/', '_')}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        files.append(path)
+    return files
+
+
+def print_table(res: SweepResult) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"{len(res.rows)} variants in {res.wall_s:.1f} s")
+    cols = ["variant", *res.keys, "rms_deg", "p99_deg", "max_deg", "lag_ms", "peak_velocity_mm_s", "watchdog_events",
+            "limit_violations", "errors", "error"]
+    for c in cols:
+        t.add_column(c, justify="right")
+    for row in res.rows:
+        t.add_row(*(_cell(row[c]) for c in cols))
+    Console(width=200).print(t)
