@@ -13,7 +13,9 @@ for all keys together, polling and parsing included): key i of n in the handling
 use the budget up to (i + 1) / n of it, so the time one key leaves unused goes to the keys
 after it, and a flood on one key cannot starve the others. Each key always gets its first
 sample, so every key makes progress even when one parse alone exceeds the budget. What is
-left waits for the next tick (FIFO keys) or is overwritten (servo rings). `take` never
+left waits for the next tick (FIFO keys) or may be overwritten (servo rings): a servo ring left
+non-empty by a take is reported on its key once when that starts and once when the ring is
+emptied again, so samples lost unread are never lost in silence. `take` never
 raises: a poll that raises, or hands over something that is not a payload, is reported as a
 rejected message of its key.
 """
@@ -65,6 +67,8 @@ class Inbox:
         self.replaced = 0      # valid servo samples superseded within a tick
         self.received = 0      # samples taken (payloads, oversized markers and junk alike)
         self.deferred = 0      # times a key's take stopped on the time budget (the rest waits or is overwritten)
+        self.backlog_ticks = 0  # ticks that left samples in a servo ring (older ones may be overwritten unread)
+        self._backlog: dict[str, int] = {}  # servo key -> ticks its ring has not been emptied
 
     def take(self) -> list[Incoming]:
         """Everything taken this tick, in the order the loop handles it (never raises)."""
@@ -75,6 +79,7 @@ class Inbox:
         t0 = self._clock()
         for i, (name, poll) in enumerate(self._sources):
             deadline = t0 + self._budget * (i + 1) / n
+            emptied = False
             for k in range(self._per_take):
                 if k > 0 and self._clock() >= deadline:
                     self.deferred += 1
@@ -87,6 +92,7 @@ class Inbox:
                         "polled again next tick"), now))
                     break
                 if payload is None:
+                    emptied = True
                     break
                 self.received += 1
                 cmd = self._parse(name, payload)
@@ -97,9 +103,30 @@ class Inbox:
                     newest_servo = inc
                 else:
                     items.append(inc)
+            if name in SERVO:
+                note = self._backlog_note(name, emptied)
+                if note is not None:
+                    items.append(Incoming(name, P.ProtocolError(note), now))
         if newest_servo is not None:
             items.append(newest_servo)
         return items
+
+    def _backlog_note(self, name: str, emptied: bool) -> str | None:
+        """A servo ring left non-empty is said once when it starts (its oldest samples may then be overwritten
+        before anyone reads them, as a stream's newest wins) and once when it is emptied again."""
+        if not emptied:
+            self.backlog_ticks += 1
+            ticks = self._backlog.get(name, 0)
+            self._backlog[name] = ticks + 1
+            if ticks == 0:
+                return (f"{name}: samples arrive faster than the loop parses them (at most {self._per_take} per "
+                        f"tick within its {self._budget * 1e6:.0f} us budget): the oldest in the ring may be "
+                        "overwritten unread while this lasts (the newest sample wins)")
+            return None
+        ticks = self._backlog.pop(name, 0)
+        if ticks:
+            return f"{name}: backlog cleared after {ticks} tick(s); every sample since was read"
+        return None
 
     def _parse(self, name: str, payload: object) -> P.Command | P.ProtocolError:
         try:

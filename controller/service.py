@@ -289,6 +289,7 @@ class ControllerService:
             "command_latency_p99_us": _pct(latency, 99) * us,
             "commands_received": self.inbox.received if self.inbox else 0,
             "servo_replaced": self.inbox.replaced if self.inbox else 0,
+            "servo_backlog_ticks": self.inbox.backlog_ticks if self.inbox else 0,
             "plans_refused": self.core.smoother.refused,
             **self.realtime_status.as_stats(),
         }

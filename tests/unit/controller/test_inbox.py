@@ -98,9 +98,25 @@ def test_each_key_gets_its_first_sample_even_when_the_budget_is_spent():
     srcs = {name: Fifo([_state("home") if name == P.STATE_COMMAND else _jp(1)] * 3, clock, cost=1.0)
             for name in (P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP)}
     inbox = Inbox(srcs, max_bytes=4096, per_take=64, budget_s=0.00025, clock=clock)
-    items = inbox.take()
+    items = [i for i in inbox.take() if not isinstance(i.command, P.ProtocolError)]
     assert [i.name for i in items] == [P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP]
     assert all(len(s.q) == 2 for s in srcs.values())
+
+
+def test_a_servo_ring_left_full_is_reported_once_when_it_starts_and_once_when_it_clears():
+    """Samples a ring may overwrite unread are never lost in silence: the backlog is said on the key."""
+    src = Fifo([_jp(k) for k in range(25)])
+    inbox = _inbox({P.SERVO_JP: src}, per_take=10)
+    notes = []
+    for _ in range(3):  # 10, 10, then the last 5 and an empty ring
+        items = inbox.take()
+        notes += [str(i.command) for i in items if isinstance(i.command, P.ProtocolError)]
+        assert [i.command.seq for i in items if not isinstance(i.command, P.ProtocolError)][-1:]  # newest applied
+    assert len(notes) == 2, notes
+    assert "arrive faster than the loop parses them" in notes[0] and "overwritten unread" in notes[0]
+    assert "backlog cleared after 2 tick(s)" in notes[1]
+    assert inbox.backlog_ticks == 2
+    assert not [i for i in inbox.take() if isinstance(i.command, P.ProtocolError)]  # quiet once drained
 
 
 def test_the_count_bound_still_holds():
