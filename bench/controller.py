@@ -9,6 +9,12 @@ A client process streams a 45-degree cone at 500 Hz to the controller during (1)
 Goals: late ticks and p99 lateness at most 1.5 x the bare loop's; end-to-end p50 at most the
 bare zenoh latency + 0.7 ms and p99 at most 3 ms; per-tick compute at most 150 us median.
 Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S]`.
+
+`--load N --realtime` instead runs four runs side by side: the bare timer loop quiet and with N
+busy processes (bounded in time) on all cores, and the controller with the same load and a
+200 Hz operator stream from another process, without and with real-time scheduling; it prints
+rate, p99 lateness, late ticks, skipped deadlines and watchdog trips. Goals with --realtime and
+the load: rate >= 999 Hz, p99 lateness <= 2 x the quiet bare loop's, no watchdog trip.
 """
 
 from __future__ import annotations
@@ -87,6 +93,101 @@ def bare_loop(seconds: float, rate: float, late_s: float) -> np.ndarray:
     return np.array(out)
 
 
+OPERATOR_200HZ = r"""
+import math, sys, time
+from wristctl.controller.client import WristClient
+endpoint, seconds = sys.argv[1], float(sys.argv[2])
+trips = 0
+def on_message(name, msg, _t):
+    global trips
+    if name == "error" and "watchdog" in msg.get("message", ""):
+        trips += 1
+with WristClient(connect=[endpoint], on_message=on_message) as c:
+    c.wait_connected(15); c.enable(); c.home()
+    print("STREAMING", flush=True)
+    start = time.monotonic(); k = 0
+    while time.monotonic() - start < seconds:
+        t = start + k / 200.0
+        d = t - time.monotonic()
+        if d > 0: time.sleep(d)
+        c.servo_cp(theta=math.radians(40), phi=2 * math.pi * 0.25 * (t - start)); k += 1
+    time.sleep(0.5)
+print(f"WATCHDOG {trips}", flush=True)
+"""
+
+BUSY = "import time\nend = time.monotonic() + float(__import__('sys').argv[1])\nwhile time.monotonic() < end: pass\n"
+
+
+def _busy(n: int, seconds: float) -> list[subprocess.Popen]:
+    """n processes spinning for `seconds` (bounded in time), on whatever cores the scheduler gives them."""
+    return [subprocess.Popen([sys.executable, "-c", BUSY, str(seconds)]) for _ in range(n)]
+
+
+def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> dict:
+    """The controller (in this process) with `load` busy processes and a 200 Hz operator from another."""
+    from wristctl.controller.realtime import RealtimeSettings
+
+    c = cfg.controller
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    service = ControllerService(cfg, create_backend(cfg.hal, cfg.wrist.limits), load_model(cfg.wrist, c.model),
+                                session_config(c.zenoh, listen=[endpoint]),
+                                realtime=RealtimeSettings(enabled=realtime, priority=80, lock_memory=realtime))
+    service.stats.keep_history()
+    service.start()
+    op = subprocess.Popen([sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds)], stdout=subprocess.PIPE,
+                          text=True)
+    assert op.stdout is not None
+    assert op.stdout.readline().strip() == "STREAMING"
+    ticks0, skipped0, t0 = service.stats.ticks, service.stats.skipped, time.monotonic()
+    n0 = len(service.stats.history["lateness"])
+    hogs = _busy(load, seconds)
+    out = op.stdout.read()
+    t1, ticks1, skipped1 = time.monotonic(), service.stats.ticks, service.stats.skipped
+    for h in hogs:
+        h.wait()
+    op.wait()
+    mode = service.realtime_status.describe()
+    service.stop()
+    late = np.array(service.stats.history["lateness"][n0:])
+    trips = int(out.split("WATCHDOG")[-1]) if "WATCHDOG" in out else -1
+    return {"rate": (ticks1 - ticks0) / (t1 - t0), "p99": pct(late, 99), "late": int((late > c.late_tick_s).sum()),
+            "skipped": skipped1 - skipped0, "trips": trips, "mode": mode}
+
+
+def realtime_comparison(seconds: float, load: int) -> int:
+    """Four runs side by side: the bare loop quiet and loaded, the controller loaded without and with --realtime."""
+    cfg = load_config()
+    c = cfg.controller
+    print(f"machine: {machine()}")
+    print(f"load: {load} busy process(es) on all cores, {seconds:g} s each run; a 200 Hz operator stream "
+          "from another process during the controller runs")
+    quiet = bare_loop(seconds, c.rate_hz, c.late_tick_s)
+    hogs = _busy(load, seconds)
+    loaded = bare_loop(seconds, c.rate_hz, c.late_tick_s)
+    for h in hogs:
+        h.wait()
+    normal = _controller_under_load(cfg, seconds, load, realtime=False)
+    rt = _controller_under_load(cfg, seconds, load, realtime=True)
+    us = 1e6
+    print(f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} "
+          f"{'watchdog':>9s}")
+    for name, a in (("bare loop, quiet", quiet), ("bare loop, loaded", loaded)):
+        late = int((a > c.late_tick_s).sum())
+        print(f"{name:34s} {len(a) / seconds:10.1f} {pct(a, 99) * us:14.1f} {late:11d} {'-':>8s} {'-':>9s}")
+    for name, r in (("controller, loaded", normal), ("controller, loaded, --realtime", rt)):
+        print(f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} "
+              f"{r['trips']:9d}")
+    print(f"    --realtime ran in: {rt['mode']}")
+    goals = [
+        ("--realtime loaded: rate >= 999 Hz", rt["rate"] >= 999.0),
+        ("--realtime loaded: p99 lateness <= 2 x the quiet bare loop's", rt["p99"] <= 2 * pct(quiet, 99)),
+        ("--realtime loaded: no watchdog trip from the healthy 200 Hz stream", rt["trips"] == 0),
+    ]
+    for label, met in goals:
+        print(f"    goal {label}: {'met' if met else 'NOT MET'}")
+    return 0 if all(m for _, m in goals) else 1
+
+
 def pct(a, q) -> float:
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
@@ -94,7 +195,14 @@ def pct(a, q) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--load", type=int, metavar="N",
+                    help="instead: N busy processes beside the loop, four runs side by side (quiet and loaded bare "
+                         "loop, controller loaded with and without --realtime)")
+    ap.add_argument("--realtime", action="store_true", help="with --load: the comparison includes --realtime "
+                    "(always on; kept for the command line of the README)")
     args = ap.parse_args()
+    if args.load is not None:
+        return realtime_comparison(args.seconds, args.load)
     cfg = load_config()
     c = cfg.controller
     print(f"machine: {machine()}")

@@ -6,8 +6,13 @@ whatever is refused is named with its fix (the rtprio or memlock limit, CAP_SYS_
 CAP_IPC_LOCK, or the systemd unit in ``config/wristctl.service``). The controller then runs in
 normal mode, says so on its log and in `stats`, and never falls back in silence.
 
-Only the loop thread is raised: zenoh's threads, the publisher and the queryable keep the
-normal policy, so they always run below the loop. The loop sleeps to each deadline (it never
+The loop thread is raised to `priority`. The controller's other Python threads (the publishers,
+the queryable) hold the interpreter's lock while they encode a message; left at the normal
+policy, any busy process could preempt them while they hold it and so stall the loop behind
+them (a priority inversion through the GIL). They are therefore raised too, by
+`enter_helper_realtime`, but `HELPER_OFFSET` below the loop, and the interpreter's switch
+interval is shortened to `SWITCH_INTERVAL_S`, so the loop gets the lock back within a fraction of
+a period. zenoh's own threads never take the lock and keep the normal policy. The loop sleeps to each deadline (it never
 spins), and `MIN_SLEEP_FRACTION` of every period is left to the rest of the machine even when
 a tick overruns, so a real-time loop cannot starve a one-core machine.
 """
@@ -18,6 +23,7 @@ import ctypes
 import ctypes.util
 import logging
 import os
+import sys
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
@@ -25,6 +31,11 @@ log = logging.getLogger(__name__)
 #: Share of each period the loop sleeps at least, whatever its ticks cost (the busy fraction is
 #: at most 1 - this; Linux's own RT throttling, sched_rt_runtime_us, bounds it at 95 % as well).
 MIN_SLEEP_FRACTION = 0.1
+
+#: How far below the loop the controller's other Python threads run under SCHED_FIFO.
+HELPER_OFFSET = 10
+#: The interpreter's switch interval in real-time mode (s; Python's default is 5 ms, five periods).
+SWITCH_INTERVAL_S = 2e-4
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 
@@ -114,5 +125,20 @@ def enter_realtime(settings: RealtimeSettings) -> RealtimeStatus:
         status.problems.append(f"SCHED_FIFO refused ({e.strerror}): {_FIX_RTPRIO}")
     except (OSError, AttributeError) as e:
         status.problems.append(f"SCHED_FIFO unavailable ({e})")
+    if status.fifo:
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
     (log.info if status.mode == "realtime" else log.warning)("control loop: %s", status.describe())
     return status
+
+
+def enter_helper_realtime(settings: RealtimeSettings) -> bool:
+    """Raise the calling helper thread to SCHED_FIFO, HELPER_OFFSET below the loop (see the module
+    docstring), when real-time operation is asked for; True if granted. Never raises."""
+    if not settings.enabled:
+        return False
+    try:
+        lo = os.sched_get_priority_min(os.SCHED_FIFO)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(lo, settings.priority - HELPER_OFFSET)))
+        return True
+    except (OSError, AttributeError):
+        return False  # the loop's own refusal already says why, with its fix

@@ -40,7 +40,13 @@ from wristctl.config import Config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore
 from wristctl.controller.inbox import SERVO, Inbox
-from wristctl.controller.realtime import MIN_SLEEP_FRACTION, RealtimeSettings, RealtimeStatus, enter_realtime
+from wristctl.controller.realtime import (
+    MIN_SLEEP_FRACTION,
+    RealtimeSettings,
+    RealtimeStatus,
+    enter_helper_realtime,
+    enter_realtime,
+)
 from wristctl.controller.transport import Bus, SessionConfig, limit_session
 from wristctl.hal import MotorBackend
 from wristctl.kinematics import WristModel
@@ -323,6 +329,7 @@ class ControllerService:
 
     def _stream_publisher(self) -> None:
         """Sends the streams; when it has fallen behind, only the newest message of each stream."""
+        enter_helper_realtime(self.realtime)  # below the loop, but never preempted while holding the GIL
         q = self._streams
         while True:
             items = [q.get()]
@@ -346,6 +353,7 @@ class ControllerService:
 
     def _reliable_publisher(self) -> None:
         """Sends operating_state, error and stats in order, errors rate-limited per key."""
+        enter_helper_realtime(self.realtime)  # below the loop, but never preempted while holding the GIL
         limit = self.c.errors_per_second
         window_start = time.monotonic()
         sent: dict[str, int] = {}

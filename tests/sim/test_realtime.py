@@ -1,0 +1,104 @@
+"""`wristctl run --realtime`: the loop thread runs under SCHED_FIFO where the system permits it, and where it
+does not (a process without CAP_SYS_NICE and CAP_IPC_LOCK, as an unprivileged user is), the controller runs
+in normal mode, says so with the fix, and `stats` says which mode runs."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.sim.conftest import WRISTCTL, free_port
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
+
+SETPRIV = shutil.which("setpriv")
+# what an unprivileged account has: no capability to raise its priority or lock its memory, no rtprio limit
+UNPRIVILEGED = [SETPRIV or "setpriv", "--inh-caps=-sys_nice,-ipc_lock", "--bounding-set=-sys_nice,-ipc_lock", "--"]
+
+
+def _fifo_threads(pid: int) -> list[int]:
+    """Priorities of the threads of `pid` that run under SCHED_FIFO."""
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            if os.sched_getscheduler(int(task.name)) == os.SCHED_FIFO:
+                out.append(os.sched_getparam(int(task.name)).sched_priority)
+        except (ProcessLookupError, PermissionError):
+            continue
+    return out
+
+
+def _run(tmp_path: Path, prefix: list[str]) -> tuple[subprocess.Popen, str, Path]:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "run.log"
+    with open(log, "wb") as f:
+        proc = subprocess.Popen(prefix + [WRISTCTL, "run", "--realtime", "--listen", ep], stdout=f, stderr=f)
+    return proc, ep, log
+
+
+def _stop(proc: subprocess.Popen) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        return proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+def _can_raise_priority() -> bool:
+    try:
+        p = os.sched_getparam(0)
+        pol = os.sched_getscheduler(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, pol, p)
+        return True
+    except PermissionError:
+        return False
+
+
+@pytest.mark.skipif(not _can_raise_priority(), reason="this account may not use SCHED_FIFO")
+def test_realtime_is_applied_when_permitted(tmp_path):
+    proc, ep, log = _run(tmp_path, [])
+    try:
+        with WristClient(connect=[ep]) as c:
+            c.wait_connected(30.0)
+            st = c.wait_for(P.STATS, lambda m: "mode" in m, timeout=10.0).value
+            assert st["mode"] == "realtime" and st["sched_fifo"] and st["rt_priority"] == 80 and st["memory_locked"]
+            prios = _fifo_threads(proc.pid)
+            assert 80 in prios, prios                         # the loop
+            assert all(p <= 80 for p in prios), prios         # everything else below it
+            c.enable()
+            c.home()
+    finally:
+        assert _stop(proc) == 0
+    text = log.read_text()
+    assert "control loop: real-time mode: SCHED_FIFO 80, memory locked" in text, text
+
+
+@pytest.mark.skipif(SETPRIV is None, reason="setpriv (util-linux) is needed to drop the capabilities")
+def test_realtime_refused_runs_in_normal_mode_and_names_the_fix(tmp_path):
+    proc, ep, log = _run(tmp_path, UNPRIVILEGED)
+    try:
+        with WristClient(connect=[ep]) as c:
+            c.wait_connected(30.0)
+            st = c.wait_for(P.STATS, lambda m: "mode" in m, timeout=10.0).value
+            assert st["mode"] == "normal" and not st["sched_fifo"] and not st["memory_locked"]
+            assert _fifo_threads(proc.pid) == []
+            c.enable()  # the controller works in normal mode
+            c.home()
+            deadline = time.monotonic() + 5.0
+            while "NORMAL MODE" not in log.read_text() and time.monotonic() < deadline:
+                time.sleep(0.05)  # polling the log file, with a deadline
+    finally:
+        assert _stop(proc) == 0
+    text = log.read_text()
+    assert "WARNING" in text and "control loop: NORMAL MODE" in text, text
+    assert "SCHED_FIFO refused" in text and "CAP_SYS_NICE" in text and "LimitRTPRIO" in text, text
+    assert "mlockall refused" in text and "LimitMEMLOCK" in text, text
