@@ -1,4 +1,5 @@
-"""Configuration of the motor backend (``hal.toml``): which backend, and the simulated drive's parameters."""
+"""Configuration of the motor backend (``hal.toml``): which backend, the simulated drive's parameters,
+and the CANopen CiA 402 drives' (``[canopen]``)."""
 
 from __future__ import annotations
 
@@ -60,12 +61,78 @@ class SimDriveConfig:
 
 
 @dataclass(frozen=True)
+class CanOpenConfig:
+    """The CANopen bus and its two CiA 402 drives (``[canopen]``; hal.canopen, README "A real drive").
+
+    Attributes
+    ----------
+    interface, channel : str
+        python-can interface (socketcan, pcan, kvaser, virtual, ...) and channel (``can0``; for
+        ``virtual``, the in-process bus name).
+    bitrate : int
+        Bit rate (bit/s); socketcan takes it from ``ip link`` instead.
+    node_ids : tuple of 2 int
+        Node id of the drive of axis 1 and of axis 2.
+    eds : tuple of 2 Path
+        EDS or DCF file of each drive (relative paths from the configuration directory).
+    encoder_counts, gear_ratio, pitch : float
+        Counts per motor revolution, motor revolutions per screw revolution, mm per screw
+        revolution: counts per mm = encoder_counts * gear_ratio / pitch.
+    cycle_period_s : float
+        The SYNC period: the controller's loop period (written to 0x1006 and 0x60C2).
+    homing_method : int
+        CiA 402 homing method (0x6098); the emulator knows 21 (home switch) and 37 (here).
+    homing_speed, homing_latch_speed, homing_acceleration : float
+        Search for the switch, search for zero (mm/s), acceleration (mm/s^2) (0x6099, 0x609A).
+    following_error, following_error_time_s : float
+        The drive's following-error window (mm, 0x6065) and time (s, 0x6066).
+    heartbeat_period_s, heartbeat_timeout_s : float
+        Each drive's heartbeat producer time (0x1017), and how long without one is a fault here.
+    stale_syncs : int
+        That many SYNCs in a row without a TPDO from a drive is a communication fault.
+    rpdo_timeout_s : float
+        The drive's watchdog: operation enabled and no RPDO for this long is its fault (0x1400:05).
+    enable_timeout_s : float
+        Longest the CiA 402 state machine may take to reach operation enabled.
+    sdo_timeout_s : float
+        Answer time of each SDO at configuration (outside the loop).
+    """
+
+    interface: str
+    channel: str
+    bitrate: int
+    node_ids: tuple[int, int]
+    eds: tuple[Path, Path]
+    encoder_counts: float
+    gear_ratio: float
+    pitch: float
+    cycle_period_s: float
+    homing_method: int
+    homing_speed: float
+    homing_latch_speed: float
+    homing_acceleration: float
+    following_error: float
+    following_error_time_s: float
+    heartbeat_period_s: float
+    heartbeat_timeout_s: float
+    stale_syncs: int
+    rpdo_timeout_s: float
+    enable_timeout_s: float
+    sdo_timeout_s: float
+
+    @property
+    def counts_per_mm(self) -> float:
+        return self.encoder_counts * self.gear_ratio / self.pitch
+
+
+@dataclass(frozen=True)
 class HalConfig:
     """Which backend to build, and its own configuration table (parsed by the backend's class)."""
 
     backend: str
     sim: SimDriveConfig
     tables: dict[str, Any]
+    canopen: CanOpenConfig | None = None
 
 
 def parse_sim(s: Section) -> SimDriveConfig:
@@ -95,12 +162,56 @@ def parse_sim(s: Section) -> SimDriveConfig:
     return cfg
 
 
+def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
+    ids = s.raw("node_ids")
+    if (not isinstance(ids, list) or len(ids) != 2
+            or not all(isinstance(i, int) and not isinstance(i, bool) and 1 <= i <= 127 for i in ids)
+            or ids[0] == ids[1]):
+        raise ConfigError(f"{s.where('node_ids')}: must be two different node ids in 1..127, got {ids!r}")
+    eds = s.strings("eds")
+    if len(eds) != 2:
+        raise ConfigError(f"{s.where('eds')}: must name one EDS/DCF file per axis (2), got {eds!r}")
+    files = tuple(p if p.is_absolute() else directory / p for p in map(Path, eds))
+    for k, f in enumerate(files):
+        if not f.is_file():
+            raise ConfigError(f"{s.where('eds')}[{k}]: {str(f)!r} is not a file")
+    cfg = CanOpenConfig(
+        interface=s.string("interface"),
+        channel=s.string("channel"),
+        bitrate=s.integer("bitrate", minimum=10_000, maximum=1_000_000),
+        node_ids=(ids[0], ids[1]),
+        eds=(files[0], files[1]),
+        encoder_counts=s.number("encoder_counts", positive=True),
+        gear_ratio=s.number("gear_ratio", positive=True),
+        pitch=s.number("pitch", positive=True),
+        cycle_period_s=s.number("cycle_period_s", positive=True, maximum=0.1),
+        homing_method=s.integer("homing_method", minimum=-128, maximum=127),
+        homing_speed=s.number("homing_speed", positive=True),
+        homing_latch_speed=s.number("homing_latch_speed", positive=True),
+        homing_acceleration=s.number("homing_acceleration", positive=True),
+        following_error=s.number("following_error", positive=True),
+        following_error_time_s=s.number("following_error_time_s", positive=True, maximum=65.535),
+        heartbeat_period_s=s.number("heartbeat_period_s", positive=True, maximum=65.535),
+        heartbeat_timeout_s=s.number("heartbeat_timeout_s", positive=True),
+        stale_syncs=s.integer("stale_syncs", minimum=2),
+        rpdo_timeout_s=s.number("rpdo_timeout_s", positive=True, maximum=65.535),
+        enable_timeout_s=s.number("enable_timeout_s", positive=True),
+        sdo_timeout_s=s.number("sdo_timeout_s", positive=True),
+    )
+    if not cfg.heartbeat_timeout_s > cfg.heartbeat_period_s:
+        raise ConfigError(f"{s.where('heartbeat_timeout_s')}: {cfg.heartbeat_timeout_s!r} s must exceed "
+                          f"heartbeat_period_s {cfg.heartbeat_period_s!r} s")
+    s.finish()
+    return cfg
+
+
 def load_hal(path: Path) -> HalConfig:
     """Load and validate ``hal.toml``."""
     top = read_toml(path)
     backend = top.string("backend")
     sim = parse_sim(top.section("sim"))
+    canopen = parse_canopen(top.section("canopen"), path.parent) if top.has("canopen") else None
     # Tables of other backends are kept raw for their own classes to validate.
-    others = {k: top.raw_table(k) for k in top.keys() if k not in ("backend", "sim")}
+    others = {k: top.raw_table(k) for k in top.keys() if k not in ("backend", "sim", "canopen")}
     top.finish()
-    return HalConfig(backend=backend, sim=sim, tables=others)
+    return HalConfig(backend=backend, sim=sim, tables=others, canopen=canopen)

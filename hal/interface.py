@@ -155,6 +155,10 @@ class MotorBackend(ABC):
 
     #: Software joint limits, |position_i| <= limits[i] (mm).
     limits: tuple[float, float]
+    #: How long a request takes to show in what `read` returns (s): none for the simulated drive,
+    #: two SYNC periods on a CANopen bus (it goes out with the next SYNC, its effect comes back with
+    #: the TPDOs of the one after).
+    latency_s: float = 0.0
 
     @abstractmethod
     def enable(self) -> Status:

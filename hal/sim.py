@@ -1,7 +1,8 @@
 """The simulated lead-screw drive: two position servos with the imperfections real drives have.
 
-Per axis: a motor with an encoder (``encoder_counts`` per revolution) turning a lead screw
-(``pitch`` mm per revolution), so reported positions are quantised to pitch / counts; a
+Per axis (the physics is hal.physics.AxisModel, which the CiA 402 emulator drives too): a
+motor with an encoder (``encoder_counts`` per revolution) turning a lead screw (``pitch`` mm
+per revolution), so reported positions are quantised to pitch / counts; a
 position servo of finite bandwidth (velocity = feed-forward + 2 pi f_bw * error) with
 velocity and acceleration saturation, integrated in fixed sub-steps; backlash between screw
 and wire; software limits (setpoints clamped), limit switches and mechanical hard stops beyond
@@ -33,6 +34,11 @@ import random
 from dataclasses import dataclass
 
 from wristctl.config import HalConfig, JointLimits, SimDriveConfig
+from wristctl.hal.checks import axis_arg as _axis
+from wristctl.hal.checks import finite as _finite
+from wristctl.hal.checks import on_arg as _on
+from wristctl.hal.checks import plain_setpoint as _plain_setpoint
+from wristctl.hal.checks import setpoint as _setpoint
 from wristctl.hal.interface import (
     AxisState,
     FaultCode,
@@ -44,11 +50,9 @@ from wristctl.hal.interface import (
     Status,
     WriteStatus,
 )
+from wristctl.hal.physics import SEARCH, AxisModel
 from wristctl.hal.registry import register_backend
 
-_SEARCH, _LATCH, _SETTLE = 1, 2, 3
-_SETTLED_MM = 2e-3
-_SETTLED_MM_S = 0.05
 _MAX_DT_S = 1.0  # a longer read period is integrated as this (the watchdog has tripped long before)
 
 
@@ -63,37 +67,16 @@ class SimTruth:
     hard_stop: tuple[float, float]
 
 
-class _Axis:
-    """Physical state of one axis, in true coordinates (the home flag's edge at 0)."""
+class _Axis(AxisModel):
+    """One axis of the simulated drive: its physics, and the faults the drive latched on it."""
 
-    __slots__ = (
-        "x", "v", "load", "sp", "ff", "offset", "homed", "homing", "braking", "fault", "causes",
-        "fe_time", "switch", "stalled", "dropout", "noise", "trip", "reading", "sp0", "ff0", "sp_now", "ff_now",
-    )
+    __slots__ = ("fault", "causes", "switch")
 
-    def __init__(self, x0: float) -> None:
-        self.x = x0            # screw position (mm)
-        self.v = 0.0           # screw velocity (mm/s)
-        self.load = x0         # wire position after the backlash (mm)
-        self.offset = x0       # true position of the encoder's zero (mm)
-        self.sp = 0.0          # newest setpoint, encoder coordinates (mm)
-        self.ff = 0.0          # newest velocity feed-forward (mm/s)
-        self.sp0 = 0.0         # the setpoint the present period interpolates from
-        self.ff0 = 0.0
-        self.sp_now = 0.0      # the interpolated reference of the present sub-step
-        self.ff_now = 0.0
-        self.homed = False
-        self.homing = 0        # 0 or the homing phase
-        self.braking = False   # halted: braking to rest, then holding where it stopped
+    def __init__(self, c: SimDriveConfig, x0: float, stop: float) -> None:
+        super().__init__(c, x0, stop)
         self.fault = FaultCode.NONE                  # the first cause latched since the last reset
         self.causes: dict[FaultCode, str] = {}       # every cause latched since then, in order
-        self.fe_time = 0.0     # how long the following error has been above threshold (s)
         self.switch = False    # limit switch state at the last check
-        self.stalled = False
-        self.dropout = False
-        self.noise = 0.0       # encoder noise, standard deviation in counts
-        self.trip = False      # an injected limit-switch signal
-        self.reading = 0.0     # last encoder reading (mm)
 
 
 @register_backend("sim")
@@ -118,11 +101,8 @@ class SimBackend(MotorBackend):
             if not abs(x) <= self._stop[i]:
                 raise HalError(f"hal.toml: sim.initial_position[{i}] = {x!r} mm is beyond the hard stop at "
                                f"+/-{self._stop[i]!r} mm")
-        self._quantum = c.pitch / c.encoder_counts
-        self._kp = 2.0 * math.pi * c.servo_bandwidth_hz
         self._rng = random.Random(c.seed)
-        self._bases: dict[int, list[tuple[float, ...]]] = {}
-        self._axes = [_Axis(float(x)) for x in c.initial_position]
+        self._axes = [_Axis(c, float(x), stop) for x, stop in zip(c.initial_position, self._stop, strict=True)]
         for a in self._axes:
             a.reading = self._encoder(a)
         self.lifecycle = Lifecycle.DISABLED
@@ -130,6 +110,11 @@ class SimBackend(MotorBackend):
         self._comm_lost = False
         self.t = 0.0
         self._quiet = 0.0  # time since the last setpoint reached the drive, while ENABLED (s)
+
+    @classmethod
+    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool = False) -> SimBackend:
+        """The simulated drive is its own emulator (`--emulate-drives` changes nothing)."""
+        return cls(hal, limits)
 
     # ------------------------------------------------------------ lifecycle
     def enable(self) -> Status:
@@ -186,7 +171,7 @@ class SimBackend(MotorBackend):
         if self.lifecycle is not Lifecycle.ENABLED:
             return Status(False, f"homing needs the drive ENABLED, it is {self.lifecycle.value}")
         for a in self._axes:
-            a.homing = _SEARCH
+            a.homing = SEARCH
             a.homed = False
             a.braking = False
         return Status(True)
@@ -277,20 +262,9 @@ class SimBackend(MotorBackend):
             dt = 0.0 if f is None or f < 0.0 else min(f, _MAX_DT_S)
         if dt > 0.0:
             n = max(1, math.ceil(dt / c.substep_s - 1e-9))
-            h = dt / n
             powered = self.lifecycle is Lifecycle.ENABLED
-            for a, stop in zip(self._axes, self._stop):
-                # Like a cyclic-synchronous drive, interpolate from the previous setpoint to the newest
-                # over the period (one period of delay): a cubic Hermite through both positions and
-                # velocities, whose own derivative is the feed-forward, so reference and feed-forward
-                # agree and a setpoint that stops at the limit is not over-travelled.
-                p0, p1, m0, m1 = a.sp0, a.sp, a.ff0 * dt, a.ff * dt
-                for b00, b10, b01, b11, d00, d10, d01, d11 in self._basis(n):
-                    a.sp_now = b00 * p0 + b10 * m0 + b01 * p1 + b11 * m1
-                    a.ff_now = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / dt
-                    if self._step(a, stop, h, powered):  # the drive set its own reference: hold it
-                        p0, p1, m0, m1 = a.sp, a.sp, 0.0, 0.0
-                a.sp0, a.ff0 = a.sp, a.ff
+            for a in self._axes:
+                a.advance(dt, n, powered, self._stopping)
         if type(t) is float and math.isfinite(t):
             self.t = t
         else:
@@ -300,76 +274,6 @@ class SimBackend(MotorBackend):
         return self._state()
 
     # ------------------------------------------------------------ internals
-    def _basis(self, n: int) -> list[tuple[float, ...]]:
-        """Hermite basis at the start of each of n sub-steps, and its derivative at their middles."""
-        cached = self._bases.get(n)
-        if cached is None:
-            cached = []
-            for k in range(n):
-                f = k / n            # the position is compared where the sub-step starts ...
-                g = (k + 0.5) / n    # ... and the feed-forward taken at its middle, so an Euler step
-                f2, f3, g2 = f * f, f * f * f, g * g  # follows the reference without a lag of h r''/(2 kp)
-                cached.append((2 * f3 - 3 * f2 + 1, f3 - 2 * f2 + f, 3 * f2 - 2 * f3, f3 - f2,
-                               6 * g2 - 6 * g, 3 * g2 - 4 * g + 1, 6 * g - 6 * g2, 3 * g2 - 2 * g))
-            self._bases[n] = cached
-        return cached
-
-    def _step(self, a: _Axis, stop: float, h: float, powered: bool) -> bool:
-        """One sub-step of axis `a`; true when the drive has just set its own reference (a.sp)."""
-        c = self.config
-        if powered:
-            if a.homing == _SEARCH or a.homing == _LATCH:
-                # Both phases head for the flag's edge (the flag is on for x < 0): the search
-                # fast, the latch slowly back across it after the search has overshot.
-                speed = c.homing_speed if a.homing == _SEARCH else 0.1 * c.homing_speed
-                v_des = speed if a.x < 0.0 else -speed
-            elif a.braking:
-                v_des = 0.0
-            else:
-                v_des = a.ff_now + self._kp * (a.sp_now - (a.x - a.offset))
-        elif self._stopping:
-            v_des = 0.0
-        else:
-            a.v = 0.0  # lead screws are not back-drivable: unpowered means at rest
-            return False
-        vmax, dvmax = c.max_velocity, c.max_acceleration * h
-        v_des = -vmax if v_des < -vmax else (vmax if v_des > vmax else v_des)
-        dv = v_des - a.v
-        a.v += -dvmax if dv < -dvmax else (dvmax if dv > dvmax else dv)
-        if a.stalled:
-            a.v = 0.0
-        x_prev = a.x
-        a.x += a.v * h
-        if a.x > stop:  # the mechanical hard stop, in true coordinates
-            a.x, a.v = stop, 0.0
-        elif a.x < -stop:
-            a.x, a.v = -stop, 0.0
-        half = 0.5 * c.backlash
-        if a.x - a.load > half:
-            a.load = a.x - half
-        elif a.load - a.x > half:
-            a.load = a.x + half
-        if powered:
-            if a.homing and (x_prev < 0.0) != (a.x < 0.0):
-                return self._homing_edge(a)
-            if a.braking and a.v == 0.0:  # halted: hold here
-                a.braking = False
-                a.sp = a.sp0 = a.sp_now = a.x - a.offset
-                a.ff = a.ff0 = a.ff_now = 0.0
-                return True
-        return False
-
-    def _homing_edge(self, a: _Axis) -> bool:
-        if a.homing == _SEARCH:
-            a.homing = _LATCH
-        elif a.homing == _LATCH:
-            a.offset = a.x  # the encoder's zero is where the edge was latched
-            a.sp = a.sp0 = a.sp_now = 0.0
-            a.ff = a.ff0 = a.ff_now = 0.0
-            a.homing = _SETTLE
-            return True
-        return False
-
     def _sense(self) -> None:
         """Sample the level-sensitive fault inputs (encoder signal, limit switches); latch the active ones."""
         for i, a in enumerate(self._axes):
@@ -391,20 +295,15 @@ class SimBackend(MotorBackend):
             if a.dropout or a.trip or abs(a.x) >= self._switch[i] or a.switch:
                 self._sense()
         for i, a in enumerate(self._axes):
-            pos = a.x - a.offset
-            if a.homing == _SETTLE and abs(a.sp - pos) < _SETTLED_MM and abs(a.v) < _SETTLED_MM_S:
-                a.homing, a.homed = 0, True
+            a.settle_homing()
             if self.lifecycle is Lifecycle.ENABLED and not a.homing and not a.braking:
-                if abs(a.sp - pos) > c.following_error:
-                    a.fe_time += dt
-                    if a.fe_time > c.following_error_time_s:
-                        self._latch(
-                            a, FaultCode.FOLLOWING_ERROR,
-                            f"axis {i + 1}: following error {a.sp - pos:+.3f} mm beyond "
-                            f"{c.following_error} mm for {a.fe_time * 1e3:.0f} ms",
-                        )
-                else:
-                    a.fe_time = 0.0
+                err = a.following(dt, c.following_error, c.following_error_time_s)
+                if err is not None:
+                    self._latch(
+                        a, FaultCode.FOLLOWING_ERROR,
+                        f"axis {i + 1}: following error {err:+.3f} mm beyond "
+                        f"{c.following_error} mm for {a.fe_time * 1e3:.0f} ms",
+                    )
         if self.lifecycle is Lifecycle.ENABLED and self._quiet > c.watchdog_timeout_s:
             for i, a in enumerate(self._axes):
                 self._latch(a, FaultCode.COMM_TIMEOUT,
@@ -449,10 +348,7 @@ class SimBackend(MotorBackend):
         return "; ".join(t for t in map(self._axis_text, self._axes) if t) or "no cause recorded"
 
     def _encoder(self, a: _Axis) -> float:
-        counts = round((a.x - a.offset) / self._quantum)
-        if a.noise > 0.0:
-            counts += round(self._rng.gauss(0.0, a.noise))
-        return counts * self._quantum
+        return a.encoder(self._rng)
 
     def _state(self) -> MotorState:
         enabled = self.lifecycle is Lifecycle.ENABLED
@@ -470,79 +366,3 @@ class SimBackend(MotorBackend):
             for a in self._axes
         )
         return MotorState(self.t, self.lifecycle, axes)  # type: ignore[arg-type]
-
-
-def _axis(axis: object) -> int:
-    if isinstance(axis, bool) or not isinstance(axis, numbers.Integral) or axis not in (0, 1):
-        raise ValueError(f"axis = {axis!r} must be the int 0 or 1")
-    return int(axis)
-
-
-def _on(on: object) -> bool:
-    if not isinstance(on, bool):
-        raise ValueError(f"on = {on!r} must be True or False")
-    return on
-
-
-def _finite(x: object) -> float | None:
-    """x as a finite float, or None when it is not a finite real number (never raises)."""
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, bool) or not isinstance(x, numbers.Real):
-        return None
-    try:
-        f = float(x)
-    except Exception:  # noqa: BLE001  (an int too large for a float, a broken __float__)
-        return None
-    return f if math.isfinite(f) else None
-
-
-def _plain_setpoint(command: object) -> list[float] | None:
-    """The common case fast: a MotorCommand of float tuples, all finite; else None (never raises)."""
-    if type(command) is not MotorCommand:
-        return None
-    pos, vel = command.position, command.velocity
-    if type(pos) is not tuple or len(pos) != 2:
-        return None
-    if vel is None:
-        vel = (0.0, 0.0)
-    elif type(vel) is not tuple or len(vel) != 2:
-        return None
-    values = [pos[0], pos[1], vel[0], vel[1]]
-    for x in values:
-        if type(x) is not float or not math.isfinite(x):
-            return None
-    return values
-
-
-def _setpoint(command: object) -> list[float] | str:
-    """[p0, p1, v0, v1] of a command, or why it is not one (never raises)."""
-    try:
-        pos = command.position  # type: ignore[attr-defined]
-        vel = command.velocity  # type: ignore[attr-defined]
-        if vel is None:
-            vel = (0.0, 0.0)
-        text = isinstance(pos, (str, bytes)) or isinstance(vel, (str, bytes))
-        pair = None if text else [list(pos), list(vel)]
-    except Exception:  # noqa: BLE001
-        pair = None
-    if pair is None or len(pair[0]) != 2 or len(pair[1]) != 2:
-        return f"setpoint {_short(command)} is not two positions and two velocities: ignored"
-    values = pair[0] + pair[1]
-    for i, x in enumerate(values):
-        f = _finite(x)
-        if f is None:
-            what = f"position[{i}]" if i < 2 else f"velocity[{i - 2}]"
-            if isinstance(x, numbers.Real) and not isinstance(x, bool):
-                return f"{what} = {_short(x)} is not finite: ignored, previous setpoint kept"
-            return f"{what} = {_short(x)} is not a number: ignored, previous setpoint kept"
-        values[i] = f
-    return values
-
-
-def _short(x: object) -> str:
-    try:
-        r = repr(x)
-    except Exception:  # noqa: BLE001
-        r = f"<{type(x).__name__}>"
-    return r if len(r) <= 80 else r[:77] + "..."

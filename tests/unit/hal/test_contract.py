@@ -1,6 +1,8 @@
 """The backend contract (hal.interface's rules), checked on every registered backend.
 
-Tests that need a fault skip backends that do not implement `FaultInjectable`.
+Each backend runs with its own drive emulator (the sim is its own; canopen drives two emulated
+CiA 402 drives over a virtual CAN bus, in lockstep: hal.emulator). Tests that need a fault skip
+backends that do not implement `FaultInjectable`.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ DT = 0.001
 @pytest.fixture(params=backend_names())
 def backend(request) -> MotorBackend:
     cfg = load_config()
-    b = create_backend(cfg.hal, cfg.wrist.limits, request.param)
+    b = create_backend(cfg.hal, cfg.wrist.limits, request.param, emulate_drives=True, lockstep=True)
     yield b
     b.close()
 
@@ -275,12 +277,46 @@ def test_injection_switch_must_be_a_bool(backend, on):
             call()
 
 
+# ------------------------------------------------------------------ limits and the drive watchdog
+def test_setpoints_beyond_the_limits_are_clamped_and_the_limits_never_exceeded(backend):
+    """The setpoint is clamped; the axis overshoots the clamp (a step of the setpoint's velocity) by
+    less than a few um, far from the limit switch beyond it."""
+    c = homed(backend)
+    lim = backend.limits
+    for k in range(3000):  # a sweep that asks for 1.5 times the limits
+        s = 1.5 * math.sin(2 * math.pi * k / 3000)
+        st = backend.read(c.t + DT, DT)
+        c.t += DT
+        status = backend.write(c.t, DT, MotorCommand((s * lim[0], -s * lim[1])))
+        assert status.accepted
+        if abs(s) > 1.0:
+            assert status.clamped == (True, True) and "clamped" in status.message
+        assert all(abs(st.position[i]) <= lim[i] + 0.005 for i in range(2)), st.position
+        assert st.lifecycle is Lifecycle.ENABLED, st.fault_text
+    assert not backend.write(c.t, DT, MotorCommand((math.nan, 0.0))).accepted
+
+
+def test_the_drive_watchdog_faults_when_no_setpoint_comes(backend):
+    c = homed(backend)
+    c.run(0.5, write=False, until=lambda s: s.lifecycle is Lifecycle.FAULT)
+    assert c.st.lifecycle is Lifecycle.FAULT
+    assert all(a.fault is FaultCode.COMM_TIMEOUT for a in c.st.axes), c.st.fault_text
+    assert "watchdog" in c.st.fault_text
+    c.run(0.1, write=False)
+    assert max(map(abs, c.st.velocity)) < 1e-9
+    assert backend.reset().ok  # the controller is back: nothing persists
+    assert backend.enable().ok
+    c.run(0.05)
+    assert c.st.lifecycle is Lifecycle.ENABLED and all(a.enabled for a in c.st.axes)
+
+
 # ------------------------------------------------------------------ halt
 def _limits(b: MotorBackend) -> tuple[float, float]:
     cfg = getattr(b, "config", None)
-    speed, acc = getattr(cfg, "homing_speed", None), getattr(cfg, "max_acceleration", None)
+    speed = getattr(cfg, "homing_speed", None)
+    acc = getattr(cfg, "max_acceleration", None) or getattr(cfg, "homing_acceleration", None)
     if speed is None or acc is None:
-        pytest.skip(f"{type(b).__name__} does not declare homing_speed and max_acceleration")
+        pytest.skip(f"{type(b).__name__} does not declare homing_speed and max_acceleration (or homing_acceleration)")
     return float(speed), float(acc)
 
 
@@ -304,7 +340,7 @@ def test_halt_stops_homing_within_the_braking_distance_holds_and_home_works_agai
     status = backend.halt()
     assert isinstance(status, Status) and status.ok
     after = c.run(0.05, write=False)  # no writes: the drive holds by itself (within its watchdog)
-    bound = speed * speed / (2 * acc) + 2.5e-4
+    bound = speed * speed / (2 * acc) + speed * backend.latency_s + 2.5e-4
     for st in after:
         assert st.lifecycle is Lifecycle.ENABLED and not st.homing and not st.homed
         for i in range(2):

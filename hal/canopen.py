@@ -1,0 +1,709 @@
+"""The CANopen backend: two CiA 402 servo drives in cyclic synchronous position mode (CSP, mode 8).
+
+Built on `canopen` (object dictionaries from EDS/DCF, SDO, PDO mapping, NMT, EMCY) and
+`python-can` (the bus: socketcan, pcan, kvaser, virtual, ...). Configuration: hal.toml
+[canopen] (config.hal.CanOpenConfig). One drive (one node) per axis.
+
+Set-up (the constructor; SDO, may block, raises HalError naming the node and the object):
+each node is put pre-operational and configured by SDO: the communication cycle period 0x1006
+and interpolation period 0x60C2 (the SYNC period), CSP in 0x6060, the software position limits
+0x607D at the joint limits (the drive enforces them too), the following-error window 0x6065 and
+time 0x6066, the homing method 0x6098, speeds 0x6099 and acceleration 0x609A, the heartbeat
+producer 0x1017, and the PDO mapping (hal.cia402: RPDO1 controlword 0x6040, target position
+0x607A, mode 0x6060; RPDO2 velocity offset 0x60B1; TPDO1 statusword 0x6041, position actual
+0x6064, mode display 0x6061; TPDO2 velocity actual 0x606C, error code 0x603F; all synchronous,
+the RPDO1 deadline 0x1400:05 as the drive's watchdog). Then the nodes are started and the first
+TPDOs awaited. From then on nothing blocks and no thread of ours runs:
+
+- `read` sends the SYNC of the previous period if that period had no write, drains the frames
+  received since (non-blocking), and returns the latest TPDOs. Stale data is found by counting
+  SYNCs: `stale_syncs` SYNCs in a row without a TPDO from a drive is a communication fault; so
+  is a heartbeat missed for `heartbeat_timeout_s` (the heartbeat consumer counts SYNC periods).
+- `write` sends each drive's RPDOs, then the SYNC: one SYNC per control period.
+- The CiA 402 state machine (switch on disabled -> ready to switch on -> switched on ->
+  operation enabled) is stepped one transition per period through the controlword of the
+  cyclic exchange, from the statusword the drive last reported; `enable` only asks for it
+  (the lifecycle is ENABLED at once, AxisState.enabled once the drive is in operation enabled).
+  A lifecycle request whose controlword changes goes out with the read's SYNC when the
+  controller does not write in that period (it writes only while powered).
+- `disable` is a quick stop (controlword 0x02), then disable voltage (0x00) once the drive
+  reports it has stopped (target reached in quick stop active).
+- `home` switches to homing mode (6), starts the configured method (controlword bit 4) and,
+  once the drive reports homing attained, returns to CSP holding the measured position;
+  `halt` sets the halt bit (8), waits for the drive to stop and returns to CSP.
+
+Faults, each latched per the contract (hal.interface) with the axis and the cause:
+the statusword's fault bit (the error code 0x603F named), an EMCY message (its error code
+named; hal.cia402.ERRORS maps it to a FaultCode), a heartbeat missed, stale TPDOs, a bus error,
+a drive that does not reach operation enabled within `enable_timeout_s` or leaves it. Whether
+a cause persists (enable and reset refused): an EMCY cause until the drive's EMCY 0x0000
+"error reset" says it has gone (the cleared code in manufacturer bytes 0-1, or all of the
+node's if they are zero); a communication cause while the node is silent (stale TPDOs or no
+heartbeat); a following error never (the drive's fault reset decides, as with a jam at rest).
+`reset` is the controlword fault reset (bit 7 rising edge); a drive that stays in fault after
+it faults again, naming its error code.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import struct
+from typing import Any
+
+import can
+import canopen
+
+from wristctl.config import HalConfig, JointLimits
+from wristctl.config.hal import CanOpenConfig
+from wristctl.hal import cia402 as c4
+from wristctl.hal.checks import plain_setpoint, setpoint
+from wristctl.hal.interface import (
+    AxisState,
+    FaultCode,
+    HalError,
+    Lifecycle,
+    MotorBackend,
+    MotorCommand,
+    MotorState,
+    Status,
+    WriteStatus,
+)
+from wristctl.hal.registry import register_backend
+
+log = logging.getLogger("wristctl.hal.canopen")
+
+_NONE, _REQUEST, _MODE, _START, _RUNNING, _FINISH, _HALTING, _LEAVING = range(8)
+_HOMING_PHASES = (_REQUEST, _MODE, _START, _RUNNING, _FINISH)
+_RESET_GRACE_SYNCS = 5     # after a fault reset, a fault statusword this recent may predate it
+_ATTAINED_AFTER_SYNCS = 3  # a homing attained at once is believed after this many SYNCs
+_MAX_FRAMES_PER_DRAIN = 2000
+_NMT_OPERATIONAL = 5
+_NMT_NAMES = {0: "boot-up", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
+
+
+def _poll_for_responses(sdo: Any, poll: Any) -> None:
+    """Make an SDO client wait for its answer by reading the bus itself (no receive thread)."""
+    import time
+
+    original = sdo.read_response
+
+    def read_response() -> Any:
+        deadline = time.monotonic() + sdo.RESPONSE_TIMEOUT
+        while sdo.responses.empty() and time.monotonic() < deadline:
+            poll()
+        if sdo.responses.empty():
+            raise canopen.SdoCommunicationError("No SDO response received")
+        return original()
+
+    sdo.read_response = read_response
+
+
+class _Drive:
+    """What the master knows of one drive (one axis, one node)."""
+
+    def __init__(self, i: int, nid: int, node: canopen.RemoteNode) -> None:
+        self.i = i
+        self.node = node
+        self.nid = nid
+        self.sw = 0
+        self.state = c4.State.NOT_READY
+        self.pos = 0               # position actual (counts)
+        self.vel = 0               # velocity actual (counts/s)
+        self.mode_display = 0
+        self.error_code = 0
+        self.tpdo1 = self.tpdo2 = False  # received at least once
+        self.tpdo_age = 0          # SYNCs since the last TPDO1
+        self.hb_age = 0            # SYNCs since the last heartbeat
+        self.present: dict[int, str] = {}          # EMCY codes not yet reported gone
+        self.causes: dict[FaultCode, str] = {}
+        self.fault = FaultCode.NONE
+        self.homed = False
+        self.phase = _NONE
+        self.phase_sync = 0
+        self.target = 0            # counts
+        self.voff = 0              # counts/s
+        self.following = False     # the target is the controller's setpoint (else the measured position)
+        self.sent: tuple[int, int] | None = None
+        self.reset_edge = False
+        self.grace_until = 0
+        self.was_enabled = False
+        self.cw = 0
+
+
+@register_backend("canopen")
+class CanOpenBackend(MotorBackend):
+    """Two CiA 402 drives on a CAN bus in cyclic synchronous position mode (see the module docstring).
+
+    Parameters
+    ----------
+    hal : HalConfig
+        Its ``canopen`` table ([canopen] in hal.toml) gives the bus, the nodes and the drive settings.
+    limits : JointLimits
+        Software limits of the two motors (mm); also written to the drives' 0x607D.
+    """
+
+    def __init__(self, hal: HalConfig, limits: JointLimits) -> None:
+        if hal.canopen is None:
+            raise HalError("hal.toml: the canopen backend needs a [canopen] table (README: A real drive)")
+        cfg: CanOpenConfig = hal.canopen
+        self.config = cfg
+        self.limits = (float(limits.dl_max[0]), float(limits.dl_max[1]))
+        self.cpm = cfg.counts_per_mm
+        self.latency_s = 2 * cfg.cycle_period_s
+        self._stale = cfg.stale_syncs
+        self._hb_syncs = max(1, math.ceil(cfg.heartbeat_timeout_s / cfg.cycle_period_s - 1e-9))
+        self._enable_syncs = max(1, math.ceil(cfg.enable_timeout_s / cfg.cycle_period_s - 1e-9))
+        self.lifecycle = Lifecycle.DISABLED
+        self.t = 0.0
+        self._syncs = 0
+        self._synced = False
+        self._enable_sync = 0
+        self._bus_error: str | None = None
+        try:
+            self._bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            hint = (f"; bring it up first: ip link set {cfg.channel} up type can bitrate {cfg.bitrate}"
+                    if cfg.interface == "socketcan" else "")
+            raise HalError(f"canopen: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}{hint}") from e
+        self.network = canopen.Network(self._bus)  # no thread of its own: the bus is read by us
+        try:
+            self._drives = []
+            for i in range(2):
+                node = canopen.RemoteNode(cfg.node_ids[i], c4.load_od(cfg.eds[i], cfg.node_ids[i]))
+                node.sdo.RESPONSE_TIMEOUT = cfg.sdo_timeout_s
+                _poll_for_responses(node.sdo, self._poll)
+                self.network.add_node(node)
+                self._drives.append(_Drive(i, cfg.node_ids[i], node))
+            for d in self._drives:
+                self._configure(d)
+        except BaseException:
+            self._bus.shutdown()
+            raise
+        for d in self._drives:
+            self.network.subscribe(d.node.tpdo[1].cob_id, self._tpdo1_of(d))
+            self.network.subscribe(d.node.tpdo[2].cob_id, self._tpdo2_of(d))
+            d.node.emcy.add_callback(self._emcy_of(d))
+            d.node.nmt.add_heartbeat_callback(self._heartbeat_of(d))
+        try:
+            for d in self._drives:
+                d.node.nmt.state = "OPERATIONAL"
+            self._first_tpdos()
+        except BaseException:
+            self._bus.shutdown()
+            raise
+
+    # ------------------------------------------------------------ set-up (SDO; outside the loop)
+    def _configure(self, d: _Drive) -> None:
+        cfg, cpm, node = self.config, self.cpm, d.node
+        where = f"canopen node {d.nid} (axis {d.i + 1})"
+
+        def sdo(index: int, sub: int | None, value: int) -> None:
+            try:
+                var = node.sdo[index] if sub is None else node.sdo[index][sub]
+                var.raw = value
+            except (canopen.SdoAbortedError, canopen.SdoCommunicationError, KeyError) as e:
+                raise HalError(f"{where}: cannot write 0x{index:04X}{'' if sub is None else f':{sub:02X}'} "
+                               f"= {value!r}: {e}") from e
+
+        node.nmt.state = "PRE-OPERATIONAL"
+        try:
+            device = node.sdo[c4.DEVICE_TYPE].raw
+        except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as e:
+            raise HalError(f"{where}: no answer to an SDO read of the device type 0x1000 ({e}); is the drive on "
+                           f"the bus, powered, at this node id and bit rate?") from e
+        if device & 0xFFFF != 402:
+            raise HalError(f"{where}: device type 0x{device:08X} is not a CiA 402 drive")
+        if c4.SUPPORTED_MODES in node.object_dictionary:
+            modes = node.sdo[c4.SUPPORTED_MODES].raw
+            if not modes & c4.SUPPORTED_CSP or not modes & c4.SUPPORTED_HOMING:
+                raise HalError(f"{where}: supported drive modes 0x{modes:08X} lack cyclic synchronous position "
+                               "(bit 7) or homing (bit 5)")
+        value, index = c4.interpolation_period(cfg.cycle_period_s)
+        if c4.CYCLE_PERIOD in node.object_dictionary:
+            sdo(c4.CYCLE_PERIOD, None, int(round(cfg.cycle_period_s * 1e6)))
+        sdo(c4.INTERPOLATION_PERIOD, 1, value)
+        sdo(c4.INTERPOLATION_PERIOD, 2, index)
+        sdo(c4.MODES_OF_OPERATION, None, c4.MODE_CSP)
+        lim = math.floor(self.limits[d.i] * cpm)
+        sdo(c4.SOFTWARE_POSITION_LIMIT, 1, -lim)
+        sdo(c4.SOFTWARE_POSITION_LIMIT, 2, lim)
+        sdo(c4.FOLLOWING_ERROR_WINDOW, None, int(round(cfg.following_error * cpm)))
+        sdo(c4.FOLLOWING_ERROR_TIMEOUT, None, int(round(cfg.following_error_time_s * 1000)))
+        sdo(c4.HOMING_METHOD, None, cfg.homing_method)
+        sdo(c4.HOMING_SPEEDS, 1, int(round(cfg.homing_speed * cpm)))
+        sdo(c4.HOMING_SPEEDS, 2, int(round(cfg.homing_latch_speed * cpm)))
+        sdo(c4.HOMING_ACCELERATION, None, int(round(cfg.homing_acceleration * cpm)))
+        sdo(c4.HEARTBEAT_PRODUCER, None, int(round(cfg.heartbeat_period_s * 1000)))
+        layout = {1: c4.RPDO1, 2: c4.RPDO2}, {1: c4.TPDO1, 2: c4.TPDO2}
+        try:
+            for maps, pdos, base in ((node.rpdo, layout[0], 0x200), (node.tpdo, layout[1], 0x180)):
+                for n, m in (maps.map or {}).items():
+                    m.clear()
+                    m.cob_id = base + 0x100 * (n - 1) + d.nid if n <= 4 else (m.predefined_cob_id or 0)
+                    m.enabled = n in pdos
+                    m.trans_type = 1
+                    for idx, sub, bits in pdos.get(n, ()):
+                        m.add_variable(idx, sub, bits)
+                    if maps is node.rpdo and n == 1:
+                        m.event_timer = int(round(cfg.rpdo_timeout_s * 1000))
+                    if m.cob_id:
+                        m.save()
+        except (canopen.SdoAbortedError, canopen.SdoCommunicationError, KeyError) as e:
+            raise HalError(f"{where}: cannot configure the PDO mapping: {e}") from e
+
+    def _first_tpdos(self) -> None:
+        """Clock the bus until every drive has answered with its TPDOs (set-up: may wait)."""
+        import time
+
+        deadline = time.monotonic() + max(1.0, 4 * self.config.sdo_timeout_s)
+        while not all(d.tpdo1 and d.tpdo2 for d in self._drives):
+            if time.monotonic() > deadline:
+                missing = [str(d.nid) for d in self._drives if not (d.tpdo1 and d.tpdo2)]
+                raise HalError(f"canopen: node {', '.join(missing)} did not answer the SYNC with its TPDOs")
+            self._exchange(full=False)
+            self._synced = False
+            self._poll()
+        for d in self._drives:
+            d.tpdo_age = d.hb_age = 0
+            d.target = d.pos
+
+    # ------------------------------------------------------------ receive (called while draining)
+    def _tpdo1_of(self, d: _Drive) -> Any:
+        unpack = c4.TPDO1_STRUCT.unpack_from
+        size = c4.TPDO1_STRUCT.size
+
+        def on(can_id: int, data: bytes, timestamp: float) -> None:
+            if len(data) >= size:
+                d.sw, d.pos, d.mode_display = unpack(data)
+                d.state = c4.state_of(d.sw)
+                d.tpdo1 = True
+                d.tpdo_age = 0
+
+        return on
+
+    def _tpdo2_of(self, d: _Drive) -> Any:
+        unpack = c4.TPDO2_STRUCT.unpack_from
+        size = c4.TPDO2_STRUCT.size
+
+        def on(can_id: int, data: bytes, timestamp: float) -> None:
+            if len(data) >= size:
+                d.vel, d.error_code = unpack(data)
+                d.tpdo2 = True
+
+        return on
+
+    def _emcy_of(self, d: _Drive) -> Any:
+        def on(entry: Any) -> None:
+            code = entry.code
+            if code & 0xFF00 == 0:  # error reset: the cause named in bytes 0-1 (or every cause) has gone
+                cleared = struct.unpack_from("<H", bytes(entry.data) + b"\0\0")[0]
+                if cleared:
+                    d.present.pop(cleared, None)
+                else:
+                    d.present.clear()
+                return
+            name = c4.error_name(code)
+            d.present[code] = name
+            self._latch(d, c4.fault_code(code), f"axis {d.i + 1}: {name} (EMCY 0x{code:04X} from node {d.nid}, "
+                                                f"error register 0x{entry.register:02X})")
+
+        return on
+
+    def _heartbeat_of(self, d: _Drive) -> Any:
+        def on(state: int) -> None:
+            d.hb_age = 0
+            if state != _NMT_OPERATIONAL:
+                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: node {d.nid} reports NMT state "
+                                                   f"{_NMT_NAMES.get(state, state)} (a restart loses its set-up)")
+
+        return on
+
+    def _dispatch(self, msg: can.Message) -> None:
+        if not msg.is_error_frame and not msg.is_remote_frame:
+            self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+
+    def _poll(self) -> None:
+        """Set-up only: wait a little for a frame, then handle every one received."""
+        msg = self._bus.recv(0.005)
+        if msg is not None:
+            self._dispatch(msg)
+            self._drain()
+
+    def _drain(self) -> None:
+        """Handle every frame received so far (never waits)."""
+        bus = self._bus
+        try:
+            for _ in range(_MAX_FRAMES_PER_DRAIN):
+                msg = bus.recv(0.0)
+                if msg is None:
+                    return
+                self._dispatch(msg)
+        except Exception as e:  # noqa: BLE001  (a bus error must reach the fault, not the loop)
+            self._bus_fault(f"cannot receive on the bus: {e}")
+
+    # ------------------------------------------------------------ send
+    def _send(self, cob_id: int, data: bytes) -> None:
+        try:
+            self.network.send_message(cob_id, data)
+        except Exception as e:  # noqa: BLE001
+            self._bus_fault(f"cannot send on the bus: {e}")
+
+    def _bus_fault(self, why: str) -> None:
+        if self._bus_error is None:
+            self._bus_error = why
+            log.error("canopen: %s", why)
+        for d in self._drives:
+            self._latch(d, FaultCode.COMM_TIMEOUT, f"axis {d.i + 1}: {why} (communication)")
+
+    def _control(self, d: _Drive) -> tuple[int, int]:
+        """The controlword and mode of operation for this period: one step of the state machine."""
+        if d.reset_edge:
+            d.reset_edge = False
+            d.grace_until = self._syncs + _RESET_GRACE_SYNCS
+            return c4.CW_FAULT_RESET, c4.MODE_CSP
+        st = d.state
+        mode = c4.MODE_CSP
+        if self.lifecycle is Lifecycle.ENABLED:
+            if st is c4.State.SWITCH_ON_DISABLED:
+                cw = c4.SHUTDOWN
+            elif st is c4.State.READY_TO_SWITCH_ON:
+                cw = c4.SWITCH_ON
+            elif st is c4.State.SWITCHED_ON or st is c4.State.OPERATION_ENABLED:
+                cw = c4.ENABLE_OPERATION
+            else:
+                cw = c4.DISABLE_VOLTAGE
+            if st is c4.State.OPERATION_ENABLED:
+                ph = d.phase
+                if ph in (_MODE, _START, _RUNNING, _HALTING):
+                    mode = c4.MODE_HOMING
+                if ph in (_START, _RUNNING):
+                    cw |= c4.CW_HOMING_START
+                elif ph == _HALTING:
+                    cw |= c4.CW_HOMING_START | c4.CW_HALT
+        elif st is c4.State.OPERATION_ENABLED or (st is c4.State.QUICK_STOP_ACTIVE
+                                                  and not d.sw & c4.SW_TARGET_REACHED):
+            cw = c4.QUICK_STOP  # then, once stopped, disable voltage
+        else:
+            cw = c4.DISABLE_VOLTAGE
+        return cw, mode
+
+    def _exchange(self, full: bool) -> None:
+        """Each drive's RPDOs (RPDO1 only when its controlword or mode changed, unless `full`), then the SYNC."""
+        pack1, pack2 = c4.RPDO1_STRUCT.pack, c4.RPDO2_STRUCT.pack
+        for d in self._drives:
+            cw, mode = self._control(d)
+            d.cw = cw
+            if not (d.following and self.lifecycle is Lifecycle.ENABLED):
+                d.target, d.voff = d.pos, 0
+            if full or (cw, mode) != d.sent:
+                d.sent = (cw, mode)
+                self._send(0x200 + d.nid, pack1(cw, d.target, mode))
+                if full:
+                    self._send(0x300 + d.nid, pack2(d.voff))
+        if not self._synced:
+            self._synced = True
+            self._syncs += 1
+            for d in self._drives:
+                d.tpdo_age += 1
+                d.hb_age += 1
+            self._send(c4.SYNC_ID, b"")
+
+    # ------------------------------------------------------------ monitoring (after each drain)
+    def _monitor(self) -> None:
+        enabled = self.lifecycle is Lifecycle.ENABLED
+        for d in self._drives:
+            if d.tpdo_age > self._stale:
+                self._latch(d, FaultCode.COMM_TIMEOUT, f"axis {d.i + 1}: no TPDO from node {d.nid} for "
+                                                       f"{d.tpdo_age} SYNCs: communication lost")
+            if d.hb_age > self._hb_syncs:
+                self._latch(d, FaultCode.COMM_TIMEOUT, f"axis {d.i + 1}: heartbeat of node {d.nid} missed for "
+                            f"{d.hb_age * self.config.cycle_period_s * 1e3:.0f} ms (consumer time "
+                            f"{self.config.heartbeat_timeout_s * 1e3:.0f} ms): communication lost")
+            st = d.state
+            if st in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE) and self._syncs >= d.grace_until:
+                code = d.error_code
+                text = (f"axis {d.i + 1}: drive fault, error code 0x{code:04X} {c4.error_name(code)} "
+                        f"(statusword 0x{d.sw:04X})" if code else
+                        f"axis {d.i + 1}: drive in fault without an error code (statusword 0x{d.sw:04X})")
+                self._latch(d, c4.fault_code(code) if code else FaultCode.INTERNAL, text)
+            if not enabled:
+                d.was_enabled = False
+                continue
+            if st is c4.State.OPERATION_ENABLED:
+                d.was_enabled = True
+            elif d.was_enabled and st not in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE):
+                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: the drive left operation enabled "
+                                                   f"(now {st.value}, statusword 0x{d.sw:04X})")
+            elif not d.was_enabled and self._syncs - self._enable_sync > self._enable_syncs:
+                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: the drive did not reach operation enabled "
+                            f"within {self.config.enable_timeout_s} s (it is {st.value}, statusword 0x{d.sw:04X})")
+            self._homing(d)
+
+    def _homing(self, d: _Drive) -> None:
+        ph, sw, st = d.phase, d.sw, d.state
+        if ph == _NONE or self.lifecycle is not Lifecycle.ENABLED:
+            return
+        if st is not c4.State.OPERATION_ENABLED:
+            if d.was_enabled:
+                d.phase = _NONE
+            return
+        homing_mode = d.mode_display == c4.MODE_HOMING
+        attained = sw & c4.SW_OMS12 and sw & c4.SW_TARGET_REACHED
+        if ph == _REQUEST:
+            d.phase = _MODE
+        elif ph == _MODE and homing_mode:
+            d.phase, d.phase_sync = _START, self._syncs
+        elif ph in (_START, _RUNNING) and homing_mode:
+            if sw & c4.SW_OMS13:
+                d.phase = _LEAVING
+                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: homing error (method "
+                                                   f"{self.config.homing_method}, statusword 0x{sw:04X})")
+            elif ph == _START and not sw & c4.SW_OMS12:
+                d.phase = _RUNNING
+            elif attained and (ph == _RUNNING or self._syncs - d.phase_sync >= _ATTAINED_AFTER_SYNCS):
+                d.phase = _FINISH
+        elif ph == _FINISH and d.mode_display == c4.MODE_CSP:
+            d.phase, d.homed = _NONE, True
+        elif ph == _HALTING and homing_mode and sw & c4.SW_TARGET_REACHED and d.vel == 0:
+            d.phase = _LEAVING
+        elif ph == _LEAVING and d.mode_display == c4.MODE_CSP:
+            d.phase = _NONE
+
+    # ------------------------------------------------------------ faults
+    def _latch(self, d: _Drive, code: FaultCode, text: str) -> None:
+        if code not in d.causes:
+            d.causes[code] = text
+            log.warning("canopen: %s", text)
+        if d.fault is FaultCode.NONE:
+            d.fault = code
+        if code is FaultCode.ENCODER:
+            d.homed = False
+        for x in self._drives:
+            if x.phase != _NONE:
+                x.phase = _NONE
+                x.homed = False
+            x.following = False
+        self.lifecycle = Lifecycle.FAULT
+
+    def _persists(self, d: _Drive, code: FaultCode) -> bool:
+        if code is FaultCode.FOLLOWING_ERROR:
+            return False
+        if code is FaultCode.COMM_TIMEOUT:
+            return d.tpdo_age > self._stale or d.hb_age > self._hb_syncs or self._bus_error is not None
+        return any(c4.fault_code(c) is code for c in d.present)
+
+    def _present_causes(self) -> list[str]:
+        return [text for d in self._drives for code, text in d.causes.items() if self._persists(d, code)]
+
+    def _axis_text(self, d: _Drive) -> str | None:
+        if not d.causes:
+            return None
+        return "; ".join(text if code is FaultCode.FOLLOWING_ERROR or self._persists(d, code) else
+                         f"{text} (gone since)" for code, text in d.causes.items())
+
+    def _fault_summary(self) -> str:
+        return "; ".join(t for t in map(self._axis_text, self._drives) if t) or "no cause recorded"
+
+    # ------------------------------------------------------------ lifecycle
+    def enable(self) -> Status:
+        self._drain()
+        self._monitor()
+        if self.lifecycle is Lifecycle.FAULT:
+            present = self._present_causes()
+            if present:
+                return Status(False, f"drive in FAULT and the cause persists ({'; '.join(present)}): "
+                                     "enable refused; reset once it is gone")
+            return Status(False, f"drive in FAULT ({self._fault_summary()}): reset first")
+        if self.lifecycle is Lifecycle.ENABLED:
+            return Status(True)
+        self.lifecycle = Lifecycle.ENABLED
+        self._enable_sync = self._syncs
+        for d in self._drives:
+            d.was_enabled = False
+            d.following = False
+            d.phase = _NONE
+        return Status(True)
+
+    def disable(self) -> Status:
+        for d in self._drives:
+            if d.phase != _NONE:
+                d.phase, d.homed = _NONE, False if d.phase in _HOMING_PHASES else d.homed
+            d.following = False
+        if self.lifecycle is Lifecycle.ENABLED:
+            self.lifecycle = Lifecycle.DISABLED
+        return Status(True)
+
+    def reset(self) -> Status:
+        self._drain()
+        self._monitor()
+        if self.lifecycle is not Lifecycle.FAULT:
+            return Status(True)
+        present = self._present_causes()
+        if present:
+            return Status(False, f"reset refused: the cause persists ({'; '.join(present)}): fault kept")
+        for d in self._drives:
+            d.causes.clear()
+            d.fault = FaultCode.NONE
+            if d.state in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE):
+                d.reset_edge = True
+                d.grace_until = self._syncs + _RESET_GRACE_SYNCS + 1
+        self._bus_error = None
+        self.lifecycle = Lifecycle.DISABLED
+        return Status(True)
+
+    def home(self) -> Status:
+        self._drain()
+        self._monitor()
+        if self.lifecycle is not Lifecycle.ENABLED:
+            return Status(False, f"homing needs the drive ENABLED, it is {self.lifecycle.value}")
+        for d in self._drives:
+            d.phase, d.homed, d.following = _REQUEST, False, False
+        return Status(True)
+
+    def halt(self) -> Status:
+        """Set the halt bit of a homing drive; back in CSP, holding, once it has stopped (not homed)."""
+        self._drain()
+        if self.lifecycle is not Lifecycle.ENABLED:
+            return Status(True)
+        stopped = []
+        for d in self._drives:
+            if d.phase in _HOMING_PHASES:
+                d.phase = _HALTING if d.phase in (_START, _RUNNING) else _LEAVING
+                d.homed = False
+                stopped.append(str(d.i + 1))
+        return Status(True, f"homing abandoned on axis {', '.join(stopped)}" if stopped else None)
+
+    # ------------------------------------------------------------ cyclic
+    def read(self, t: float, dt: float) -> MotorState:
+        try:
+            period = type(dt) is float and 0.0 < dt < math.inf
+            if not period:
+                try:
+                    period = bool(0.0 < float(dt) < math.inf) and not isinstance(dt, bool)
+                except Exception:  # noqa: BLE001
+                    period = False
+            if not self._synced and period:
+                self._exchange(full=False)  # the SYNC of a period without a write
+            self._synced = False
+            self._drain()
+            self._monitor()
+            if type(t) is float and math.isfinite(t):
+                self.t = t
+        except Exception as e:  # noqa: BLE001  (read never raises)
+            log.exception("canopen read")
+            for d in self._drives:
+                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: internal error in read: {e!r}")
+        return self._state()
+
+    def write(self, t: float, dt: float, command: MotorCommand) -> WriteStatus:
+        values = plain_setpoint(command) or setpoint(command)
+        if isinstance(values, str):
+            return WriteStatus(False, message=values)
+        if self.lifecycle is not Lifecycle.ENABLED:
+            return WriteStatus(False, message=f"drive is {self.lifecycle.value}: setpoint ignored")
+        clamped = [False, False]
+        notes = []
+        cpm = self.cpm
+        for i, d in enumerate(self._drives):
+            if d.phase != _NONE:
+                notes.append(f"axis {i + 1} {'homing' if d.phase in _HOMING_PHASES else 'halting'}: setpoint ignored")
+                continue
+            p, lim = values[i], self.limits[i]
+            if p > lim or p < -lim:
+                clamped[i] = True
+                notes.append(f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit "
+                             f"{math.copysign(lim, p)!r} mm")
+                p = math.copysign(lim, p)
+                values[2 + i] = 0.0
+            if d.state is c4.State.OPERATION_ENABLED and d.mode_display == c4.MODE_CSP and d.was_enabled:
+                d.following = True
+                d.target = int(round(p * cpm))
+                d.voff = int(round(max(-1e9, min(1e9, values[2 + i] * cpm))))
+        try:
+            self._exchange(full=True)
+        except Exception as e:  # noqa: BLE001
+            log.exception("canopen write")
+            return WriteStatus(False, message=f"internal error while sending: {e!r}")
+        return WriteStatus(True, (clamped[0], clamped[1]), "; ".join(notes) or None)
+
+    def _state(self) -> MotorState:
+        cpm = self.cpm
+        axes = []
+        for d in self._drives:
+            axes.append(AxisState(
+                position=d.pos / cpm,
+                velocity=d.vel / cpm,
+                enabled=d.state is c4.State.OPERATION_ENABLED and self.lifecycle is Lifecycle.ENABLED,
+                homed=d.homed,
+                homing=d.phase in _HOMING_PHASES,
+                at_limit=any(c4.fault_code(c) is FaultCode.LIMIT_SWITCH for c in d.present),
+                fault=d.fault,
+                fault_text=self._axis_text(d) if d.causes else None,
+            ))
+        return MotorState(self.t, self.lifecycle, (axes[0], axes[1]))
+
+    def close(self) -> None:
+        """Disable voltage on both drives, stop them (NMT), release the bus; never raises."""
+        bus = getattr(self, "_bus", None)
+        if bus is None:
+            return
+        with contextlib.suppress(Exception):
+            for d in self._drives:
+                self._send(0x200 + d.nid, c4.RPDO1_STRUCT.pack(c4.DISABLE_VOLTAGE, d.pos, c4.MODE_CSP))
+            self._send(c4.SYNC_ID, b"")
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+        self._bus = None  # type: ignore[assignment]
+
+    # ------------------------------------------------------------ the emulator
+    @classmethod
+    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool = False) -> MotorBackend:
+        """This backend with two emulated drives on its bus, in this process (hal.emulator)."""
+        return EmulatedCanOpenBackend(hal, limits, lockstep)
+
+
+class EmulatedCanOpenBackend(CanOpenBackend):
+    """The canopen backend and, on its bus, the drive emulator it drives; faults inject into the emulator."""
+
+    def __init__(self, hal: HalConfig, limits: JointLimits, lockstep: bool = False) -> None:
+        from wristctl.hal.emulator import DriveEmulator
+
+        self.emulator = DriveEmulator(hal, limits, lockstep=lockstep)
+        try:
+            super().__init__(hal, limits)
+        except BaseException:
+            self.emulator.close()
+            raise
+
+    def inject_stall(self, axis: int, on: bool = True) -> None:
+        self.emulator.inject_stall(axis, on)
+
+    def inject_encoder_dropout(self, axis: int, on: bool = True) -> None:
+        self.emulator.inject_encoder_dropout(axis, on)
+
+    def inject_encoder_noise(self, axis: int, counts: float) -> None:
+        self.emulator.inject_encoder_noise(axis, counts)
+
+    def inject_comm_loss(self, on: bool = True) -> None:
+        self.emulator.inject_comm_loss(on)
+
+    def inject_limit_trip(self, axis: int, on: bool = True) -> None:
+        self.emulator.inject_limit_trip(axis, on)
+
+    def inject_bus_silence(self, axis: int, on: bool = True) -> None:
+        self.emulator.inject_bus_silence(axis, on)
+
+    def inject_heartbeat_loss(self, axis: int, on: bool = True) -> None:
+        self.emulator.inject_heartbeat_loss(axis, on)
+
+    def inject_drive_error(self, axis: int, code: int, on: bool = True) -> None:
+        self.emulator.inject_drive_error(axis, code, on)
+
+    def load_positions(self) -> tuple[float, float]:
+        return self.emulator.load_positions()
+
+    def close(self) -> None:
+        super().close()
+        self.emulator.close()
