@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     from wristctl.controller import teleop
 
     teleop.add_parser(sub)
+    from wristctl.controller import foxglove_live, record  # wristctl record, wristctl foxglove
+    record.add_parser(sub)
+    foxglove_live.add_parser(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")

@@ -20,10 +20,10 @@ from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
 from wristctl.controller.launcher import Controller, connect
 from wristctl.controller.options import DEFAULT_ENDPOINT
-from wristctl.controller.recorder import Recorder
+from wristctl.controller.recorder import Recorder, SessionWriter
 from wristctl.scenarios import RunRecord, Scenario, ScenarioError, compute, load_scenario, summary_markdown
 from wristctl.scenarios.plots import plot_run
-from wristctl.scenarios.recording import write_mcap
+from wristctl.scenarios.loader import resolve
 
 def prepare(client: WristClient) -> None:
     """Bring the controller to ENABLED and homed, whatever state it is in."""
@@ -94,18 +94,40 @@ def _progress(enabled: bool, scenario: Scenario):
     return p, p.add_task(scenario.name, total=scenario.duration)
 
 
-def write_report(rec: RunRecord, recorder: Recorder, out: Path) -> dict[str, Any]:
-    """metrics.json, summary.md, tracking.png, joints.png, path.png and recording.mcap in `out`."""
+def write_report(rec: RunRecord, recorder: Recorder, out: Path, source: str | None = None) -> dict[str, Any]:
+    """metrics.json, summary.md, tracking.png, joints.png, path.png and recording.mcap in `out`.
+
+    `source`: the scenario's name or file as given (its TOML is attached to the recording).
+    """
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute(rec)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2, default=_plain))
     (out / "summary.md").write_text(summary_markdown(metrics))
     plots = plot_run(rec, out)
     with recorder.lock:
-        timeline = list(recorder.timeline)
-    mcap = write_mcap(out / "recording.mcap", timeline)
+        timeline = sorted(recorder.timeline, key=lambda m: m[0])
+    mcap = _write_recording(rec, recorder.prefix, timeline, out / "recording.mcap", source)
     metrics["files"] = [str(p) for p in [out / "metrics.json", out / "summary.md", *plots, mcap]]
     return metrics
+
+
+def _write_recording(rec: RunRecord, prefix: str, timeline: list[tuple[int, str, dict]], path: Path,
+                     source: str | None) -> Path:
+    """The run's MCAP: typed channels, the scene, the controller's configuration, versions, the scenario and its seed."""
+    sc = rec.scenario
+    scenario = {"name": sc.name, "description": sc.description, "seed": sc.operator.seed,
+                "rate_hz": sc.operator.rate_hz, "duration_s": sc.duration, "source": source or sc.name}
+    files: list[Path] = []
+    try:
+        files.append(resolve(source or sc.name))
+    except ScenarioError:
+        pass  # a scenario made in code has no file
+    answer = rec.limits if isinstance(rec.limits, dict) and "geometry" in rec.limits else None
+    with SessionWriter(path, prefix, "wristctl scenario run", answer=answer, scenario=scenario,
+                       attachments=[f for f in files if f.is_file()]) as w:
+        for t, name, msg in timeline:
+            w.feed(name, msg, t)
+    return path
 
 
 def _plain(o: Any) -> Any:
@@ -140,7 +162,7 @@ def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None
         if own:
             client.close()
         ctl.stop()
-    return write_report(rec, recorder, report or Path("reports") / scenario.name)
+    return write_report(rec, recorder, report or Path("reports") / scenario.name, source=name)
 
 
 def print_metrics_table(rows: list[dict[str, Any]]) -> None:
