@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from wristctl.config.errors import WristctlError
+from wristctl.kinematics.model import direction_to_angles
 
 PROTOCOL_VERSION = "1.0"
 
@@ -331,7 +332,7 @@ def _cartesian(obj: dict[str, Any]) -> CartesianGoal:
         if not m > 0.0:
             raise ProtocolError(f"field 'direction' = {[x, y, z]!r} has no usable norm: rejected")
         x, y, z = x / m, y / m, z / m
-        theta, phi = math.atan2(math.hypot(x, y), z), math.atan2(y, x)
+        theta, phi = direction_to_angles((x, y, z))
     elif "orientation" in obj:
         w, qx, qy, qz = _vector(obj, "orientation", 4)
         m = max(abs(w), abs(qx), abs(qy), abs(qz))
@@ -343,7 +344,7 @@ def _cartesian(obj: dict[str, Any]) -> CartesianGoal:
         x = 2.0 * (qx * qz + w * qy) / n2
         y = 2.0 * (qy * qz - w * qx) / n2
         z = 1.0 - 2.0 * (qx * qx + qy * qy) / n2
-        theta, phi = math.atan2(math.hypot(x, y), z), math.atan2(y, x)
+        theta, phi = direction_to_angles((x, y, z))
         note = "field 'orientation': roll about the tip axis cannot be controlled by this wrist and is ignored"
     else:
         for f in ("theta", "phi"):

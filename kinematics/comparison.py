@@ -54,10 +54,9 @@ def compare_with_twin(models: list, twin, grid: int = 25, labels: list[str] | No
 
 def plot_errors(result: dict[str, Any], path: Path | str) -> Path:
     """Tip position error of each model over the joint square, as colour maps."""
-    import matplotlib
+    from wristctl.kinematics.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     dense = result["dense"]
     Q = np.array(dense["q"])
@@ -71,9 +70,4 @@ def plot_errors(result: dict[str, Any], path: Path | str) -> Path:
         ax.set_ylabel("dl2 (mm)")
         ax.set_aspect("equal")
         fig.colorbar(sc, ax=ax, label="tip position error (mm)")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, dpi=100)

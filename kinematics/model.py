@@ -118,6 +118,12 @@ def quaternion(theta: float, phi: float) -> np.ndarray:
     return np.array([math.cos(theta / 2.0), -math.sin(phi) * s, math.cos(phi) * s, 0.0])
 
 
+def angles_to_direction(theta: float, phi: float) -> np.ndarray:
+    """Unit tip direction of bending angle theta and bending direction phi (rad), shape (3,)."""
+    s = math.sin(theta)
+    return np.array([s * math.cos(phi), s * math.sin(phi), math.cos(theta)])
+
+
 def direction_to_angles(direction: Sequence[float] | np.ndarray) -> tuple[float, float]:
     """(theta, phi) of a direction vector, which need not be unit; raise KinematicsError if unusable."""
     try:
@@ -129,7 +135,7 @@ def direction_to_angles(direction: Sequence[float] | np.ndarray) -> tuple[float,
     rxy = math.hypot(x, y)
     if rxy == 0.0 and z == 0.0:
         raise KinematicsError("direction must be non-zero, got [0, 0, 0]")
-    return math.atan2(rxy, z), math.atan2(y, x)
+    return math.atan2(rxy, z), (math.atan2(y, x) if rxy > 0.0 else 0.0)  # phi is 0 when straight
 
 
 class WristModel:

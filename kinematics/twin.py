@@ -30,7 +30,7 @@ import numpy as np
 from wristctl.config import WristConfig
 from wristctl.kinematics import native
 from wristctl.kinematics.errors import KinematicsError
-from wristctl.kinematics.model import Pose
+from wristctl.kinematics.model import Pose, direction_to_angles
 
 SX, MX = ca.SX, ca.MX
 
@@ -341,8 +341,7 @@ class Twin:
         _, _, pose = self._eval(x, q, w)
         R = pose[3:12].reshape(3, 3, order="F")
         d = R[:, 2]
-        theta = math.atan2(math.hypot(d[0], d[1]), d[2])
-        phi = math.atan2(d[1], d[0]) if theta > 1e-12 else 0.0
+        theta, phi = direction_to_angles(d)
         self._last = (q.copy(), w.copy(), x.copy())
         return TwinSolution(Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations, evals)
 

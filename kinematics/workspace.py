@@ -37,10 +37,9 @@ def sample_positions(model: WristModel, n: int = 81) -> np.ndarray:
 
 def plot_workspace(models: list[WristModel], path: Path | str, n: int = 61) -> Path:
     """Draw the reachable tip positions of each model (from above and from the side) and theta_max(phi)."""
-    import matplotlib
+    from wristctl.kinematics.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     colours = {"inconstant": "tab:blue", "constant": "tab:orange"}
     fig = plt.figure(figsize=(16, 5.5))
@@ -62,9 +61,4 @@ def plot_workspace(models: list[WristModel], path: Path | str, n: int = 61) -> P
         ax.legend(markerscale=5, loc="lower left", fontsize=8)
     polar.legend(loc="upper right", fontsize=8, bbox_to_anchor=(1.3, 1.12))
     fig.suptitle(f"Workspace of the wrist within the joint limits |dl_i| <= {models[0].dl_max.tolist()} mm")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return save_figure(fig, path, dpi=110)

@@ -6,17 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from wristctl.kinematics.figures import pyplot, save_figure
 from wristctl.scenarios.metrics import RunRecord
 from wristctl.scenarios.scenario import Scenario
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _phi_deg(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -40,7 +32,7 @@ def _shade(ax, scenario: Scenario) -> None:
 
 def plot_run(rec: RunRecord, out: Path) -> list[Path]:
     """Write tracking.png, joints.png and path.png into `out`; return their paths."""
-    plt = _plt()
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     cmd = np.array(rec.commands)
     ct = cmd[:, 0] - rec.t0
@@ -70,10 +62,7 @@ def plot_run(rec: RunRecord, out: Path) -> list[Path]:
     a2.set_ylabel("Phi (deg, unwrapped)")
     a2.set_xlabel("time (s)")
     a1.set_title(f"{rec.scenario.name}: bending angle and direction, commanded vs measured")
-    fig.tight_layout()
-    paths.append(out / "tracking.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "tracking.png"))
 
     js = rec.of("measured_js")
     sj = rec.of("setpoint_js")
@@ -92,10 +81,7 @@ def plot_run(rec: RunRecord, out: Path) -> list[Path]:
         ax.legend(loc="upper right", fontsize=8)
     axes[0].set_title(f"{rec.scenario.name}: lead-screw displacements and their limits")
     axes[1].set_xlabel("time (s)")
-    fig.tight_layout()
-    paths.append(out / "joints.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "joints.png"))
 
     fig, (top, side) = plt.subplots(1, 2, figsize=(12, 5.5))
     mp = np.array([m["position"] for m in meas])
@@ -111,16 +97,13 @@ def plot_run(rec: RunRecord, out: Path) -> list[Path]:
         ax.set_ylabel("y (mm)" if j == 1 else "z (mm)")
         ax.legend(loc="lower left", fontsize=8)
     fig.suptitle(rec.scenario.name)
-    fig.tight_layout()
-    paths.append(out / "path.png")
-    fig.savefig(paths[-1], dpi=100)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "path.png"))
     return paths
 
 
 def plot_commanded(scenario: Scenario, path: Path) -> Path:
     """The commanded path of a scenario without running it: theta and Phi over time, and the direction from above."""
-    plt = _plt()
+    plt = pyplot()
     c = np.array(scenario.commands())
     t, th, ph = c[:, 1], c[:, 2], c[:, 3]
     fig = plt.figure(figsize=(12, 5))
@@ -143,9 +126,4 @@ def plot_commanded(scenario: Scenario, path: Path) -> Path:
     a2.legend(fontsize=8)
     a2.set_title("tip direction seen from above")
     fig.suptitle(scenario.description, fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

@@ -16,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wristctl.scenarios.segments import Segment, angles, unit
+from wristctl.kinematics import angles_to_direction, direction_to_angles
+from wristctl.scenarios.segments import Segment
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,7 @@ class Scenario:
 
     def _starts(self) -> list[tuple[float, np.ndarray]]:
         out = []
-        t, d = 0.0, unit(*self.start)
+        t, d = 0.0, angles_to_direction(*self.start)
         for seg in self.segments:
             out.append((t, d))
             d = seg.end(d)
@@ -96,7 +97,7 @@ class Scenario:
 
     def initial(self) -> tuple[float, float]:
         """(theta, phi) at t = 0."""
-        return angles(self.direction(0.0))
+        return direction_to_angles(self.direction(0.0))
 
     def sample(self, times: np.ndarray) -> np.ndarray:
         """Intended directions at many times, shape (N, 3)."""
@@ -127,7 +128,7 @@ class Scenario:
             if op.tremor_amplitude > 0.0:
                 d = self._tremor(d, t, phase_a, phase_b)
             ts = t + (abs(rng.gauss(0.0, op.jitter_s)) if op.jitter_s > 0 else 0.0)
-            theta, phi = angles(d)
+            theta, phi = direction_to_angles(d)
             out.append((ts, float(t), theta, phi))
         out.sort(key=lambda c: c[0])
         return out
@@ -142,7 +143,7 @@ class Scenario:
 
     def _tremor(self, d: np.ndarray, t: float, pa: float, pb: float) -> np.ndarray:
         op = self.operator
-        theta, phi = angles(d)
+        theta, phi = direction_to_angles(d)
         e_theta = np.array([math.cos(theta) * math.cos(phi), math.cos(theta) * math.sin(phi), -math.sin(theta)])
         e_phi = np.array([-math.sin(phi), math.cos(phi), 0.0])
         w = 2 * math.pi * op.tremor_hz * t

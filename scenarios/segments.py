@@ -12,18 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wristctl.kinematics import angles_to_direction
+
 Vec = np.ndarray
-
-
-def unit(theta: float, phi: float) -> Vec:
-    """Direction of bending angle theta and bending direction phi (rad)."""
-    s = math.sin(theta)
-    return np.array([s * math.cos(phi), s * math.sin(phi), math.cos(theta)])
-
-
-def angles(d: Vec) -> tuple[float, float]:
-    """(theta, phi) of a direction (rad); phi is 0 when straight."""
-    return math.atan2(math.hypot(d[0], d[1]), d[2]), math.atan2(d[1], d[0])
 
 
 def slerp(a: Vec, b: Vec, s: float) -> Vec:
@@ -74,7 +65,7 @@ class Move(Segment):
     phi: float = 0.0
 
     def at(self, start: Vec, t: float) -> Vec:
-        return slerp(start, unit(self.theta, self.phi), min_jerk(t / self.duration))
+        return slerp(start, angles_to_direction(self.theta, self.phi), min_jerk(t / self.duration))
 
 
 @dataclass(frozen=True)
@@ -85,7 +76,7 @@ class Step(Segment):
     phi: float = 0.0
 
     def at(self, start: Vec, t: float) -> Vec:
-        return unit(self.theta, self.phi)
+        return angles_to_direction(self.theta, self.phi)
 
 
 @dataclass(frozen=True)
@@ -97,7 +88,7 @@ class Cone(Segment):
     phi_to: float = 2 * math.pi
 
     def at(self, start: Vec, t: float) -> Vec:
-        return unit(self.theta, self.phi_from + (self.phi_to - self.phi_from) * t / self.duration)
+        return angles_to_direction(self.theta, self.phi_from + (self.phi_to - self.phi_from) * t / self.duration)
 
 
 @dataclass(frozen=True)
@@ -110,8 +101,8 @@ class Arc(Segment):
     phi_from: float | None = None
 
     def at(self, start: Vec, t: float) -> Vec:
-        a = start if self.theta_from is None else unit(self.theta_from, self.phi_from or 0.0)
-        return slerp(a, unit(self.theta, self.phi), t / self.duration)
+        a = start if self.theta_from is None else angles_to_direction(self.theta_from, self.phi_from or 0.0)
+        return slerp(a, angles_to_direction(self.theta, self.phi), t / self.duration)
 
 
 @dataclass(frozen=True)
@@ -125,7 +116,7 @@ class ZigZag(Segment):
     strokes: int = 4
 
     def at(self, start: Vec, t: float) -> Vec:
-        a, b = unit(self.theta_a, self.phi_a), unit(self.theta_b, self.phi_b)
+        a, b = angles_to_direction(self.theta_a, self.phi_a), angles_to_direction(self.theta_b, self.phi_b)
         per = self.duration / self.strokes
         k = min(int(t / per), self.strokes - 1)
         s = min_jerk((t - k * per) / per)
@@ -145,8 +136,8 @@ class Sinusoid(Segment):
     def at(self, start: Vec, t: float) -> Vec:
         w = self.amplitude * math.sin(2 * math.pi * self.frequency * t)
         if self.axis == "theta":
-            return unit(self.theta + w, self.phi)
-        return unit(self.theta, self.phi + w)
+            return angles_to_direction(self.theta + w, self.phi)
+        return angles_to_direction(self.theta, self.phi + w)
 
 
 @dataclass(frozen=True)
@@ -162,8 +153,8 @@ class Dots(Segment):
     def at(self, start: Vec, t: float) -> Vec:
         per = self.move + self.dwell
         k = min(int(t / per), self.count - 1)
-        prev = start if k == 0 else unit(self.theta, self.phi_from + 2 * math.pi * (k - 1) / self.count)
-        target = unit(self.theta, self.phi_from + 2 * math.pi * k / self.count)
+        prev = start if k == 0 else angles_to_direction(self.theta, self.phi_from + 2 * math.pi * (k - 1) / self.count)
+        target = angles_to_direction(self.theta, self.phi_from + 2 * math.pi * k / self.count)
         return slerp(prev, target, min_jerk((t - k * per) / self.move))
 
 

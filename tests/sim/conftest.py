@@ -4,7 +4,6 @@ its sim backend) or as a separate `wristctl run` process, and clients in their o
 from __future__ import annotations
 
 import gc
-import math
 import os
 import signal
 import subprocess
@@ -21,7 +20,7 @@ from wristctl.controller.launcher import free_port
 from wristctl.controller.service import ControllerService
 from wristctl.controller.transport import session_config
 from wristctl.hal import create_backend
-from wristctl.kinematics import load_model
+from wristctl.kinematics import angles_to_direction, load_model
 
 WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
 
@@ -77,7 +76,8 @@ class Stream:
 
 
 def direction(theta: float, phi: float) -> tuple[float, float, float]:
-    return (math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta))
+    d = angles_to_direction(theta, phi)
+    return (float(d[0]), float(d[1]), float(d[2]))
 
 
 @pytest.fixture()

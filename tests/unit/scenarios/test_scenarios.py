@@ -10,7 +10,7 @@ import pytest
 
 from wristctl.scenarios import ScenarioError, builtin_names, load_scenario
 from wristctl.scenarios.recording import read_mcap, write_mcap
-from wristctl.scenarios.segments import angles, unit
+from wristctl.kinematics import angles_to_direction, direction_to_angles
 
 BUILTIN = ["esd-marking", "esd-incision", "esd-dissection", "workspace-boundary", "step-response",
            "tremor-hold", "stream-dropout"]
@@ -39,10 +39,10 @@ def test_cone_keeps_theta_and_sweeps_phi():
     s = load_scenario("esd-incision")
     t0 = s.segments[0].duration
     for t in np.linspace(t0, t0 + s.segments[1].duration - 1e-6, 50):
-        th, ph = angles(s.direction(t))
+        th, ph = direction_to_angles(s.direction(t))
         assert th == pytest.approx(math.radians(40.0), abs=1e-9)
-    _, ph0 = angles(s.direction(t0))
-    _, ph1 = angles(s.direction(t0 + s.segments[1].duration / 2))
+    _, ph0 = direction_to_angles(s.direction(t0))
+    _, ph1 = direction_to_angles(s.direction(t0 + s.segments[1].duration / 2))
     assert math.degrees(ph0) == pytest.approx(-45.0, abs=1e-6)
     assert math.degrees(ph1) == pytest.approx(90.0, abs=1e-6)
 
@@ -53,7 +53,7 @@ def test_marking_dwells_on_each_dot():
     t0 = s.segments[0].duration
     for k in range(dots.count):
         t = t0 + k * (dots.move + dots.dwell) + dots.move + dots.dwell / 2
-        th, ph = angles(s.direction(t))
+        th, ph = direction_to_angles(s.direction(t))
         assert th == pytest.approx(dots.theta, abs=1e-9)
         assert math.cos(ph - 2 * math.pi * k / dots.count) == pytest.approx(1.0, abs=1e-9)
 
@@ -69,8 +69,8 @@ def test_operator_realism_rate_tremor_jitter_dropouts():
     c = np.array(tremor.commands())
     assert np.all(c[:, 0] >= c[:, 1]) and 0 < np.max(c[:, 0] - c[:, 1]) < 0.01  # sent a little after sampling
     hold = c[(c[:, 1] > 1.5) & (c[:, 1] < 4.5)]
-    d = np.array([unit(th, ph) for th, ph in hold[:, 2:]])
-    dev = np.degrees(np.arccos(np.clip(d @ unit(math.radians(30), math.radians(30)), -1, 1)))
+    d = np.array([angles_to_direction(th, ph) for th, ph in hold[:, 2:]])
+    dev = np.degrees(np.arccos(np.clip(d @ angles_to_direction(math.radians(30), math.radians(30)), -1, 1)))
     assert 0.3 < dev.max() <= 0.5 * math.sqrt(2) + 1e-6  # two 0.5 deg components
     spectrum = np.abs(np.fft.rfft(hold[:, 2] - hold[:, 2].mean()))
     freqs = np.fft.rfftfreq(len(hold), 1 / 500.0)
