@@ -1,6 +1,11 @@
-"""`wristctl teleop keyboard`: an operator's console in the terminal.
+"""`wristctl teleop keyboard | master | spacemouse | gamepad | simulate-master`: operator consoles.
 
-Arrow keys tilt the tip (up/down towards +x/-x, right/left towards +y/-y, 2 degrees a press);
+All four sources drive the wrist through the same clutch mapping (`controller.clutch`): the
+keyboard as a master whose tilt the keys set (scale 1, no filter, the clutch engaged whenever the
+wrist accepts motion), a CRTK master on zenoh, a SpaceMouse and a gamepad (`controller.masters`).
+`simulate-master` publishes a simulated hand on a master's keys (`controller.simulated_master`).
+
+The keyboard: arrow keys tilt the tip (up/down towards +x/-x, right/left towards +y/-y, 2 degrees a press);
 `e` enable, `h` home, `p` pause, `r` resume, `d` disable, `x` reset, `c` straight, `q` quit.
 While the wrist is ENABLED and homed the console streams servo_cp at 100 Hz, so releasing the
 keys holds the pose and closing the console trips the watchdog. The screen shows the state,
@@ -11,12 +16,31 @@ from __future__ import annotations
 
 import argparse
 import curses
+import dataclasses
+import json
+import logging
 import math
+import signal
+import threading
 import time
 
+from wristctl.config import load_config
 from wristctl.controller import options
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
+from wristctl.controller.clutch import MasterMapping
+from wristctl.controller.masters import (
+    TELEOP_STATUS,
+    GamepadDecoder,
+    SpaceMouseDecoder,
+    TeleopRunner,
+    ZenohMaster,
+    feed_device,
+    master_session,
+)
+from wristctl.kinematics import quaternion
+
+log = logging.getLogger(__name__)
 
 STEP_DEG = 2.0
 RATE_HZ = 100.0
@@ -90,11 +114,24 @@ class Console:
         scr.refresh()
 
 
+def keyboard_runner(client: WristClient, console: Console) -> TeleopRunner:
+    """The keyboard as a master: its tilt is the master orientation, scale 1, no filter, clutch = streaming."""
+    cfg = load_config().controller.teleop
+    cfg = dataclasses.replace(cfg, rate_hz=RATE_HZ, scale=1.0, filter=dataclasses.replace(cfg.filter, kind="none"))
+
+    def note(status: dict) -> None:
+        console.note = status["message"]
+
+    return TeleopRunner(client, MasterMapping(cfg), cfg, status=note, source="keyboard", log_events=False)
+
+
 def run(scr, client: WristClient) -> None:
     curses.curs_set(0)
     scr.nodelay(True)
     scr.keypad(True)
     console = Console(client)
+    runner = keyboard_runner(client, console)
+    runner.push("present", True)
     period = 1.0 / RATE_HZ
     next_send = time.monotonic()
     next_draw = 0.0
@@ -109,9 +146,10 @@ def run(scr, client: WristClient) -> None:
             next_send += period
             if now > next_send:
                 next_send = now + period
-            if console.streaming():
-                th, ph = console.theta_phi
-                client.servo_cp(theta=th, phi=ph)
+            th, ph = console.theta_phi
+            runner.push("orientation", quaternion(th, ph))
+            runner.push("clutch", console.streaming())
+            runner.tick(now)
         if now >= next_draw:
             next_draw = now + 0.05
             console.draw(scr)
@@ -126,6 +164,175 @@ def add_parser(sub) -> None:
     options.add_prefix(kb)
     options.add_secrets(kb)
     kb.set_defaults(func=cmd_keyboard)
+
+    ms = ts.add_parser("master", help="follow a CRTK master on zenoh through a clutch")
+    ms.add_argument("--from", dest="master", required=True, metavar="PREFIX",
+                    help="the master's key prefix: PREFIX/measured_cp, PREFIX/operator_present, PREFIX/clutch")
+    ms.add_argument("--master-connect", action="append", metavar="EP",
+                    help="endpoint(s) where the master is reachable (default: --connect; peers met there are found)")
+    ms.add_argument("--invert-clutch", action="store_true",
+                    help="clutch true means released (a dVRK clutch pedal: pressed frees the master)")
+    _teleop_options(ms)
+    ms.set_defaults(func=cmd_master)
+
+    sm = ts.add_parser("spacemouse", help="rate control from a 3Dconnexion SpaceMouse (button 1 is the clutch)")
+    sm.add_argument("--device", metavar="PATH", help="hidraw path (default: the first 3Dconnexion device)")
+    sm.add_argument("--replay", metavar="FILE", help="feed a recording (tests/data) instead of a device")
+    _teleop_options(sm)
+    sm.set_defaults(func=cmd_spacemouse)
+
+    gp = ts.add_parser("gamepad", help="rate control from an evdev gamepad (right trigger: present, A: clutch)")
+    gp.add_argument("--device", metavar="PATH", help="/dev/input/eventN (default: the first device with sticks)")
+    gp.add_argument("--replay", metavar="FILE", help="feed a recording (tests/data) instead of a device")
+    _teleop_options(gp)
+    gp.set_defaults(func=cmd_gamepad)
+
+    sim = ts.add_parser("simulate-master", help="publish a simulated hand, clutch and presence on a master's keys")
+    sim.add_argument("--prefix", default="master", metavar="PREFIX", help="the master's key prefix (default master)")
+    options.add_connect(sim)
+    sim.add_argument("--listen", action="append", metavar="EP",
+                     help="endpoint to listen on for the teleoperation (its --master-connect); default an ephemeral one")
+    sim.add_argument("--seed", type=int, default=1)
+    sim.add_argument("--rate", type=float, default=250.0, metavar="HZ", help="measured_cp rate (default 250)")
+    sim.add_argument("--amplitude-deg", type=float, default=25.0, help="voluntary motion, roughly its peak (deg)")
+    sim.add_argument("--tremor-deg", type=float, default=0.5, help="tremor amplitude (deg)")
+    sim.add_argument("--tremor-hz", type=float, default=9.5, help="tremor frequency (Hz)")
+    sim.add_argument("--duration", type=float, metavar="S", help="stop after this long (default: until SIGINT)")
+    sim.add_argument("--always-engaged", action="store_true",
+                     help="present throughout and the clutch in, re-pressed every 5 s, instead of the 20 s demo cycle")
+    sim.set_defaults(func=cmd_simulate_master)
+
+
+def _teleop_options(p: argparse.ArgumentParser) -> None:
+    options.add_connect(p)
+    p.add_argument("--prefix", metavar="WRIST", help="the wrist's key prefix (default wrist)")
+    p.add_argument("--scale", type=float, metavar="S", help="motion scaling in (0, 1] (default: controller.toml's)")
+    p.add_argument("--filter", choices=("bandstop", "lowpass", "one_euro", "none"),
+                   help="tremor filter (default: controller.toml's)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="stream rate (default: controller.toml's)")
+    p.add_argument("--enable", action="store_true", help="enable and home the wrist first if it is not ready")
+    p.add_argument("--duration", type=float, metavar="S", help="stop after this long (default: until SIGINT)")
+    p.add_argument("--status-prefix", metavar="NAME",
+                   help="publish NAME/teleop_status (default: the master's prefix, or spacemouse / gamepad)")
+
+
+def _teleop_config(args: argparse.Namespace):
+    cfg = load_config().controller.teleop
+    if args.filter is not None:
+        cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, kind=args.filter))
+    if args.rate is not None:
+        if not 0 < args.rate <= 2000 or cfg.filter.stopband_hz[1] >= args.rate / 2:
+            raise SystemExit(f"wristctl: --rate {args.rate} is not a usable stream rate")
+        cfg = dataclasses.replace(cfg, rate_hz=args.rate)
+    return cfg
+
+
+def _stop_on_signals(stop: threading.Event) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+
+
+def _drive(args: argparse.Namespace, source: str, attach) -> int:
+    """Open the wrist client and a status publisher, attach the source (`attach(runner, bus, stop)`), run."""
+    cfg = _teleop_config(args)
+    try:
+        mapping = MasterMapping(cfg, scale=args.scale)
+    except ValueError as e:
+        print(f"wristctl: --scale: {e}")
+        return 2
+    settings = load_config().controller.zenoh
+    status_prefix = args.status_prefix or source
+    with WristClient(connect=[args.connect], prefix=args.prefix) as client:
+        client.wait_connected(15.0)
+        if args.enable:
+            st = client.latest(P.OPERATING_STATE)
+            if st is None or st.value["state"] != "ENABLED":
+                client.enable()
+            if not client.latest(P.OPERATING_STATE).value["is_homed"]:
+                client.home()
+        connect = getattr(args, "master_connect", None) or [args.connect]
+        with master_session(settings, connect) as bus:
+            pub = bus.publisher(f"{status_prefix}/{TELEOP_STATUS}", reliable=True)
+            runner = TeleopRunner(client, mapping, cfg, status=lambda m: pub.put(json.dumps(m).encode()),
+                                  source=source)
+            stop = runner.stop_event
+            _stop_on_signals(stop)
+            attach(runner, bus, stop)
+            runner.run(args.duration)
+            stop.set()
+    return 0
+
+
+def cmd_master(args: argparse.Namespace) -> int:
+    def attach(runner: TeleopRunner, bus, stop) -> None:
+        ZenohMaster(bus, args.master, runner.push, invert_clutch=args.invert_clutch)
+
+    return _drive(args, args.master, attach)
+
+
+def _device_thread(runner: TeleopRunner, decoder, inputs, stop: threading.Event) -> None:
+    def read() -> None:
+        try:
+            feed_device(runner, decoder, inputs, stop)
+        except (OSError, RuntimeError) as e:
+            log.error("device: %s", e)
+            runner.push("present", False)
+
+    threading.Thread(target=read, name="device reader", daemon=True).start()
+
+
+def cmd_spacemouse(args: argparse.Namespace) -> int:
+    from wristctl.controller import masters as M
+
+    cfg = _teleop_config(args)
+
+    def attach(runner: TeleopRunner, bus, stop) -> None:
+        decoder = SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+        if args.replay:
+            _header, records = M.read_recording(args.replay)
+            inputs = M.paced(M.spacemouse_reports(records), stop)
+        else:
+            inputs = M.open_spacemouse(args.device)
+        _device_thread(runner, decoder, inputs, stop)
+
+    return _drive(args, "spacemouse", attach)
+
+
+def cmd_gamepad(args: argparse.Namespace) -> int:
+    from wristctl.controller import masters as M
+
+    cfg = _teleop_config(args)
+
+    def attach(runner: TeleopRunner, bus, stop) -> None:
+        if args.replay:
+            header, records = M.read_recording(args.replay)
+            absinfo, inputs = M.gamepad_absinfo(header), M.paced(M.gamepad_events(records), stop)
+        else:
+            absinfo, inputs = M.open_gamepad(args.device)
+        decoder = GamepadDecoder(absinfo, math.radians(cfg.max_rate_deg_s), cfg.deadband)
+        _device_thread(runner, decoder, inputs, stop)
+
+    return _drive(args, "gamepad", attach)
+
+
+def cmd_simulate_master(args: argparse.Namespace) -> int:
+    from wristctl.controller.simulated_master import HandPath, Schedule, publish
+
+    settings = load_config().controller.zenoh
+    path = HandPath(seed=args.seed, amplitude_deg=args.amplitude_deg, tremor_deg=args.tremor_deg,
+                    tremor_hz=args.tremor_hz)
+    # always engaged: present throughout, the clutch pressed again every 5 s, so that a teleoperation
+    # started later engages at the next press (a clutch already held when it starts moves nothing)
+    schedule = Schedule(((0.0, True, False), (0.3, True, True)), 5.0) if args.always_engaged else Schedule()
+    stop = threading.Event()
+    _stop_on_signals(stop)
+    with master_session(settings, [args.connect], args.listen) as bus:
+        pubs = {k: bus.publisher(f"{args.prefix}/{k}", reliable=k != "measured_cp")
+                for k in ("measured_cp", "operator_present", "clutch")}
+        n = publish(lambda key, b: pubs[key.rsplit("/", 1)[1]].put(b), args.prefix, path, schedule,
+                    rate_hz=args.rate, seconds=args.duration, stop=stop)
+    log.info("simulated master %s: %d samples published", args.prefix, n)
+    return 0
 
 
 def cmd_keyboard(args: argparse.Namespace) -> int:

@@ -1,0 +1,375 @@
+"""The clutch mapping on a stepped clock (no zenoh, no real time), the tremor filters, and the rate devices'
+decoders fed with the recordings in tests/data through the same function the device reader runs."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wristctl.config import ConfigError, load_config
+from wristctl.controller import masters as M
+from wristctl.controller.clutch import (
+    MasterMapping,
+    TeleopState,
+    angles_to_direction,
+    frequency_response,
+    make_filter,
+    q_from_rotvec,
+    q_mul,
+    q_to_rotvec,
+    rotate,
+    swing,
+)
+from wristctl.controller.simulated_master import HandPath, Schedule
+from wristctl.kinematics import quaternion
+
+DATA = Path(__file__).resolve().parents[2] / "data"
+RATE = 250.0
+
+
+def teleop_cfg(kind: str = "none", **kw):
+    cfg = load_config().controller.teleop
+    return dataclasses.replace(cfg, rate_hz=RATE, filter=dataclasses.replace(cfg.filter, kind=kind), **kw)
+
+
+class Clock:
+    """Steps a mapping at the stream rate; the master orientation is a function of time."""
+
+    def __init__(self, m: MasterMapping, wrist=(0.0, 0.0, 1.0)) -> None:
+        self.m = m
+        self.t = 0.0
+        self.wrist = np.asarray(wrist, dtype=float)
+        m.controller_ready(0.0, True)
+        m.operator_present(0.0, True)
+        m.wrist(0.0, self.wrist)
+
+    def run(self, seconds: float, master, follow_wrist: bool = True):
+        """Step for `seconds`; the wrist's measured direction follows the goals when `follow_wrist`."""
+        out = []
+        for _ in range(round(seconds * RATE)):
+            self.t += 1.0 / RATE
+            self.m.master(self.t, master(self.t))
+            s = self.m.step(self.t)
+            if s.goal is not None and follow_wrist:
+                self.wrist = angles_to_direction(*s.goal)
+                self.m.wrist(self.t, self.wrist)
+            out.append((self.t, s))
+        return out
+
+
+def ry(angle_deg: float) -> np.ndarray:
+    return q_from_rotvec(np.array([0.0, math.radians(angle_deg), 0.0]))
+
+
+def along_arc(a, b, fraction: float) -> np.ndarray:
+    """The point `fraction` of the way from unit vector a to b on their great circle (scaling the swing)."""
+    a, b = np.asarray(a, float) / np.linalg.norm(a), np.asarray(b, float) / np.linalg.norm(b)
+    om = math.acos(max(-1.0, min(1.0, float(a @ b))))
+    return (math.sin((1 - fraction) * om) * a + math.sin(fraction * om) * b) / math.sin(om)
+
+
+def angle(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return math.degrees(math.acos(max(-1.0, min(1.0, float(a @ b / np.linalg.norm(a) / np.linalg.norm(b))))))
+
+
+def test_nothing_streams_before_the_clutch_engages():
+    m = MasterMapping(teleop_cfg())
+    s = m.step(0.0)
+    assert s.state is TeleopState.WAITING and s.goal is None
+    c = Clock(m)
+    assert all(s.goal is None for _, s in c.run(0.5, lambda t: ry(10 * t)))
+
+
+def test_follows_the_relative_rotation_scaled_and_holds_while_clutched():
+    m = MasterMapping(teleop_cfg(), scale=0.5)
+    start = np.array([0.3, 0.1, 1.0])
+    c = Clock(m, wrist=start)
+    m.master(0.0, ry(20.0))  # the master is somewhere: only its motion since engage counts
+    m.clutch(0.0, True)
+    out = c.run(1.0, lambda t: q_mul(ry(40.0 * t), ry(20.0)))
+    first = out[0][1]
+    assert first.events == ("operator present: engage the clutch to follow", first.events[1])
+    assert first.events[1].startswith("clutch engaged: following at scale 0.5")
+    assert angle(angles_to_direction(*first.goal), start) < 1e-6  # captured at this step: no jump
+    # by 1 s the master has turned 40 deg about y since the first step (where it was captured): the
+    # tip goes half way along the arc that rotation would take it (the swing, scaled; the part about
+    # the tip axis is roll, dropped)
+    turned = 40.0 * (1.0 - 1.0 / RATE)
+    expect = along_arc(start, rotate(ry(turned), start / np.linalg.norm(start)), 0.5)
+    assert angle(angles_to_direction(*out[-1][1].goal), expect) < 1e-6
+    # clutch out: the master turns 30 deg more, the wrist holds the last goal
+    held = out[-1][1].goal
+    m.clutch(c.t, False)
+    out = c.run(1.0, lambda t: q_mul(ry(40.0 + 30.0 * (t - 1.0)), ry(20.0)))
+    assert out[0][1].state is TeleopState.CLUTCHED and "clutch released" in out[0][1].events[0]
+    assert all(s.goal == held for _, s in out)
+    # clutch in again: no jump, then the motion since this engage counts
+    m.clutch(c.t, True)
+    out = c.run(0.5, lambda t: q_mul(ry(70.0 - 20.0 * (t - 2.0)), ry(20.0)))
+    assert angle(angles_to_direction(*out[0][1].goal), angles_to_direction(*held)) < 1e-6
+    h = angles_to_direction(*held)
+    expect = along_arc(h, rotate(ry(-20.0 * (0.5 - 1.0 / RATE)), h), 0.5)
+    assert angle(angles_to_direction(*out[-1][1].goal), expect) < 1e-6
+
+
+def test_master_roll_is_dropped():
+    tip = angles_to_direction(math.radians(30.0), math.radians(60.0))
+    m = MasterMapping(teleop_cfg(), scale=1.0)
+    c = Clock(m, wrist=tip)
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    # a pure roll about the captured tip axis: the tip does not move
+    out = c.run(1.0, lambda t: q_from_rotvec(tip * math.radians(90.0 * t)))
+    assert max(angle(angles_to_direction(*s.goal), tip) for _, s in out) < 1e-6
+    # roll plus a swing: only the swing moves the tip, by the swing's angle
+    sw = np.cross(tip, [0.0, 0.0, 1.0])
+    sw = sw / np.linalg.norm(sw) * math.radians(10.0)
+    q = q_mul(q_from_rotvec(sw), q_from_rotvec(tip * math.radians(45.0)))
+    assert np.allclose(q_to_rotvec(swing(q, tip)), sw, atol=1e-9)
+    assert abs(angle(angles_to_direction(*m.expected(q, [1, 0, 0, 0], tip)), tip) - 10.0) < 1e-6
+
+
+def test_presence_lost_stops_with_one_event_and_return_needs_a_new_engagement():
+    m = MasterMapping(teleop_cfg())
+    c = Clock(m)
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    c.run(0.5, lambda t: ry(10.0 * t))
+    m.operator_present(c.t, False)
+    out = c.run(0.5, lambda t: ry(5.0))
+    events = [e for _, s in out for e in s.events]
+    assert len(events) == 1 and events[0].startswith("operator left: streaming stopped")
+    m.operator_present(c.t, False)  # a second report of the same changes nothing
+    assert all(s.goal is None and s.state is TeleopState.WAITING for _, s in out)
+    m.operator_present(c.t, True)  # back, with the clutch still held: nothing moves
+    out = c.run(0.5, lambda t: ry(20.0 * t))
+    assert all(s.goal is None for _, s in out)
+    assert [e for _, s in out for e in s.events] == ["operator present: engage the clutch to follow"]
+    m.clutch(c.t, False)
+    m.clutch(c.t, True)
+    out = c.run(0.1, lambda t: ry(20.0))
+    assert out[0][1].state is TeleopState.FOLLOWING
+
+
+def test_controller_not_ready_and_silent_master_stop_the_stream():
+    m = MasterMapping(teleop_cfg())
+    c = Clock(m)
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    c.run(0.2, lambda t: ry(t))
+    m.controller_ready(c.t, False, "state PAUSED")
+    s = m.step(c.t + 0.004)
+    assert s.goal is None and "controller not ready (state PAUSED)" in s.events[0]
+    # a master that falls silent for longer than master_timeout_s
+    m.controller_ready(c.t, True)
+    m.clutch(c.t, False)
+    m.clutch(c.t, True)
+    c.run(0.1, lambda t: ry(t))
+    t = c.t
+    assert m.step(t + 0.15).goal is not None  # master_timeout_s is 0.2 s
+    s = m.step(t + 0.25)
+    assert s.goal is None and s.events[0].startswith("master silent for 250 ms")
+    # engaging without a wrist direction or master sample is refused with a reason
+    m2 = MasterMapping(teleop_cfg())
+    m2.operator_present(0.0, True)
+    m2.controller_ready(0.0, True)
+    m2.clutch(0.0, True)
+    s = m2.step(0.0)
+    assert s.goal is None and s.events[-1] == "clutch engaged but ignored: no master sample yet"
+
+
+def test_saturation_is_reported_once_each_way():
+    m = MasterMapping(teleop_cfg())
+    c = Clock(m)
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    c.run(0.1, lambda t: ry(t))
+    m.saturated(c.t, True)
+    out = c.run(0.2, lambda t: ry(t))
+    m.saturated(c.t, False)
+    out += c.run(0.2, lambda t: ry(t))
+    events = [e for _, s in out for e in s.events]
+    assert len(events) == 2 and events[0].startswith("saturated at the workspace boundary")
+    assert events[1] == "back within the workspace"
+
+
+def test_rate_input_integrates_and_starts_without_a_jump():
+    m = MasterMapping(teleop_cfg(), scale=0.5)
+    m.controller_ready(0.0, True)
+    m.operator_present(0.0, True)
+    m.wrist(0.0, [0, 0, 1])
+    m.rate(0.0, M.tilt_rate(1.0, 0.0, math.radians(20.0)))  # towards +x at 20 deg/s
+    m.clutch(0.0, True)
+    goals = [m.step(k / RATE).goal for k in range(0, 251)]
+    assert goals[0] == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert math.degrees(goals[-1][0]) == pytest.approx(10.0, abs=1e-6)  # 1 s x 20 deg/s x 0.5
+    assert goals[-1][1] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_the_keyboard_as_a_master_reproduces_its_tilt_exactly():
+    m = MasterMapping(teleop_cfg(), scale=1.0)
+    c = Clock(m)
+    m.master(0.0, quaternion(0.0, 0.0))
+    m.clutch(0.0, True)
+    th, ph = math.radians(20.0), math.atan2(10.0, 20.0)
+    out = c.run(0.04, lambda t: quaternion(0.0, 0.0) if t < 0.01 else quaternion(th, ph))
+    assert out[0][1].goal == (0.0, 0.0)
+    assert out[-1][1].goal == pytest.approx((th, ph), abs=1e-12)
+
+
+# ------------------------------------------------------------------------ tremor filters
+
+def _through_mapping(kind: str, f_hz: float, amp_deg: float, seconds: float = 4.5, **filt):
+    cfg = teleop_cfg(kind)
+    if filt:
+        cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, **filt))
+    m = MasterMapping(cfg, scale=1.0)
+    c = Clock(m)
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    out = c.run(seconds, lambda t: ry(amp_deg * math.sin(2 * math.pi * f_hz * t)), follow_wrist=False)
+    t = np.array([t for t, _ in out])
+    tilt = np.array([math.degrees(s.goal[0]) * math.cos(s.goal[1]) for _, s in out])  # signed tilt about y
+    keep = t > 1.5 + 0.5 / RATE  # a whole number of periods of every frequency tested
+    phasor = np.exp(-2j * math.pi * f_hz * t[keep])
+    x = (amp_deg * np.sin(2 * math.pi * f_hz * t[keep]) * phasor).mean()
+    y = (tilt[keep] * phasor).mean()
+    return abs(x / y), -np.angle(y / x) / (2 * math.pi * f_hz)
+
+
+def test_bandstop_attenuates_tremor_tenfold_with_little_lag_at_1hz():
+    for f in (8.0, 9.0, 10.0, 11.0, 12.0):
+        att, _ = _through_mapping("bandstop", f, 0.5)
+        assert att >= 10.0, (f, att)
+    att10, _ = _through_mapping("bandstop", 10.0, 0.5)
+    assert att10 >= 30.0
+    gain1, lag1 = _through_mapping("bandstop", 1.0, 20.0)
+    assert abs(1 / gain1 - 1) < 0.01 and lag1 <= 0.030, (gain1, lag1)
+    # the design's own figures agree with the time domain
+    f = make_filter(teleop_cfg("bandstop"))
+    assert 1 / abs(frequency_response(f, 10.0, RATE)) == pytest.approx(att10, rel=0.02)
+
+
+def test_lowpass_and_one_euro_trade_off_more_lag_for_the_same_attenuation():
+    att, _ = _through_mapping("lowpass", 10.0, 0.5, stopband_hz=(8.0, 12.5), order=4)
+    _, lag = _through_mapping("lowpass", 1.0, 20.0, stopband_hz=(8.0, 12.5), order=4)
+    assert att >= 10.0 and lag > 0.030  # >= 10x from 8 Hz up costs a low-pass more than 40 ms at 1 Hz
+    att_e, _ = _through_mapping("one_euro", 10.0, 0.5)
+    assert att_e > 3.0  # a tremor-only hold: at its slowest cutoff
+
+
+def test_bandstop_step_starts_at_rest_and_settles():
+    f = make_filter(teleop_cfg("bandstop"))
+    y = np.array([f(np.array([1.0, 0.0, 0.0]))[0] for _ in range(int(RATE))])
+    assert abs(y[-1] - 1.0) < 1e-3 and y.max() < 1.25 and y.min() > -0.25
+
+
+# ------------------------------------------------------------------------ configuration
+
+@pytest.mark.parametrize("old, new, match", [
+    ('kind = "bandstop"', 'kind = "butter"', r"teleop.filter.kind: 'butter' is not one of"),
+    ("scale = 0.5 ", "scale = 1.5 ", r"teleop.scale: must be <= 1.0|teleop.scale: 1.5"),
+    ("deadband = 0.08", "deadband = 0.08\nsmoothing = 1", r"teleop.smoothing: unknown key"),
+    ("stopband_hz = [7.5, 12.5]", "stopband_hz = [12.5, 7.5]", r"teleop.filter.stopband_hz: must be strictly"),
+])
+def test_teleop_table_is_strict(tmp_path, old, new, match):
+    from wristctl.config import DEFAULT_DIR
+
+    for f in DEFAULT_DIR.iterdir():
+        if f.is_file() and f.suffix != ".py":
+            (tmp_path / f.name).write_bytes(f.read_bytes())
+    p = tmp_path / "controller.toml"
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+    with pytest.raises(ConfigError, match=match):
+        load_config(tmp_path)
+
+
+# ------------------------------------------------------------------------ rate devices, from recordings
+
+class Pushes:
+    """Stands in for the runner: keeps what the device reader pushes."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, object]] = []
+
+    def push(self, kind, value, wall=None) -> None:
+        self.items.append((kind, value))
+
+    def of(self, kind):
+        return [v for k, v in self.items if k == kind]
+
+
+@pytest.mark.parametrize("name", ["spacemouse-separate.jsonl", "spacemouse-combined.jsonl"])
+def test_spacemouse_recording_decodes_to_clutch_and_tilt_rate(name):
+    cfg = teleop_cfg()
+    header, records = M.read_recording(DATA / name)
+    dec = M.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    pushes = Pushes()
+    M.feed_device(pushes, dec, (r for _, r in M.spacemouse_reports(records)), M.threading.Event())
+    assert pushes.of("clutch") == [True, False]
+    assert pushes.of("present") == [True, False]  # the last: the recording ended (the device went away)
+    rates = np.array(pushes.of("rate"))
+    peak = rates[np.argmax(np.abs(rates[:, 1]))]
+    # rx 210 of 350 counts, deadband 0.08: (0.6 - 0.08) / 0.92 of 45 deg/s about +y (towards +x); no roll
+    assert math.degrees(peak[1]) == pytest.approx(45.0 * (0.6 - 0.08) / 0.92, rel=1e-3)
+    assert peak[0] == 0.0 and np.all(rates[:, 2] == 0.0)  # ry -12 counts is inside the deadband; rz dropped
+    assert tuple(rates[-1]) == (0.0, 0.0, 0.0)
+
+
+def test_spacemouse_ignores_unknown_and_short_reports():
+    dec = M.SpaceMouseDecoder(1.0, 0.0)
+    for r in (b"", bytes([9, 1, 2, 3]), bytes([2, 1])):
+        dec.feed(r)
+    assert dec.reports == 0 and dec.state() == M.DeviceState((0.0, 0.0, 0.0), False, False)
+
+
+def test_gamepad_recording_decodes_to_presence_clutch_and_tilt_rate():
+    cfg = teleop_cfg()
+    header, records = M.read_recording(DATA / "gamepad-xbox.jsonl")
+    dec = M.GamepadDecoder(M.gamepad_absinfo(header), math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    pushes = Pushes()
+    M.feed_device(pushes, dec, ((ty, c, v) for _, ty, c, v in M.gamepad_events(records)), M.threading.Event())
+    assert pushes.of("present") == [False, True, False, False]
+    assert pushes.of("clutch") == [False, True, False]
+    rates = np.array(pushes.of("rate"))
+    # stick up -20000 of 32767.5 -> ux 0.610, after the deadband (0.610 - 0.08) / 0.92 of 45 deg/s
+    ux = (20000 + 0.5) / 32767.5
+    assert math.degrees(rates[:, 1].max()) == pytest.approx(45.0 * (ux - 0.08) / 0.92, rel=1e-3)
+    assert np.all(rates[:, 0] == 0.0)  # the small sideways deflection stays inside the deadband
+
+
+def test_gamepad_clutch_needs_presence_and_drops_with_it():
+    dec = M.GamepadDecoder({5: (0, 255)}, 1.0, 0.0)
+    dec.feed(M.EV_KEY, M.BTN_SOUTH, 1)
+    assert not dec.clutch  # A without the trigger does nothing
+    dec.feed(M.EV_KEY, M.BTN_TR2, 1)
+    dec.feed(M.EV_KEY, M.BTN_SOUTH, 1)
+    assert dec.present and dec.clutch
+    dec.feed(M.EV_KEY, M.BTN_TR2, 0)
+    assert not dec.present and not dec.clutch
+
+
+# ------------------------------------------------------------------------ the simulated master
+
+def test_simulated_hand_is_seeded_smooth_and_trembles_near_10hz():
+    a, b = HandPath(seed=3), HandPath(seed=3)
+    t = np.arange(0.0, 15.0, 1.0 / RATE)
+    qa = np.array([a.orientation(x) for x in t[:500]])
+    assert np.array_equal(qa, np.array([b.orientation(x) for x in t[:500]]))
+    assert not np.array_equal(qa, np.array([HandPath(seed=4).orientation(x) for x in t[:500]]))
+    vol = np.array([a.voluntary(x) for x in t])
+    assert 10.0 < math.degrees(np.abs(vol[:, :2]).max()) < 45.0
+    tr = np.array([a.tremor(x)[0] for x in t])
+    spec = np.abs(np.fft.rfft(tr))
+    freqs = np.fft.rfftfreq(len(tr), 1.0 / RATE)
+    assert 8.0 <= freqs[np.argmax(spec)] <= 12.0
+    s = Schedule()
+    assert s.at(0.2) == (False, False) and s.at(2.0) == (True, True) and s.at(10.0) == (True, False)
+    assert s.at(19.0) == (False, False) and s.at(22.0) == (True, True)
