@@ -1,4 +1,5 @@
-"""The controller and clients in separate zenoh sessions over loopback, one controller as a separate process."""
+"""Closed loop: the cone's tracking, watchdog and resume on simulated time (exact), and the controller and
+clients in separate zenoh sessions over loopback (one controller as a separate process, `realtime`)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import pytest
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import angle_between
+from wristctl.controller.simtime import Lockstep
 from tests.sim.conftest import Recorder, Stream, direction
 
 _M = load_config().controller.motion
@@ -19,7 +21,7 @@ CONE_THETA = math.radians(45.0)
 CONE_HZ = 0.5
 #: Worst angle between the measured tip and the command one smoothing lag earlier, past a 1 s warm-up.
 #: It comes from the smoothing (a jerk-limited chase of a moving target) and from the creases of the
-#: model's q path at the diagonals; measured 1.5 deg on a stepped clock, more with zenoh's jitter.
+#: model's q path at the diagonals; measured 1.5 deg on a stepped clock (simulated time).
 TRACKING_TOL_DEG = 2.0
 
 
@@ -38,72 +40,97 @@ def _check_setpoint_limits(setpoints):
             assert jerk <= JMAX * 1.05, f"jerk {jerk:.0f} mm/s^3 over {dt * 1e3:.2f} ms"
 
 
+def _cone_on_simulated_time(seconds: float = 4.0, rate_hz: float = 500.0):
+    """Enable, home, stream a cone at `rate_hz` for `seconds` on simulated time; (lockstep, sent, published)."""
+    ls = Lockstep(load_config())
+    out: list[tuple[float, str, dict]] = []
+    ls.on_publish = lambda name, msg, t: out.append((t, name, msg))
+    ls.prepare()
+    start = ls.now
+    sent = []
+    for k in range(int(seconds * rate_hz) + 1):
+        t = k / rate_hz
+        theta, phi = CONE_THETA, 2 * math.pi * CONE_HZ * t
+        ls.send(P.SERVO_CP, {"theta": theta, "phi": phi, "seq": k + 1, "stamp": start + t}, at=start + t)
+        sent.append((start + t, theta, phi))
+    ls.run_until(start + seconds)
+    return ls, sent, out
+
+
+def test_cone_tracking_watchdog_and_resume_on_simulated_time():
+    ls, sent, out = _cone_on_simulated_time()
+    of = lambda name, since=0.0: [(t, m) for t, n, m in out if n == name and t >= since]
+    t_stop = sent[-1][0]
+    # Tracking: measured tip (by its stamp) against the command stamped one smoothing lag earlier,
+    # after a 1 s warm-up; the lag is the one that fits best (by the 99th percentile).
+    s = np.array(sent)
+    meas = [m for _, m in of(P.MEASURED_CP) if s[0, 0] + 1.0 < m["stamp"] <= s[-1, 0]]
+    assert len(meas) == 600  # 3 s of feedback at 200 Hz, exactly
+    best = None
+    for lag in np.arange(0.0, 0.1, 0.001):
+        k = np.searchsorted(s[:, 0], np.array([m["stamp"] for m in meas]) - lag) - 1
+        errs = [math.degrees(angle_between(m["direction"], direction(s[i, 1], s[i, 2]))) for m, i in zip(meas, k)]
+        pct = np.percentile(errs, [50, 99])
+        if best is None or pct[1] < best[2][1]:
+            best = (lag, max(errs), pct)
+    lag, worst, pcts = best
+    print(f"cone tracking: best lag {lag * 1e3:.0f} ms, error p50 {pcts[0]:.3f} p99 {pcts[1]:.3f} max {worst:.3f} deg")
+    assert pcts[1] <= TRACKING_TOL_DEG and worst <= TRACKING_TOL_DEG, (lag, pcts, worst)
+    assert lag <= 0.06
+
+    # Watchdog: exactly one error, one tick after command_timeout_s without a command; the setpoint is
+    # at rest within the braking time after it.
+    ls.run_until(t_stop + 0.3)
+    wd = [(t, m) for t, m in of(P.ERROR) if "watchdog" in m["message"]]
+    assert len(wd) == 1
+    assert wd[0][0] == pytest.approx(t_stop + 0.05 + 0.001, abs=1e-6)
+    t_brake = VMAX / AMAX + AMAX / JMAX
+    moving = [t for t, m in of(P.SETPOINT_JS, t_stop) if max(map(abs, m["velocity"])) > 0.0]
+    assert moving and moving[-1] - wd[0][0] <= t_brake + 0.006
+    held = of(P.SETPOINT_JS)[-1][1]["position"]
+
+    # Resume: tracking restarts from where the wrist holds, without a jump.
+    t_resume = ls.now
+    for k in range(250):
+        ls.send(P.SERVO_CP, {"theta": 0.3, "phi": 1.0, "seq": 10000 + k, "stamp": t_resume + k / 500},
+                at=t_resume + k / 500)
+    ls.run_until(t_resume + 0.5)
+    first = next(m for _, m in of(P.SETPOINT_JS, t_resume) if max(map(abs, m["velocity"])) > 0.0)
+    assert max(abs(first["position"][i] - held[i]) for i in range(2)) <= VMAX * 0.01
+    assert len([m for _, m in of(P.ERROR) if "watchdog" in m["message"]]) == 1
+
+    _check_setpoint_limits(of(P.SETPOINT_JS))
+    for _, m in of(P.MEASURED_JS):
+        assert all(abs(x) <= 3.0 for x in m["position"])
+        assert m["wires"] == [m["position"][0], m["position"][1], -m["position"][0], -m["position"][1]]
+
+
+@pytest.mark.realtime
 @pytest.mark.slow
-def test_process_follows_a_cone_stops_on_watchdog_resumes_and_shuts_down(process, client_of):
+def test_process_streams_trips_the_watchdog_and_shuts_down_on_sigterm(process, client_of):
+    """The real loop over zenoh: a short cone, the watchdog once it stops (late by at most the timer
+    jitter measured now), and SIGTERM: motors brought to rest and disabled, exit code 0."""
+    from tests.sim.test_scenarios_closed_loop import timer_jitter
+
     proc, endpoint = process
     rec = Recorder()
     c = client_of(endpoint, on_message=rec)
     assert c.config()["model"] == "inconstant"
     c.enable()
     c.home()
+    jitter = timer_jitter()
     stream = Stream(c, 500.0)
-    stream.run(4.0, lambda t: (CONE_THETA, 2 * math.pi * CONE_HZ * t))
+    stream.run(1.0, lambda t: (CONE_THETA, 2 * math.pi * CONE_HZ * t))
     t_stop = stream.sent[-1][0]
-
-    # Tracking: measured tip (by its stamp) against the command stamped one smoothing lag earlier,
-    # after a 1 s warm-up; the lag is the one that fits best.
+    err = c.wait_for(P.ERROR, lambda m: "watchdog" in m["message"], timeout=2.0, after=t_stop)
+    # the error arrives the timeout after the last command, plus a tick, plus delivery and the jitter
+    assert err.received - t_stop <= 0.05 + 0.001 + 0.02 + 5 * jitter, (err.received - t_stop, jitter)
     sent = np.array(stream.sent)
-    # leave out where the sending process itself stalled (a loaded machine), and the catch-up after it
-    stalls = [(sent[k, 3], sent[k + 1, 3] + 0.2) for k in range(len(sent) - 1) if sent[k + 1, 0] - sent[k, 0] > 0.02]
-    meas = [m for t, m in rec.of(P.MEASURED_CP) if sent[0, 3] + 1.0 < m["stamp"] <= sent[-1, 3]
-            and not any(a <= m["stamp"] <= b for a, b in stalls)]
-    assert len(meas) > 400
-    best = None
-    for lag in np.arange(0.0, 0.1, 0.001):
-        errs = []
-        for m in meas:
-            k = int(np.searchsorted(sent[:, 3], m["stamp"] - lag)) - 1
-            if k >= 0:
-                errs.append(math.degrees(angle_between(m["direction"], direction(sent[k, 1], sent[k, 2]))))
-        worst = max(errs)
-        pct = np.percentile(errs, [50, 99])
-        if best is None or pct[1] < best[2][1]:  # the lag that fits best, by the 99th percentile
-            best = (lag, worst, pct)
-    lag, worst, pcts = best
-    print(f"cone tracking: best lag {lag * 1e3:.0f} ms, error p50 {pcts[0]:.3f} p99 {pcts[1]:.3f} max {worst:.3f} deg")
-    # the 99th percentile within the tolerance, the single worst sample (a loop stall on a shared
-    # machine) within 2.5 times it
-    assert pcts[1] <= TRACKING_TOL_DEG, f"tracking error p99 {pcts[1]:.3f} deg at the best lag {lag * 1e3:.0f} ms"
-    assert worst <= 2.5 * TRACKING_TOL_DEG, f"tracking error {worst:.3f} deg at the best lag {lag * 1e3:.0f} ms"
-    assert lag <= 0.06
-
-    # Watchdog: one error, the setpoint at rest within the timeout plus the braking time.
-    c.wait_for(P.ERROR, lambda m: "watchdog" in m["message"], timeout=2.0, after=t_stop)
-    t_brake = VMAX / AMAX + AMAX / JMAX
-    c.wait_for(P.SETPOINT_JS, lambda m: max(map(abs, m["velocity"])) == 0.0, timeout=2.0, after=t_stop)
-    sps = rec.of(P.SETPOINT_JS, t_stop)
-    moving = [t for t, m in sps if max(map(abs, m["velocity"])) > 0.0]
-    assert not moving or moving[-1] - t_stop <= 0.05 + t_brake + 0.05
-    held = sps[-1][1]["position"]
-
-    # Resume: tracking restarts from where the wrist holds, without a jump.
-    t_resume = stream.sent[-1][0] + 0.3
-    c.wait_for(P.SETPOINT_JS, timeout=2.0, after=t_resume)
-    stream.run(0.5, lambda t: (0.3, 1.0))
-    after = rec.of(P.SETPOINT_JS, t_resume)
-    first = next(m for _, m in after if max(map(abs, m["velocity"])) > 0.0)
-    assert max(abs(first["position"][i] - held[i]) for i in range(2)) <= VMAX * 0.01
-    sent_all = np.array(stream.sent)
-    stalls_near_timeout = int((np.diff(sent_all[:, 0]) > 0.035).sum())  # a stalled sender may trip it too
+    stalls_near_timeout = int((np.diff(sent[:, 0]) > 0.035).sum())  # a stalled sender may trip it too
     n_wd = len([m for _, m in rec.of(P.ERROR) if "watchdog" in m["message"]])
     assert 1 <= n_wd <= 1 + stalls_near_timeout
-
     _check_setpoint_limits(rec.of(P.SETPOINT_JS))
-    for _, m in rec.of(P.MEASURED_JS):
-        assert all(abs(x) <= 3.0 for x in m["position"])
-        assert m["wires"] == [m["position"][0], m["position"][1], -m["position"][0], -m["position"][1]]
 
-    # SIGTERM: motors brought to rest and disabled, exit code 0.
     proc.send_signal(signal.SIGTERM)
     c.wait_for(P.OPERATING_STATE, lambda s: s["state"] == "DISABLED", timeout=10.0)
     assert proc.wait(timeout=15) == 0
