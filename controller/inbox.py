@@ -69,6 +69,7 @@ class Inbox:
         self.deferred = 0      # times a key's take stopped on the time budget (the rest waits or is overwritten)
         self.backlog_ticks = 0  # ticks that left samples in a servo ring (older ones may be overwritten unread)
         self._backlog: dict[str, int] = {}  # servo key -> ticks its ring has not been emptied
+        self._carry: dict[str, bytes | P.Oversized] = {}  # key -> a sample polled past the bounds, taken next tick
 
     def take(self) -> list[Incoming]:
         """Everything taken this tick, in the order the loop handles it (never raises)."""
@@ -80,19 +81,23 @@ class Inbox:
         for i, (name, poll) in enumerate(self._sources):
             deadline = t0 + self._budget * (i + 1) / n
             emptied = False
+            stopped = True  # the take of this key ended on its bounds (count or time), not on an empty source
             for k in range(self._per_take):
                 if k > 0 and self._clock() >= deadline:
                     self.deferred += 1
                     break
-                try:
-                    payload = poll()
-                except Exception as e:  # a broken source is reported on its key, never propagated
-                    items.append(Incoming(name, P.ProtocolError(
-                        f"reading the key failed ({type(e).__name__}: {_short(e)}): nothing taken, "
-                        "polled again next tick"), now))
-                    break
+                payload = self._carry.pop(name, None)
                 if payload is None:
-                    emptied = True
+                    try:
+                        payload = poll()
+                    except Exception as e:  # a broken source is reported on its key, never propagated
+                        items.append(Incoming(name, P.ProtocolError(
+                            f"reading the key failed ({type(e).__name__}: {_short(e)}): nothing taken, "
+                            "polled again next tick"), now))
+                        stopped = False
+                        break
+                if payload is None:
+                    emptied, stopped = True, False
                     break
                 self.received += 1
                 cmd = self._parse(name, payload)
@@ -103,6 +108,17 @@ class Inbox:
                     newest_servo = inc
                 else:
                     items.append(inc)
+            if stopped:
+                # one look further, without parsing: an empty source is no backlog; a sample is kept
+                # for the next tick, first in its key's order
+                try:
+                    more = poll()
+                except Exception:
+                    more = None
+                if more is None:
+                    emptied = True
+                else:
+                    self._carry[name] = more
             if name in SERVO:
                 note = self._backlog_note(name, emptied)
                 if note is not None:

@@ -67,9 +67,10 @@ def test_a_burst_of_large_payloads_is_spread_over_ticks_by_the_time_budget():
     assert inbox.deferred == 1
     taken = list(first)
     for _ in range(2000):
-        if not src.q:
+        more = inbox.take()
+        if not more:
             break
-        taken += inbox.take()
+        taken += more
     assert [i.command.seq for i in taken] == list(range(942))  # nothing lost: the rest waited, in order
     assert inbox.received == 942
 
@@ -84,13 +85,20 @@ def test_the_budget_is_shared_so_a_flood_on_one_key_cannot_starve_the_others():
                   budget_s=6 * u, clock=clock)
     items = inbox.take()
     names = [i.name for i in items]
-    # a budget of 6 samples over three keys: the flood may use it up to 2, moves up to 4, the servo stream up to 6
+    # a budget of 6 sample costs over three keys: the flood may use it up to 2, moves up to 4, the servo stream
+    # up to 6; a key stopped by the budget takes one look further (a poll, no parse: one cost too) and keeps
+    # what it saw for the next tick
     assert names.count(P.STATE_COMMAND) == 2
-    assert names.count(P.MOVE_JP) == 2
-    assert names[-1] == P.SERVO_JP and items[-1].command.seq == 1  # two servo samples taken, the newest applied
-    assert inbox.replaced == 1
-    assert len(flood.q) == 998 and len(moves.q) == 8 and len(servo.q) == 8
+    assert names.count(P.MOVE_JP) == 1
+    assert names[-1] == P.SERVO_JP and items[-1].command.seq == 0
+    assert len(flood.q) == 997 and len(moves.q) == 8 and len(servo.q) == 8
     assert inbox.deferred == 3
+    # the samples looked at come first in the next take, in their keys' order: nothing lost, nothing reordered
+    clock.t = 0.0
+    nxt = inbox.take()
+    assert [i.command.seq for i in nxt if i.name == P.MOVE_JP][:1] == [1]
+    assert [i.command.seq for i in nxt if i.name == P.SERVO_JP and not isinstance(i.command, P.ProtocolError)] == [2]
+    assert inbox.replaced == 1  # the kept servo sample (seq 1) was parsed, then superseded by seq 2
 
 
 def test_each_key_gets_its_first_sample_even_when_the_budget_is_spent():
@@ -100,7 +108,7 @@ def test_each_key_gets_its_first_sample_even_when_the_budget_is_spent():
     inbox = Inbox(srcs, max_bytes=4096, per_take=64, budget_s=0.00025, clock=clock)
     items = [i for i in inbox.take() if not isinstance(i.command, P.ProtocolError)]
     assert [i.name for i in items] == [P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP]
-    assert all(len(s.q) == 2 for s in srcs.values())
+    assert all(len(s.q) == 1 for s in srcs.values())  # one taken, one looked at and kept for the next tick
 
 
 def test_a_servo_ring_left_full_is_reported_once_when_it_starts_and_once_when_it_clears():
@@ -122,7 +130,8 @@ def test_a_servo_ring_left_full_is_reported_once_when_it_starts_and_once_when_it
 def test_the_count_bound_still_holds():
     src = Fifo([_state("home")] * 100)
     inbox = _inbox({P.STATE_COMMAND: src}, per_take=7)
-    assert len(inbox.take()) == 7 and len(src.q) == 93
+    assert len(inbox.take()) == 7 and len(src.q) == 92  # the eighth is looked at and kept for the next tick
+    assert len(inbox.take()) == 7 and len(src.q) == 85
 
 
 # ------------------------------------------------------------------ the payload bound and Oversized
