@@ -125,11 +125,6 @@ def swing(q: Vec, axis: Vec) -> np.ndarray:
     return q_mul(q, (q[0] / n, -p * ax / n, -p * ay / n, -p * az / n))
 
 
-def angles_to_direction(theta: float, phi: float) -> np.ndarray:
-    """Unit tip direction of (theta, phi)."""
-    return np.array([math.sin(theta) * math.cos(phi), math.sin(theta) * math.sin(phi), math.cos(theta)])
-
-
 # ------------------------------------------------------------------------ tremor filters
 
 def _inverse_chebyshev_prototype(order: int, stopband_db: float) -> tuple[list[complex], list[complex]]:

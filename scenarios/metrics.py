@@ -82,14 +82,28 @@ def tracking(rec: RunRecord, max_lag: float = 0.15) -> dict[str, float]:
     mt, md = mt[keep], md[keep]
     if len(mt) == 0:
         return {"rms_deg": math.nan, "p99_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
-    best = None
-    for lag in np.arange(0.0, max_lag, 0.001):
-        k = np.clip(np.searchsorted(ct, mt - lag) - 1, 0, len(ct) - 1)
-        err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", md, cd[k]), -1.0, 1.0)))
+    return best_lag_error(ct, cd, mt, md, max_lag)
+
+
+def best_lag_error(cmd_t: np.ndarray, cmd_dir: np.ndarray, meas_t: np.ndarray, meas_dir: np.ndarray,
+                   max_lag: float = 0.15, step: float = 0.001) -> dict[str, float]:
+    """The tracking error at the best-fitting lag: the angle (deg) between each measured direction and the
+    direction commanded `lag` earlier (the newest command at or before it), for the lag in [0, max_lag)
+    that minimises the RMS. Times in s, directions as rows of unit vectors (commands sorted by time)."""
+    cmd_t, meas_t = np.asarray(cmd_t, dtype=float), np.asarray(meas_t, dtype=float)
+    cmd_dir, meas_dir = np.asarray(cmd_dir, dtype=float), np.asarray(meas_dir, dtype=float)
+    if len(cmd_t) == 0 or len(meas_t) == 0:
+        return {"rms_deg": math.nan, "p99_deg": math.nan, "max_deg": math.nan, "lag_ms": math.nan, "samples": 0}
+    best: tuple[float, float, float, float] | None = None
+    for lag in np.arange(0.0, max_lag, step):
+        k = np.clip(np.searchsorted(cmd_t, meas_t - lag) - 1, 0, len(cmd_t) - 1)
+        err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", meas_dir, cmd_dir[k]), -1.0, 1.0)))
         rms = float(np.sqrt(np.mean(err**2)))
         if best is None or rms < best[0]:
             best = (rms, float(err.max()), float(lag), float(np.percentile(err, 99)))
-    return {"rms_deg": best[0], "p99_deg": best[3], "max_deg": best[1], "lag_ms": best[2] * 1e3, "samples": int(len(mt))}
+    assert best is not None
+    return {"rms_deg": best[0], "p99_deg": best[3], "max_deg": best[1], "lag_ms": best[2] * 1e3,
+            "samples": int(len(meas_t))}
 
 
 def joint_peaks(rec: RunRecord) -> dict[str, Any]:

@@ -18,7 +18,9 @@ import pytest
 from tests.sim.conftest import WRISTCTL, Recorder
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
-from wristctl.controller.clutch import MasterMapping, angles_to_direction, q_from_rotvec, q_mul
+from wristctl.controller.clutch import MasterMapping, q_from_rotvec, q_mul
+from wristctl.kinematics import angles_to_direction
+from wristctl.scenarios.metrics import best_lag_error
 from wristctl.controller.masters import master_session
 from wristctl.controller.simulated_master import HandPath
 
@@ -117,15 +119,16 @@ class MasterSide:
 
 
 @pytest.fixture(scope="module")
-def rig():
+def rig(tmp_path_factory):
     """`wristctl run`, enabled and homed; `wristctl teleop master --from mtm`; this test as the master."""
     from wristctl.controller.client import WristClient
     from wristctl.controller.launcher import free_port
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    ctl = subprocess.Popen([WRISTCTL, "run", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                           text=True)
+    ctl_log = tmp_path_factory.mktemp("master") / "controller.log"
+    with open(ctl_log, "wb") as f:  # a file, never an unread pipe that could fill and block the controller
+        ctl = subprocess.Popen([WRISTCTL, "run", "--listen", endpoint], stdout=f, stderr=f)
     rec = Recorder()
     client = WristClient(connect=[endpoint], on_message=rec)
     teleop = None
@@ -155,7 +158,8 @@ def rig():
                     said = teleop.communicate()[1][-2000:]
                     st = client.latest(P.OPERATING_STATE)
                     raise AssertionError(f"the teleoperation never answered; it said: {said}; the controller: "
-                                         f"{st.value if st else None}, {client.recent_errors(5)}") from None
+                                         f"{st.value if st else None}, {client.recent_errors(5)}; its log: "
+                                         f"{ctl_log.read_text()[-2000:]}") from None
         t = time.monotonic()
         master.flag("clutch", False)
         master.wait_status(lambda m: m["state"] == "CLUTCHED", t)
@@ -187,18 +191,9 @@ def tracking_rms(rec: Recorder, master: MasterSide, engaged: dict, t0: float, t1
     sent = [(t, q) for t, q in master.sent if t0 - 0.3 <= t <= t1]
     ts = np.array([t for t, _ in sent])
     exp = np.array([expected_direction(q, engaged) for _, q in sent])
-    meas = [(t, np.array(m["direction"])) for t, m in rec.of(P.MEASURED_CP, t0) if t <= t1]
-    best = (1e9, 0.0)
-    for lag in np.arange(0.0, 0.151, 0.005):
-        err = []
-        for t, d in meas:
-            i = int(np.searchsorted(ts, t - lag)) - 1
-            if i >= 0:
-                err.append(deg(d, exp[i]))
-        rms = float(np.sqrt(np.mean(np.square(err))))
-        if rms < best[0]:
-            best = (rms, float(lag))
-    return best
+    meas = [(t, m["direction"]) for t, m in rec.of(P.MEASURED_CP, t0) if t <= t1]
+    r = best_lag_error(ts, exp, np.array([t for t, _ in meas]), np.array([d for _, d in meas]), 0.151, 0.005)
+    return r["rms_deg"], r["lag_ms"] / 1e3
 
 
 def test_follows_the_master_scaled_holds_when_clutched_and_does_not_jump(rig):
