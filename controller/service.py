@@ -75,6 +75,54 @@ def channel_capacity(max_payload_bytes: int, channels: int) -> int:
     return max(8, CHANNEL_MEMORY // (channels * bound))
 
 
+class ErrorLimiter:
+    """At most `per_second` error messages per key in each one-second window; the rest are held back and
+    counted, and one summary per key says how many, when the window ends (or at `flush`): nothing is
+    dropped in silence.
+
+    Parameters
+    ----------
+    per_second : int
+        Errors admitted per key and window.
+    """
+
+    WHY = "in the last second (flood); each of those commands was rejected or altered as above"
+
+    def __init__(self, per_second: int) -> None:
+        self.per_second = per_second
+        self._window_start: float | None = None
+        self._sent: dict[str, int] = {}
+        self._held: dict[str, int] = {}
+
+    def admit(self, key: str) -> bool:
+        """Whether an error on `key` may go out now (else it is counted as held back)."""
+        if self._sent.get(key, 0) >= self.per_second:
+            self._held[key] = self._held.get(key, 0) + 1
+            return False
+        self._sent[key] = self._sent.get(key, 0) + 1
+        return True
+
+    def tick(self, now: float, stamp: float) -> list[dict]:
+        """At monotonic time `now`: when a window has ended, its summaries (stamped `stamp`), and a new window."""
+        if self._window_start is None:
+            self._window_start = now
+        if now - self._window_start < 1.0:
+            return []
+        self._window_start = now
+        self._sent.clear()
+        return self._summaries(stamp, self.WHY)
+
+    def flush(self, stamp: float) -> list[dict]:
+        """The summaries of what is held back now (at shutdown)."""
+        return self._summaries(stamp, "(flood)")
+
+    def _summaries(self, stamp: float, why: str) -> list[dict]:
+        out = [{"stamp": stamp, "key": k, "message": f"{n} more error(s) on {k} held back {why}"}
+               for k, n in self._held.items()]
+        self._held.clear()
+        return out
+
+
 class LoopStats:
     """Figures of the loop over one stats window; with `keep_history`, every tick's figures are kept (benchmarks)."""
 
@@ -354,41 +402,24 @@ class ControllerService:
     def _reliable_publisher(self) -> None:
         """Sends operating_state, error and stats in order, errors rate-limited per key."""
         enter_helper_realtime(self.realtime)  # below the loop, but never preempted while holding the GIL
-        limit = self.c.errors_per_second
-        window_start = time.monotonic()
-        sent: dict[str, int] = {}
-        held: dict[str, int] = {}
+        limiter = ErrorLimiter(self.c.errors_per_second)
         while True:
             try:
                 item = self._reliable.get(timeout=0.2)
             except queue.Empty:
                 item = None
-            now = time.monotonic()
-            if now - window_start >= 1.0:
-                self._report_held(held, "in the last second (flood); each of those commands was rejected or "
-                                        "altered as above")
-                sent.clear()
-                window_start = now
+            for summary in limiter.tick(time.monotonic(), time.time()):
+                self._send(P.ERROR, summary)
             if item is None:
                 continue
             if item is _STOP:
-                self._report_held(held, "(flood)")
+                for summary in limiter.flush(time.time()):
+                    self._send(P.ERROR, summary)
                 return
             name, message = item
-            if name == P.ERROR:
-                k = message["key"]
-                if sent.get(k, 0) >= limit:
-                    held[k] = held.get(k, 0) + 1
-                    continue
-                sent[k] = sent.get(k, 0) + 1
+            if name == P.ERROR and not limiter.admit(message["key"]):
+                continue
             self._send(name, message)
-
-    def _report_held(self, held: dict[str, int], why: str) -> None:
-        """One summary per key of the errors the rate limit held back, with their count; then forget them."""
-        for k, n in held.items():
-            self._send(P.ERROR, {"stamp": time.time(), "key": k,
-                                 "message": f"{n} more error(s) on {k} held back {why}"})
-        held.clear()
 
     def _send(self, name: str, message: dict) -> None:
         try:
