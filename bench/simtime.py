@@ -21,7 +21,6 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
-
 from wristctl.config import load_config  # noqa: E402
 from wristctl.controller.scenario_runner import write_report  # noqa: E402
 from wristctl.controller.simtime import simulate  # noqa: E402
@@ -67,7 +66,8 @@ def main() -> int:
         cpu_x = sc.duration / best.cpu_s
         met = wall_x >= goal
         ok &= met
-        print(f"{args.scenario} on the {plant} plant: {sc.duration:.1f} s of scenario ({best.simulated_s:.2f} s simulated, "
+        print(f"{args.scenario} on the {plant} plant: {sc.duration:.1f} s of scenario "
+              f"({best.simulated_s:.2f} s simulated, "
               f"{best.record.extra['simulated']['ticks']} ticks) in {best.wall_s:.2f} s wall, {best.cpu_s:.2f} s CPU: "
               f"{wall_x:.1f}x real time by the wall clock, {cpu_x:.1f}x by CPU time; the report {report_s:.1f} s more")
         print(f"goal: {args.scenario} on the {plant} plant >= {goal:g}x real time: "

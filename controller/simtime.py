@@ -38,9 +38,10 @@ import math
 import pickle
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller import protocol as P
@@ -190,7 +191,8 @@ class Lockstep:
             self._queued = True
         items: list[Incoming] = []
         if self._queued:  # a take of empty channels takes nothing and counts nothing: skipped
-            items = [replace(i, received=now) for i in self.inbox.take()]  # stamped on the loop's clock, as the service's
+            # stamped on the loop's clock, as the service's Inbox stamps them
+            items = [replace(i, received=now) for i in self.inbox.take()]
             self._queued = any(self._channels.values())
         self.core.tick(now, self.period, items)
         self._window += 1
@@ -311,7 +313,7 @@ def simulate(scenario: Scenario, cfg: Config | None = None, plant: str = "motors
     arrivals = scenario.arrivals(commands)
     sent: list[tuple[float, float, float]] = []
     sent_at: list[float] = []
-    for seq, ((ts, tsample, theta, phi), arrival) in enumerate(zip(commands, arrivals), start=1):
+    for seq, ((ts, tsample, theta, phi), arrival) in enumerate(zip(commands, arrivals, strict=False), start=1):
         stamp = start + tsample
         msg = {"theta": theta, "phi": phi, "seq": seq, "stamp": stamp}
         ls.send(P.SERVO_CP, msg, at=start + arrival)

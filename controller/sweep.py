@@ -25,10 +25,11 @@ import multiprocessing
 import os
 import random as _random
 import time
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.scenarios import Scenario, compute, load_scenario
@@ -91,7 +92,8 @@ def parse_axes(sets: list[str], random: bool = False) -> list[Axis]:
 def variants(axes: list[Axis], random: int | None = None, seed: int = 0) -> list[dict[str, Any]]:
     """The grid over every axis, or `random` variants drawn with `seed`."""
     if random is None:
-        return [dict(zip([a.key for a in axes], combo)) for combo in itertools.product(*(a.values for a in axes))]
+        keys = [a.key for a in axes]
+        return [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(a.values for a in axes))]
     if random < 1:
         raise ConfigError(f"--random {random}: needs at least 1 variant")
     rng = _random.Random(seed)
@@ -153,7 +155,8 @@ def tasks_for(scenario: Scenario, cfg: Config, params: list[dict[str, Any]], pla
 
 
 def run_tasks(tasks: list[dict[str, Any]], jobs: int | None = None, dask: str | None = None) -> list[dict[str, Any]]:
-    """`run_variant` over every task: on a dask.distributed scheduler, in a pool of `jobs` processes, or here (jobs 1)."""
+    """`run_variant` over every task: on a dask.distributed scheduler, in a pool of `jobs` processes, or here
+    (jobs 1)."""
     if dask:
         from distributed import Client
 
@@ -253,7 +256,7 @@ def plot_sweep(res: SweepResult, out: Path) -> list[Path]:
             if n is None:
                 ax.axis("off")
                 continue
-            pts = [(x, r[n]) for x, r in zip(xv, res.rows) if isinstance(r[n], (int, float)) and r[n] is not None]
+            pts = [(x, r[n]) for x, r in zip(xv, res.rows, strict=True) if isinstance(r[n], (int, float))]
             ax.scatter([p[0] for p in pts], [p[1] for p in pts], s=14)
             ax.set_title(n, fontsize=9)
             ax.set_xlabel(key, fontsize=8)

@@ -73,7 +73,7 @@ def test_the_run_has_the_real_time_runners_record_with_exact_counts(short):
     # feedback at 200 Hz, stamped on the simulated clock's ticks (a few periods are a tick off: the core's
     # feedback deadline is a running float sum, compared with the tick time without a tolerance)
     js = run.record.of(P.MEASURED_JS)
-    gaps = [round((b["stamp"] - a["stamp"]) * 1e3, 6) for a, b in zip(js, js[1:])]
+    gaps = [round((b["stamp"] - a["stamp"]) * 1e3, 6) for a, b in zip(js, js[1:], strict=False)]
     assert set(gaps) <= {4.0, 5.0, 6.0} and gaps.count(5.0) >= 0.99 * len(gaps)
     assert js[-1]["stamp"] - js[0]["stamp"] == pytest.approx(0.005 * len(gaps), abs=0.0011)
 

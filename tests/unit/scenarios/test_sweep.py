@@ -60,7 +60,8 @@ def test_a_sweep_of_20_variants_on_two_processes_writes_its_table_and_plots(smal
     assert main(["scenario", "sweep", str(small), "--set", "motion.max_jerk=1e4,3e4,1e5,3e5",
                  "--set", "controller.command_timeout_s=0.03,0.05", "--set", "operator.tremor_amplitude_deg=0,0.2,0.5",
                  "--random", "20", "--seed", "1", "--jobs", "2", "--out", str(out)]) == 0
-    rows = list(csv.DictReader(open(out / "sweep.csv")))
+    with open(out / "sweep.csv") as f:
+        rows = list(csv.DictReader(f))
     assert len(rows) == 20 and all(r["error"] == "" for r in rows)
     data = json.loads((out / "sweep.json").read_text())
     assert [v["index"] for v in data["variants"]] == list(range(20))
