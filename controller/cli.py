@@ -45,6 +45,8 @@ def build_parser() -> argparse.ArgumentParser:
     foxglove_live.add_parser(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
+    run.add_argument("--emulate-drives", action="store_true",
+                     help="start the backend's drive emulator on its bus in this process (canopen: two CiA 402 drives)")
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
     options.add_prefix(run)
     run.add_argument("--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")
@@ -68,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--fault-injection", action="store_true",
                      help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)")
     run.set_defaults(func=_run)
+    sub.add_parser("backends", help="list the registered motor backends (entry points wristctl.backends)").set_defaults(
+        func=lambda a: __import__("wristctl.hal.registry", fromlist=["print_backends"]).print_backends())
     router = sub.add_parser("router", help="run a zenoh router for multi-host deployments")
     router.add_argument("--listen", action="append", metavar="EP", help="endpoint to listen on (repeatable)")
     router.add_argument("--secure", action="store_true", help="the secured profile (TLS, user/password, access control)")

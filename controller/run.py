@@ -64,7 +64,7 @@ def build_service(opts: RunOptions) -> ControllerService:
         c = cfg.controller
         cfg = dataclasses.replace(cfg, controller=dataclasses.replace(
             c, rate_hz=opts.rate, feedback_rate_hz=min(c.feedback_rate_hz, opts.rate)))
-    backend = create_backend(cfg.hal, cfg.wrist.limits, opts.backend)
+    backend = create_backend(cfg.hal, cfg.wrist.limits, opts.backend, emulate_drives=opts.emulate_drives)
     model = load_model(cfg.wrist, cfg.controller.model)
     zconf = zenoh_config(opts, cfg, "controller")
     tracker = None

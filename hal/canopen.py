@@ -158,7 +158,7 @@ class CanOpenBackend(MotorBackend):
         self.lifecycle = Lifecycle.DISABLED
         self.t = 0.0
         self._syncs = 0
-        self._synced = False
+        self._pending = False  # a period has begun (a read with dt > 0) and had no SYNC yet
         self._enable_sync = 0
         self._bus_error: str | None = None
         try:
@@ -182,6 +182,9 @@ class CanOpenBackend(MotorBackend):
             self._bus.shutdown()
             raise
         for d in self._drives:
+            for m in (d.node.tpdo.map or {}).values():  # canopen's own TPDO handling: not needed, decoded here
+                if m.cob_id in self.network.subscribers and m.on_message in self.network.subscribers[m.cob_id]:
+                    self.network.unsubscribe(m.cob_id, m.on_message)
             self.network.subscribe(d.node.tpdo[1].cob_id, self._tpdo1_of(d))
             self.network.subscribe(d.node.tpdo[2].cob_id, self._tpdo2_of(d))
             d.node.emcy.add_callback(self._emcy_of(d))
@@ -262,8 +265,7 @@ class CanOpenBackend(MotorBackend):
             if time.monotonic() > deadline:
                 missing = [str(d.nid) for d in self._drives if not (d.tpdo1 and d.tpdo2)]
                 raise HalError(f"canopen: node {', '.join(missing)} did not answer the SYNC with its TPDOs")
-            self._exchange(full=False)
-            self._synced = False
+            self._exchange(full=False, sync=True)
             self._poll()
         for d in self._drives:
             d.tpdo_age = d.hb_age = 0
@@ -346,7 +348,7 @@ class CanOpenBackend(MotorBackend):
     # ------------------------------------------------------------ send
     def _send(self, cob_id: int, data: bytes) -> None:
         try:
-            self.network.send_message(cob_id, data)
+            self._bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
         except Exception as e:  # noqa: BLE001
             self._bus_fault(f"cannot send on the bus: {e}")
 
@@ -359,7 +361,7 @@ class CanOpenBackend(MotorBackend):
 
     def _control(self, d: _Drive) -> tuple[int, int]:
         """The controlword and mode of operation for this period: one step of the state machine."""
-        if d.reset_edge:
+        if d.reset_edge and d.state is c4.State.FAULT:  # not in fault reaction: the drive would not take it
             d.reset_edge = False
             d.grace_until = self._syncs + _RESET_GRACE_SYNCS
             return c4.CW_FAULT_RESET, c4.MODE_CSP
@@ -389,7 +391,7 @@ class CanOpenBackend(MotorBackend):
             cw = c4.DISABLE_VOLTAGE
         return cw, mode
 
-    def _exchange(self, full: bool) -> None:
+    def _exchange(self, full: bool, sync: bool) -> None:
         """Each drive's RPDOs (RPDO1 only when its controlword or mode changed, unless `full`), then the SYNC."""
         pack1, pack2 = c4.RPDO1_STRUCT.pack, c4.RPDO2_STRUCT.pack
         for d in self._drives:
@@ -402,8 +404,8 @@ class CanOpenBackend(MotorBackend):
                 self._send(0x200 + d.nid, pack1(cw, d.target, mode))
                 if full:
                     self._send(0x300 + d.nid, pack2(d.voff))
-        if not self._synced:
-            self._synced = True
+        if sync:
+            self._pending = False
             self._syncs += 1
             for d in self._drives:
                 d.tpdo_age += 1
@@ -548,7 +550,7 @@ class CanOpenBackend(MotorBackend):
             d.fault = FaultCode.NONE
             if d.state in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE):
                 d.reset_edge = True
-                d.grace_until = self._syncs + _RESET_GRACE_SYNCS + 1
+                d.grace_until = 1 << 62  # until the fault reset has gone out (then a few SYNCs more)
         self._bus_error = None
         self.lifecycle = Lifecycle.DISABLED
         return Status(True)
@@ -584,9 +586,10 @@ class CanOpenBackend(MotorBackend):
                     period = bool(0.0 < float(dt) < math.inf) and not isinstance(dt, bool)
                 except Exception:  # noqa: BLE001
                     period = False
-            if not self._synced and period:
-                self._exchange(full=False)  # the SYNC of a period without a write
-            self._synced = False
+            if period:
+                if self._pending:
+                    self._exchange(full=False, sync=True)  # the SYNC of a period without a write
+                self._pending = True
             self._drain()
             self._monitor()
             if type(t) is float and math.isfinite(t):
@@ -622,7 +625,7 @@ class CanOpenBackend(MotorBackend):
                 d.target = int(round(p * cpm))
                 d.voff = int(round(max(-1e9, min(1e9, values[2 + i] * cpm))))
         try:
-            self._exchange(full=True)
+            self._exchange(full=True, sync=self._pending)
         except Exception as e:  # noqa: BLE001
             log.exception("canopen write")
             return WriteStatus(False, message=f"internal error while sending: {e!r}")

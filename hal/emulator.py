@@ -43,6 +43,7 @@ import queue
 import random
 import struct
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -219,7 +220,7 @@ class EmulatedDrive:
 
     def send(self, cob_id: int, data: bytes) -> None:
         if not self.silent:
-            self.emu.network.send_message(cob_id, data)
+            self.emu.transmit(cob_id, data)
 
     def emcy(self, code: int, cleared: int = 0) -> None:
         register = _EMCY_REGISTER if self.conditions or code else 0
@@ -489,6 +490,7 @@ class DriveEmulator:
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise HalError(f"drive emulator: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}") from e
         self.network = canopen.Network(bus)
+        self._virtual = bus if isinstance(bus, virtual.VirtualBus) else None
         self.drives: list[EmulatedDrive] = []
         for i in range(2):
             od = c4.load_od(cfg.eds[i], cfg.node_ids[i])
@@ -503,6 +505,21 @@ class DriveEmulator:
         for drive in self.drives:
             drive.node.nmt.state = "PRE-OPERATIONAL"
             drive.send(0x700 + drive.nid, b"\x00")  # boot-up
+
+    def transmit(self, cob_id: int, data: bytes) -> None:
+        """Send a frame. On a virtual bus, deliver it as VirtualBus.send does, to every other bus of the
+        channel, but without its deep copy of the frame for each (a fresh Message each is enough)."""
+        bus = self.network.bus
+        if self._virtual is None:
+            if bus is not None:
+                bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
+            return
+        own = self._virtual.queue
+        stamp = time.time()
+        for q in list(self._virtual.channel):
+            if q is not own:
+                q.put(can.Message(timestamp=stamp, arbitration_id=cob_id, data=data, is_extended_id=False,
+                                  is_rx=True, channel=self.config.channel))
 
     def substeps(self, dt: float) -> int:
         return max(1, int(dt / self._substep + 1.0 - 1e-9))

@@ -1,0 +1,335 @@
+"""The CANopen backend against the CiA 402 emulator on a virtual bus (lockstep: deterministic).
+
+What the contract tests (test_contract.py) do not show: each drive fault ends in FAULT with its
+cause and reset is refused while it persists (EMCY, heartbeat loss, bus silence of one drive,
+following error, limit switch); the drives are configured as the README says (SDO, PDO mapping,
+software limits); the state machine is stepped one transition per SYNC; disable is a quick stop
+then disable voltage; the drive enforces its software limits; the registry's entry points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from wristctl.config import ConfigError, load_config
+from wristctl.hal import FaultCode, Lifecycle, MotorCommand, create_backend
+from wristctl.hal import cia402 as c4
+from wristctl.hal.registry import backend_names, describe_backends
+
+DT = 0.001
+
+
+@pytest.fixture()
+def drive():
+    cfg = load_config()
+    b = create_backend(cfg.hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+    yield b
+    b.close()
+
+
+class Clock:
+    def __init__(self, b) -> None:
+        self.b, self.t = b, 0.0
+        self.st = b.read(0.0, 0.0)
+
+    def run(self, seconds: float, hold=None, until=None, write: bool = True):
+        for _ in range(int(round(seconds / DT))):
+            self.t += DT
+            self.st = self.b.read(self.t, DT)
+            if write:
+                self.b.write(self.t, DT, MotorCommand(hold if hold is not None else self.st.position))
+            if until is not None and until(self.st):
+                break
+        return self.st
+
+
+def homed(b) -> Clock:
+    c = Clock(b)
+    assert b.enable().ok and b.home().ok
+    c.run(5.0, until=lambda s: s.homed and not s.homing)
+    assert c.st.homed and c.st.lifecycle is Lifecycle.ENABLED, c.st.fault_text
+    return c
+
+
+def faulted(c: Clock, seconds: float = 1.0, **kw):
+    st = c.run(seconds, until=lambda s: s.lifecycle is Lifecycle.FAULT, **kw)
+    assert st.lifecycle is Lifecycle.FAULT
+    return st
+
+
+# ------------------------------------------------------------------ each drive fault: FAULT, its cause, reset refused
+@pytest.mark.parametrize("code, word, fault", [
+    (0x4310, "excess temperature drive (EMCY 0x4310", FaultCode.INTERNAL),
+    (0x2310, "continuous overcurrent (EMCY 0x2310", FaultCode.INTERNAL),
+    (0xFF42, "device specific error (EMCY 0xFF42", FaultCode.INTERNAL),
+])
+def test_an_emcy_faults_naming_its_code_and_reset_is_refused_until_the_drive_says_it_has_gone(drive, code, word, fault):
+    c = homed(drive)
+    drive.inject_drive_error(1, code)
+    st = faulted(c)
+    assert st.axes[1].fault is fault and word in st.axes[1].fault_text and "axis 2" in st.axes[1].fault_text
+    c.run(0.1)
+    assert max(map(abs, c.st.velocity)) == 0.0  # quick stop, then off
+    assert drive.emulator.drives[1].state is c4.State.FAULT
+    for request in (drive.reset, drive.enable):
+        status = request()
+        assert not status.ok and f"0x{code:04X}" in status.message, status
+    drive.inject_drive_error(1, code, False)  # the drive's EMCY 0x0000 names the code that has gone
+    c.run(0.01)
+    assert "(gone since)" in c.st.fault_text
+    assert drive.reset().ok
+    c.run(0.02)
+    assert c.st.lifecycle is Lifecycle.DISABLED and c.st.fault_text is None
+    assert drive.emulator.drives[1].state is c4.State.SWITCH_ON_DISABLED  # the fault reset reached the drive
+    assert drive.enable().ok
+    c.run(0.02)
+    assert c.st.lifecycle is Lifecycle.ENABLED and all(a.enabled for a in c.st.axes)
+
+
+def test_a_missed_heartbeat_faults_and_reset_waits_for_the_next_one(drive):
+    c = homed(drive)
+    drive.inject_heartbeat_loss(0)
+    st = faulted(c)
+    text = st.axes[0].fault_text
+    assert st.axes[0].fault is FaultCode.COMM_TIMEOUT and "heartbeat of node 1 missed" in text, text
+    assert c.t - 0.06 < 0.1  # within the consumer time (60 ms) and a heartbeat period
+    status = drive.reset()
+    assert not status.ok and "heartbeat" in status.message
+    drive.inject_heartbeat_loss(0, False)
+    c.run(0.01)
+    assert drive.reset().ok
+    assert drive.enable().ok
+    c.run(0.02)
+    assert c.st.lifecycle is Lifecycle.ENABLED
+
+
+def test_one_silent_drive_faults_as_stale_data_counted_in_syncs(drive):
+    c = homed(drive)
+    drive.inject_bus_silence(1)
+    t0 = c.t
+    st = faulted(c)
+    assert st.axes[1].fault is FaultCode.COMM_TIMEOUT
+    assert "no TPDO from node 2 for 21 SYNCs" in st.axes[1].fault_text  # stale_syncs = 20
+    assert c.t - t0 == pytest.approx(0.021, abs=1.5e-3)
+    c.run(0.2)  # the silent drive trips its own watchdog (no RPDO) and stops
+    assert drive.emulator.drives[1].state is c4.State.FAULT and drive.emulator.drives[1].axis.v == 0.0
+    assert not drive.reset().ok
+    drive.inject_bus_silence(1, False)
+    c.run(0.005)
+    assert drive.reset().ok
+    assert drive.enable().ok
+    c.run(0.02)
+    assert c.st.lifecycle is Lifecycle.ENABLED
+
+
+def test_a_following_error_is_the_drive_s_own_fault_with_its_code(drive):
+    c = homed(drive)
+    drive.inject_stall(0)
+    st = faulted(c, hold=(0.8, 0.0))
+    text = st.axes[0].fault_text
+    assert st.axes[0].fault is FaultCode.FOLLOWING_ERROR and "following error (EMCY 0x8611 from node 1" in text
+    assert drive.emulator.drives[0].error_code == c4.ERR_FOLLOWING
+    drive.inject_stall(0, False)
+    assert drive.reset().ok  # a following error does not persist: the drive's fault reset decides
+    c.run(0.02)
+    assert c.st.lifecycle is Lifecycle.DISABLED and drive.emulator.drives[0].state is c4.State.SWITCH_ON_DISABLED
+
+
+def test_a_limit_switch_faults_at_once_and_blocks_reset_while_active(drive):
+    c = homed(drive)
+    drive.inject_limit_trip(0)
+    st = c.run(0.001)
+    assert st.lifecycle is Lifecycle.FAULT and st.axes[0].fault is FaultCode.LIMIT_SWITCH and st.axes[0].at_limit
+    assert "limit switch tripped (reference limit) (EMCY 0x8612 from node 1" in st.axes[0].fault_text
+    c.run(0.05)
+    status = drive.reset()
+    assert not status.ok and "limit switch" in status.message
+    drive.inject_limit_trip(0, False)
+    c.run(0.002)
+    assert not c.st.axes[0].at_limit
+    assert drive.reset().ok
+
+
+def test_running_into_the_real_limit_switch_is_a_limit_switch_fault(drive):
+    """A target beyond the drive's switch (sent past the backend's clamp, as a bad master would) is clamped by
+    the drive's own software limits 0x607D; with those opened up, the axis reaches the switch."""
+    c = homed(drive)
+    emu = drive.emulator.drives[0]
+    other = drive.emulator.drives[1]
+
+    def raw(target_mm: float) -> None:  # raw RPDO1s (the other drive holds where it is)
+        drive.network.send_message(0x201, c4.RPDO1_STRUCT.pack(c4.ENABLE_OPERATION, round(target_mm * drive.cpm), 8))
+        drive.network.send_message(0x202, c4.RPDO1_STRUCT.pack(c4.ENABLE_OPERATION, other.position_counts(), 8))
+        c.run(0.001, write=False)
+
+    for k in range(400):  # a target 3.5 mm out: the drive clamps it to 3 mm
+        raw(min(k / 100, 3.5))
+    assert c.st.lifecycle is Lifecycle.ENABLED, c.st.fault_text
+    assert emu.limit_active and emu.statusword() & c4.SW_INTERNAL_LIMIT
+    assert c.st.position[0] == pytest.approx(3.0, abs=2e-3)
+    emu.params["max"] = 4.0  # a drive whose limits were never set
+    for _ in range(200):
+        raw(3.5)
+        if c.st.lifecycle is Lifecycle.FAULT:
+            break
+    assert c.st.lifecycle is Lifecycle.FAULT and c.st.axes[0].fault is FaultCode.LIMIT_SWITCH, c.st.fault_text
+
+
+# ------------------------------------------------------------------ set-up and the state machine
+def test_the_drives_are_configured_by_sdo_as_documented(drive):
+    cfg = drive.config
+    for d, lim in zip(drive.emulator.drives, drive.limits, strict=True):
+        v = d._value
+        assert v(c4.MODES_OF_OPERATION) == 8
+        assert (v(c4.INTERPOLATION_PERIOD, 1), v(c4.INTERPOLATION_PERIOD, 2)) == c4.interpolation_period(0.001)
+        assert v(c4.CYCLE_PERIOD) == 1000
+        assert v(c4.SOFTWARE_POSITION_LIMIT, 1) == -round(lim * 8192)
+        assert v(c4.SOFTWARE_POSITION_LIMIT, 2) == round(lim * 8192)
+        assert v(c4.FOLLOWING_ERROR_WINDOW) == round(0.3 * 8192) and v(c4.FOLLOWING_ERROR_TIMEOUT) == 50
+        assert v(c4.HOMING_METHOD) == cfg.homing_method
+        assert v(c4.HOMING_SPEEDS, 1) == 16384 and v(c4.HOMING_SPEEDS, 2) == round(0.2 * 8192)
+        assert v(c4.HEARTBEAT_PRODUCER) == 20
+        rx = {codec.cob_id: codec.objects for codec in d.rx.values()}
+        tx = {codec.cob_id: codec.objects for codec in d.tx}
+        assert rx == {0x200 + d.nid: [(0x6040, 0), (0x607A, 0), (0x6060, 0)], 0x300 + d.nid: [(0x60B1, 0)]}
+        assert tx == {0x180 + d.nid: [(0x6041, 0), (0x6064, 0), (0x6061, 0)], 0x280 + d.nid: [(0x606C, 0), (0x603F, 0)]}
+        assert d.rx[0x200 + d.nid].event_ms == 100  # the drive's watchdog
+        assert d.node.nmt.state == "OPERATIONAL"
+
+
+def test_enable_steps_the_state_machine_one_transition_per_sync_and_disable_quick_stops(drive):
+    c = Clock(drive)
+    emu = drive.emulator.drives[0]
+    states = []
+    assert drive.enable().ok
+    for _ in range(6):
+        c.run(0.001)
+        states.append(emu.state)
+    assert states[:3] == [c4.State.READY_TO_SWITCH_ON, c4.State.SWITCHED_ON, c4.State.OPERATION_ENABLED]
+    assert c.st.lifecycle is Lifecycle.ENABLED and all(a.enabled for a in c.st.axes)
+    for k in range(100):  # moving at 20 mm/s, so the quick stop takes two periods
+        c.run(0.001, hold=(0.02 * k, 0.0))
+    seen = []
+    assert drive.disable().ok
+    for _ in range(40):
+        c.run(0.001, write=False)
+        seen.append((emu.state, emu.cw))
+    order = [x for k, x in enumerate(seen) if k == 0 or x != seen[k - 1]]
+    assert order[:3] == [(c4.State.OPERATION_ENABLED, c4.ENABLE_OPERATION),  # the period the request went out in
+                         (c4.State.QUICK_STOP_ACTIVE, c4.QUICK_STOP),  # braking, powered
+                         (c4.State.SWITCH_ON_DISABLED, c4.QUICK_STOP)], order  # stopped: the drive (0x605A = 2) ...
+    assert order[3] == (c4.State.SWITCH_ON_DISABLED, c4.DISABLE_VOLTAGE)  # ... and the master's disable voltage
+    assert c.st.lifecycle is Lifecycle.DISABLED and not any(a.enabled for a in c.st.axes)
+
+
+def test_homing_uses_mode_6_and_returns_to_csp(drive):
+    c = Clock(drive)
+    emu = drive.emulator.drives[1]
+    assert drive.enable().ok and drive.home().ok
+    modes = set()
+    for _ in range(2000):
+        st = c.run(0.001)
+        modes.add(emu.mode_display)
+        if st.homed and not st.homing:
+            break
+    assert modes == {6, 8} and emu.mode_display == 8 and st.homed
+    assert st.position == pytest.approx((0.0, 0.0), abs=2e-3)
+    assert abs(emu.axis.offset) < 1e-3  # home is the flag's edge (method 21)
+
+
+def test_a_homing_method_the_drive_lacks_is_a_homing_error():
+    cfg = load_config()
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, homing_method=1))
+    b = create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+    try:
+        c = Clock(b)
+        assert b.enable().ok and b.home().ok
+        st = faulted(c)
+        assert "homing error (method 1" in st.fault_text
+    finally:
+        b.close()
+
+
+def test_method_37_homes_where_the_axis_is():
+    cfg = load_config()
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, homing_method=37))
+    b = create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+    try:
+        c = Clock(b)
+        assert b.enable().ok
+        c.run(0.01)
+        assert b.home().ok
+        st = c.run(0.1, until=lambda s: s.homed and not s.homing)
+        assert st.homed and st.position == (0.0, 0.0)
+        assert b.emulator.drives[0].axis.offset == pytest.approx(0.05, abs=1e-3)  # the power-on position
+    finally:
+        b.close()
+
+
+def test_no_drive_on_the_bus_is_a_hal_error_naming_the_node():
+    cfg = load_config()
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, channel="nobody-here",
+                                                                   sdo_timeout_s=0.05))
+    from wristctl.hal import HalError
+
+    with pytest.raises(HalError, match="node 1 .*no answer to an SDO read of the device type 0x1000"):
+        create_backend(hal, cfg.wrist.limits, "canopen")
+
+
+def test_the_emulator_in_its_own_thread_answers_in_real_time():
+    """`wristctl run --emulate-drives`: the emulator reads the bus in its own thread."""
+    import time
+
+    cfg = load_config()
+    b = create_backend(cfg.hal, cfg.wrist.limits, "canopen", emulate_drives=True)
+    try:
+        assert b.enable().ok
+        t0 = time.monotonic()
+        t = 0.0
+        while time.monotonic() - t0 < 0.3:
+            time.sleep(0.001)
+            t += DT
+            st = b.read(t, DT)
+            b.write(t, DT, MotorCommand(st.position))
+        assert st.lifecycle is Lifecycle.ENABLED and all(a.enabled for a in st.axes), st.fault_text
+    finally:
+        b.close()
+
+
+# ------------------------------------------------------------------ configuration and registry
+def test_the_canopen_table_is_validated(tmp_path):
+    from wristctl.config.hal import load_hal
+
+    cfg_dir = Path(load_config.__code__.co_filename).parent
+    text = (cfg_dir / "hal.toml").read_text()
+    for bad, match in ((("node_ids = [1, 2]", "node_ids = [1, 1]"), "two different node ids"),
+                       (("eds = [\"cia402-emulator.eds\", \"cia402-emulator.eds\"]", "eds = [\"x.eds\", \"y.eds\"]"),
+                        "is not a file"),
+                       (("heartbeat_timeout_s = 0.06", "heartbeat_timeout_s = 0.01"),
+                        "must exceed heartbeat_period_s")):
+        assert bad[0] in text
+        tmp = tmp_path
+        (tmp / "hal.toml").write_text(text.replace(*bad))
+        (tmp / "cia402-emulator.eds").write_text((cfg_dir / "cia402-emulator.eds").read_text())
+        with pytest.raises(ConfigError, match=match):
+            load_hal(tmp / "hal.toml")
+
+
+def test_backends_are_entry_points_and_listed_by_the_command_line():
+    assert {"sim", "canopen"} <= set(backend_names())
+    rows = {name: origin for name, origin, _ in describe_backends()}
+    assert "wristctl.hal.canopen:CanOpenBackend" in rows["canopen"]
+    out = subprocess.run([str(Path(sys.executable).with_name("wristctl")), "backends"], capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 0 and "canopen" in out.stdout and "sim" in out.stdout and "CiA 402" in out.stdout
+
+
+def test_an_unknown_backend_and_one_without_an_emulator_are_config_errors():
+    cfg = load_config()
+    with pytest.raises(ConfigError, match="'nope' is not a registered backend"):
+        create_backend(cfg.hal, cfg.wrist.limits, "nope")
