@@ -162,7 +162,7 @@ class CanOpenBackend(MotorBackend):
         self._enable_sync = 0
         self._bus_error: str | None = None
         try:
-            self._bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
+            self._bus = self._open_bus(cfg)
         except (can.CanError, OSError, ValueError, ImportError) as e:
             hint = (f"; bring it up first: ip link set {cfg.channel} up type can bitrate {cfg.bitrate}"
                     if cfg.interface == "socketcan" else "")
@@ -196,6 +196,9 @@ class CanOpenBackend(MotorBackend):
         except BaseException:
             self._bus.shutdown()
             raise
+
+    def _open_bus(self, cfg: CanOpenConfig) -> can.BusABC:
+        return can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
 
     # ------------------------------------------------------------ set-up (SDO; outside the loop)
     def _configure(self, d: _Drive) -> None:
@@ -662,8 +665,15 @@ class CanOpenBackend(MotorBackend):
 
     # ------------------------------------------------------------ the emulator
     @classmethod
-    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool = False) -> MotorBackend:
-        """This backend with two emulated drives on its bus, in this process (hal.emulator)."""
+    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool | None = None) -> MotorBackend:
+        """This backend with two emulated drives on its bus, in this process (hal.emulator).
+
+        `lockstep` None: in lockstep on a virtual bus (the drives' work done in the loop's thread, as it
+        sends: no second Python thread to contend with for the interpreter, no answer ever late), in a
+        thread of their own on any other interface (a vcan, say).
+        """
+        if lockstep is None:
+            lockstep = hal.canopen is not None and hal.canopen.interface == "virtual"
         return EmulatedCanOpenBackend(hal, limits, lockstep)
 
 
@@ -674,6 +684,7 @@ class EmulatedCanOpenBackend(CanOpenBackend):
         from wristctl.hal.emulator import DriveEmulator
 
         self.emulator = DriveEmulator(hal, limits, lockstep=lockstep)
+        self.lockstep = lockstep
         try:
             super().__init__(hal, limits)
         except BaseException:
@@ -706,6 +717,13 @@ class EmulatedCanOpenBackend(CanOpenBackend):
 
     def load_positions(self) -> tuple[float, float]:
         return self.emulator.load_positions()
+
+    def _open_bus(self, cfg: CanOpenConfig) -> can.BusABC:
+        if cfg.interface == "virtual":  # the emulator's bus class: the same frames without the deep copies
+            from wristctl.hal.emulator import LightVirtualBus
+
+            return LightVirtualBus(channel=cfg.channel)
+        return super()._open_bus(cfg)
 
     def close(self) -> None:
         super().close()

@@ -68,6 +68,22 @@ _HOMING_METHODS = (21, 35, 37)
 _EMCY_REGISTER = 0x01
 
 
+class LightVirtualBus(virtual.VirtualBus):
+    """python-can's virtual bus, each receiver sent a fresh Message rather than a deep copy of the one sent
+    (a third of a tick's time went to those copies): the same frames, delivered the same way."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_if_open()
+        stamp = time.time()
+        data = bytes(msg.data)
+        for q in self.channel:
+            if q is not self.queue or self.receive_own_messages:
+                q.put(can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, data=data,
+                                  is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+                                  is_error_frame=msg.is_error_frame, dlc=msg.dlc, is_rx=q is not self.queue,
+                                  channel=self.channel_id), block=True, timeout=timeout)
+
+
 class _Dispatch:
     """Stands in for a virtual bus's receive queue: a frame put is handled at once, in the sender's thread."""
 
@@ -480,17 +496,18 @@ class DriveEmulator:
             if lockstep:
                 if cfg.interface != "virtual":
                     raise HalError(f"lockstep emulation needs interface = \"virtual\", not {cfg.interface!r}")
-                bus: can.BusABC = virtual.VirtualBus(channel=cfg.channel)
+                bus: can.BusABC = LightVirtualBus(channel=cfg.channel)
                 with virtual.channels_lock:  # receive by dispatching in the sender's thread
                     dispatch = _Dispatch(self._on_frame)
                     bus.channel[bus.channel.index(bus.queue)] = dispatch  # type: ignore[attr-defined]
                     bus.queue = dispatch  # type: ignore[attr-defined]
+            elif cfg.interface == "virtual":
+                bus = LightVirtualBus(channel=cfg.channel)
             else:
                 bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise HalError(f"drive emulator: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}") from e
         self.network = canopen.Network(bus)
-        self._virtual = bus if isinstance(bus, virtual.VirtualBus) else None
         self.drives: list[EmulatedDrive] = []
         for i in range(2):
             od = c4.load_od(cfg.eds[i], cfg.node_ids[i])
@@ -507,19 +524,9 @@ class DriveEmulator:
             drive.send(0x700 + drive.nid, b"\x00")  # boot-up
 
     def transmit(self, cob_id: int, data: bytes) -> None:
-        """Send a frame. On a virtual bus, deliver it as VirtualBus.send does, to every other bus of the
-        channel, but without its deep copy of the frame for each (a fresh Message each is enough)."""
         bus = self.network.bus
-        if self._virtual is None:
-            if bus is not None:
-                bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
-            return
-        own = self._virtual.queue
-        stamp = time.time()
-        for q in list(self._virtual.channel):
-            if q is not own:
-                q.put(can.Message(timestamp=stamp, arbitration_id=cob_id, data=data, is_extended_id=False,
-                                  is_rx=True, channel=self.config.channel))
+        if bus is not None:
+            bus.send(can.Message(arbitration_id=cob_id, data=data, is_extended_id=False))
 
     def substeps(self, dt: float) -> int:
         return max(1, int(dt / self._substep + 1.0 - 1e-9))

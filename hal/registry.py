@@ -70,12 +70,13 @@ def backend_class(name: str) -> type[MotorBackend]:
 
 
 def create_backend(hal: HalConfig, limits: JointLimits, name: str | None = None, *,
-                   emulate_drives: bool = False, lockstep: bool = False) -> MotorBackend:
+                   emulate_drives: bool = False, lockstep: bool | None = None) -> MotorBackend:
     """Build the backend named by `name` (default: hal.toml's `backend`).
 
     `emulate_drives` also starts the backend's own drive emulator in this process (its class's
-    `with_emulated_drives(hal, limits, lockstep)`; the simulated drive is its own); `lockstep`
-    makes the emulator answer each frame in the sender's thread (deterministic tests).
+    `with_emulated_drives(hal, limits, lockstep)`; the simulated drive is its own); `lockstep` true
+    makes the emulator answer each frame in the sender's thread (deterministic), false in a thread
+    of its own, None lets the backend choose.
     """
     cls = backend_class(name or hal.backend)
     if emulate_drives:

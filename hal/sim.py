@@ -112,7 +112,7 @@ class SimBackend(MotorBackend):
         self._quiet = 0.0  # time since the last setpoint reached the drive, while ENABLED (s)
 
     @classmethod
-    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool = False) -> SimBackend:
+    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool | None = None) -> SimBackend:
         """The simulated drive is its own emulator (`--emulate-drives` changes nothing)."""
         return cls(hal, limits)
 

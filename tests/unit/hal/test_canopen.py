@@ -282,11 +282,11 @@ def test_no_drive_on_the_bus_is_a_hal_error_naming_the_node():
 
 
 def test_the_emulator_in_its_own_thread_answers_in_real_time():
-    """`wristctl run --emulate-drives`: the emulator reads the bus in its own thread."""
+    """The emulator reading the bus in its own thread (as it does on an interface other than virtual)."""
     import time
 
     cfg = load_config()
-    b = create_backend(cfg.hal, cfg.wrist.limits, "canopen", emulate_drives=True)
+    b = create_backend(cfg.hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=False)
     try:
         assert b.enable().ok
         t0 = time.monotonic()
@@ -318,6 +318,15 @@ def test_the_canopen_table_is_validated(tmp_path):
         (tmp / "cia402-emulator.eds").write_text((cfg_dir / "cia402-emulator.eds").read_text())
         with pytest.raises(ConfigError, match=match):
             load_hal(tmp / "hal.toml")
+
+
+def test_emulated_drives_on_a_virtual_bus_run_in_lockstep_by_default():
+    cfg = load_config()
+    b = create_backend(cfg.hal, cfg.wrist.limits, "canopen", emulate_drives=True)
+    try:
+        assert b.lockstep and b.emulator.notifier is None
+    finally:
+        b.close()
 
 
 def test_backends_are_entry_points_and_listed_by_the_command_line():
