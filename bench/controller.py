@@ -8,7 +8,7 @@
 A client process streams a 45-degree cone at 500 Hz to the controller during (1)-(3).
 Goals: late ticks and p99 lateness at most 1.5 x the bare loop's; end-to-end p50 at most the
 bare zenoh latency + 0.7 ms and p99 at most 3 ms; per-tick compute at most 150 us median.
-Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S]`.
+Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S] [--backend canopen]`.
 
 `--load N --realtime` instead runs four runs side by side: the bare timer loop quiet and with N
 busy processes (bounded in time) on all cores, and the controller with the same load and a
@@ -195,6 +195,8 @@ def pct(a, q) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--backend", metavar="NAME", help="motor backend, with its drive emulator (canopen: two emulated "
+                    "CiA 402 drives on the virtual bus); default: hal.toml's, sim")
     ap.add_argument("--load", type=int, metavar="N",
                     help="instead: N busy processes beside the loop, four runs side by side (quiet and loaded bare "
                          "loop, controller loaded with and without --realtime)")
@@ -225,7 +227,7 @@ def main() -> int:
     # (1b, 2b, 3) the controller under a 500 Hz stream from a client process
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    backend = create_backend(cfg.hal, cfg.wrist.limits)
+    backend = create_backend(cfg.hal, cfg.wrist.limits, args.backend, emulate_drives=True)
     model = load_model(cfg.wrist, c.model)
     service = ControllerService(cfg, backend, model, session_config(c.zenoh, listen=[endpoint]))
     service.stats.keep_history()
@@ -233,6 +235,7 @@ def main() -> int:
     client = subprocess.Popen([sys.executable, "-c", CLIENT, endpoint, str(args.seconds), "servo"])
     client.wait()
     service.stop()
+    backend.close()
     h = service.stats.history
     # the same number of ticks as the bare loop, from the end of the run (past start-up and homing)
     late = np.array(h["lateness"])[-len(bare):]
@@ -243,6 +246,7 @@ def main() -> int:
     us = 1e6
     bare_late = int((bare > thr).sum())
     ctl_late = int((late > thr).sum())
+    print(f"backend: {type(backend).__name__}")
     print(f"(1) loop at {c.rate_hz:g} Hz, {args.seconds:g} s each; a tick is late beyond {thr * 1e3:g} ms")
     print(f"    bare timer loop : lateness p50 {pct(bare, 50) * us:7.1f} us  p99 {pct(bare, 99) * us:7.1f} us  "
           f"late {bare_late} of {len(bare)}")
