@@ -15,7 +15,6 @@ from wristctl.controller import masters as M
 from wristctl.controller.clutch import (
     MasterMapping,
     TeleopState,
-    angles_to_direction,
     frequency_response,
     make_filter,
     q_from_rotvec,
@@ -25,7 +24,7 @@ from wristctl.controller.clutch import (
     swing,
 )
 from wristctl.controller.simulated_master import HandPath, Schedule
-from wristctl.kinematics import quaternion
+from wristctl.kinematics import angles_to_direction, quaternion
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 RATE = 250.0
