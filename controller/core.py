@@ -252,11 +252,17 @@ class ControllerCore:
             self._power_off(now)
             self.setpoint = self.smoother.sample(now)
             return
-        if self.halting:
-            # the drive stops its own motion: follow it, and hold where it comes to rest
+        if self.halting and (all(abs(v) < HALTED_MM_S for v in st.velocity)
+                             or now - self.halting_since > DISABLE_STOP_TIMEOUT_S):
+            self.halting = False
+        if self.homing or self.halting:
+            # the drive moves by itself (homing, or stopping it): the setpoint follows what it measures, so
+            # that whatever comes next (pause, disable, the end of the homing) starts from where it really is
             self._hold_measured()
-            if all(abs(v) < HALTED_MM_S for v in st.velocity) or now - self.halting_since > DISABLE_STOP_TIMEOUT_S:
-                self.halting = False
+            sp = Setpoint(st.position, st.velocity, (0.0, 0.0))
+            self.backend.write(now, dt, MotorCommand(st.position))
+            self.setpoint = sp
+            return
         sp = self.smoother.sample(now)
         for i in range(2):
             if not abs(sp.position[i]) <= self.limits[i] + 1e-9:
@@ -264,11 +270,8 @@ class ControllerCore:
                                   "joint limit", now)
                 break
         else:
-            if self.homing or self.halting:
-                self.backend.write(now, dt, MotorCommand(st.position))
-            else:
-                status = self.backend.write(now, dt, MotorCommand(sp.position, sp.velocity))
-                self._span("drive refusing setpoints", "setpoint_js", not status.accepted, status.message)
+            status = self.backend.write(now, dt, MotorCommand(sp.position, sp.velocity))
+            self._span("drive refusing setpoints", "setpoint_js", not status.accepted, status.message)
         self.setpoint = sp
 
     def _follow_backend(self, now: float, st: MotorState) -> None:
@@ -391,15 +394,15 @@ class ControllerCore:
                        f"{math.degrees(cmd.phi):.2f} deg: saturated at theta_max {math.degrees(res.theta_goal):.2f} deg "
                        "(setpoint_cp.saturated is true while this lasts)")
             return Goal(q, res.saturated, res.theta_goal, cmd.phi)
-        q = list(cmd.position)
+        pos = list(cmd.position)
         clamped = []
         for i in range(2):
-            if abs(q[i]) > self.limits[i]:
-                clamped.append(f"position[{i}] = {q[i]!r} mm clamped to {math.copysign(self.limits[i], q[i])!r} mm")
-                q[i] = math.copysign(self.limits[i], q[i])
+            if abs(pos[i]) > self.limits[i]:
+                clamped.append(f"position[{i}] = {pos[i]!r} mm clamped to {math.copysign(self.limits[i], pos[i])!r} mm")
+                pos[i] = math.copysign(self.limits[i], pos[i])
         self._span(f"{name} clamping", name, bool(clamped),
                    f"{name}: " + "; ".join(clamped) + " (beyond the joint limits)" if clamped else None)
-        return Goal((q[0], q[1]), bool(clamped))
+        return Goal((pos[0], pos[1]), bool(clamped))
 
     def _state_command(self, now: float, name: str, c: str) -> None:
         s = self.state

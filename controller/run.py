@@ -80,7 +80,8 @@ def build_service(opts: RunOptions) -> ControllerService:
                                 priority=rt.priority if opts.rt_priority is None else opts.rt_priority,
                                 lock_memory=rt.lock_memory, cpus=rt.cpus if opts.cpus is None else tuple(opts.cpus))
     return ControllerService(cfg, backend, model, zconf, prefix=opts.prefix,
-                             fault_injection=opts.fault_injection, tracker=tracker, realtime=realtime)
+                             fault_injection=opts.fault_injection, tracker=tracker, realtime=realtime,
+                             demote_helpers=True)
 
 
 def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = False) -> SessionConfig:

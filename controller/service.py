@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import queue
 import threading
 import time
@@ -39,6 +40,7 @@ import numpy as np
 from wristctl.config import Config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore
+from wristctl.controller.feedback import Tracker
 from wristctl.controller.inbox import SERVO, Inbox
 from wristctl.controller.realtime import (
     MIN_SLEEP_FRACTION,
@@ -61,6 +63,7 @@ BLOCK_TIMEOUT_S = 0.1         # a reliable put waits this long on a subscriber t
                               # zenoh closes that subscriber's link (zenoh's default: 5 s)
 DROP_TIMEOUT_S = 0.0002       # a stream put waits this long on a full queue before it is dropped (default 1 ms)
 _SANE_S = 86400.0             # a measured duration beyond a day is no measurement (a stamp from elsewhere)
+HELPER_NICE = 5               # zenoh's threads and the publishers run this much nicer than the loop
 _STOP = object()
 
 
@@ -102,7 +105,7 @@ class ErrorLimiter:
         self._sent[key] = self._sent.get(key, 0) + 1
         return True
 
-    def tick(self, now: float, stamp: float) -> list[dict]:
+    def tick(self, now: float, stamp: float) -> list[dict[str, Any]]:
         """At monotonic time `now`: when a window has ended, its summaries (stamped `stamp`), and a new window."""
         if self._window_start is None:
             self._window_start = now
@@ -112,11 +115,11 @@ class ErrorLimiter:
         self._sent.clear()
         return self._summaries(stamp, self.WHY)
 
-    def flush(self, stamp: float) -> list[dict]:
+    def flush(self, stamp: float) -> list[dict[str, Any]]:
         """The summaries of what is held back now (at shutdown)."""
         return self._summaries(stamp, "(flood)")
 
-    def _summaries(self, stamp: float, why: str) -> list[dict]:
+    def _summaries(self, stamp: float, why: str) -> list[dict[str, Any]]:
         out = [{"stamp": stamp, "key": k, "message": f"{n} more error(s) on {k} held back {why}"}
                for k, n in self._held.items()]
         self._held.clear()
@@ -161,22 +164,25 @@ class ControllerService:
         The session configuration (see `controller.transport.session_config`).
     prefix : str
         The device prefix of every key.
+    demote_helpers : bool
+        Run zenoh's threads and the publishers HELPER_NICE below the loop (`wristctl run` does; an
+        embedding program may not want the thread that starts the service lowered).
     realtime : RealtimeSettings, optional
         Real-time operation of the loop thread (default: controller.toml's [realtime]); what was
         granted is `realtime_status`, logged, and carried by `stats`.
     """
 
     def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: SessionConfig,
-                 prefix: str | None = None, fault_injection: bool = False, tracker=None,
-                 realtime: RealtimeSettings | None = None) -> None:
+                 prefix: str | None = None, fault_injection: bool = False, tracker: Tracker | None = None,
+                 realtime: RealtimeSettings | None = None, demote_helpers: bool = False) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.prefix = prefix or self.c.zenoh.prefix
         self.backend = backend
         self.model = model
         self._zconf = zenoh_config
-        self._streams: queue.SimpleQueue = queue.SimpleQueue()
-        self._reliable: queue.SimpleQueue = queue.SimpleQueue()
+        self._streams: queue.SimpleQueue[Any] = queue.SimpleQueue()  # (name, message), or _STOP
+        self._reliable: queue.SimpleQueue[Any] = queue.SimpleQueue()  # (name, message), or _STOP
         self.core = ControllerCore(cfg, backend, model, self._enqueue, tracker=tracker, prefix=self.prefix)
         self.inbox: Inbox | None = None
         self.stats = LoopStats()
@@ -188,6 +194,9 @@ class ControllerService:
         self.published = 0
         self.fault_injection = fault_injection
         self._said: set[str] = set()   # figures already logged as unusable (once each)
+        self._limiter = ErrorLimiter(self.c.errors_per_second)  # used on the loop's thread only
+        self._go = threading.Event()   # the session is open (or failed): the loop may start
+        self.demote_helpers = demote_helpers
         rt = self.c.realtime
         self.realtime = realtime or RealtimeSettings(rt.enabled, rt.priority, rt.lock_memory, rt.cpus)
         self.realtime_status = RealtimeStatus(requested=self.realtime.enabled)  # what the loop thread was granted
@@ -195,7 +204,29 @@ class ControllerService:
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> ControllerService:
-        """Open the session, declare every key, start the publisher and the loop."""
+        """Open the session, declare every key, start the publisher and the loop.
+
+        The loop thread is made first; then, with `demote_helpers`, the calling thread lowers its
+        own priority by HELPER_NICE before it opens the zenoh session and starts the publishers,
+        so that zenoh's threads and the publishers (which inherit it) run below the loop.
+        """
+        self._loop_thread = threading.Thread(target=self._loop, name="wristctl loop", daemon=True)
+        self._loop_thread.start()
+        if self.demote_helpers:
+            try:
+                os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + HELPER_NICE)  # this thread
+            except OSError as e:
+                log.warning("could not lower the priority of zenoh's threads and the publishers: %s", e)
+        try:
+            self._open()
+        finally:
+            self._go.set()
+        self._loop_ready.wait(5.0)  # the loop has asked for its scheduling: realtime_status says what it got
+        log.info("controller up: prefix %r, model %s, %g Hz, backend %s",
+                 self.prefix, self.model.name, self.c.rate_hz, type(self.backend).__name__)
+        return self
+
+    def _open(self) -> None:
         limit_session(self._zconf, max_message_bytes=max_message(self.c.max_payload_bytes),
                       block_timeout_s=BLOCK_TIMEOUT_S, drop_timeout_s=DROP_TIMEOUT_S)
         self._bus = bus = Bus(self._zconf)
@@ -217,18 +248,13 @@ class ControllerService:
         ]
         for th in self._pub_threads:
             th.start()
-        self._loop_thread = threading.Thread(target=self._loop, name="wristctl loop", daemon=True)
-        self._loop_thread.start()
-        self._loop_ready.wait(5.0)  # the loop has asked for its scheduling: realtime_status says what it got
-        log.info("controller up: prefix %r, model %s, %g Hz, backend %s",
-                 self.prefix, self.model.name, self.c.rate_hz, type(self.backend).__name__)
-        return self
 
     def stop(self, timeout: float = 5.0) -> None:
         """Bring the motors to rest, disable them, flush the last messages and close the session."""
         self._stop.set()
         if self._loop_thread is not None:
             self._loop_thread.join(timeout)
+        self._summaries(self._limiter.flush(time.time()))  # what the rate limit still holds back
         self._streams.put(_STOP)
         self._reliable.put(_STOP)
         for th in self._pub_threads:
@@ -266,6 +292,9 @@ class ControllerService:
     def _loop(self) -> None:
         self.realtime_status = enter_realtime(self.realtime)
         self._loop_ready.set()
+        self._go.wait()
+        if self.inbox is None:  # the session could not be opened: start() raises
+            return
         fifo = self.realtime_status.fifo
         period = 1.0 / self.c.rate_hz
         min_sleep = MIN_SLEEP_FRACTION * period
@@ -318,6 +347,7 @@ class ControllerService:
                 missed = math.floor((now - deadline) / period) + 1
                 st.skipped += missed
                 deadline += missed * period
+            self._summaries(self._limiter.tick(now, time.time()))
             if now >= next_stats:
                 next_stats += 1.0 / self.c.stats_rate_hz
                 self._publish_stats(now)
@@ -372,8 +402,16 @@ class ControllerService:
             log.warning("%s (said once)", message)
 
     # ------------------------------------------------------------ publisher
-    def _enqueue(self, name: str, message: dict) -> None:
+    def _enqueue(self, name: str, message: dict[str, Any]) -> None:
+        """Hand a message to its publisher (on the loop's thread). Errors beyond the rate limit are only
+        counted here, so a flood of bad commands costs the publisher (and the interpreter) nothing."""
+        if name == P.ERROR and not self._limiter.admit(message["key"]):
+            return
         (self._reliable if name in _RELIABLE else self._streams).put((name, message))
+
+    def _summaries(self, messages: list[dict[str, Any]]) -> None:
+        for m in messages:
+            self._reliable.put((P.ERROR, m))
 
     def _stream_publisher(self) -> None:
         """Sends the streams; when it has fallen behind, only the newest message of each stream."""
@@ -386,7 +424,7 @@ class ControllerService:
                     items.append(q.get_nowait())
                 except queue.Empty:
                     break
-            newest: dict[str, dict] = {}
+            newest: dict[str, dict[str, Any]] = {}
             stop = False
             for item in items:
                 if item is _STOP:
@@ -400,28 +438,16 @@ class ControllerService:
                 return
 
     def _reliable_publisher(self) -> None:
-        """Sends operating_state, error and stats in order, errors rate-limited per key."""
+        """Sends operating_state, error and stats in order (errors already rate-limited by `_enqueue`)."""
         enter_helper_realtime(self.realtime)  # below the loop, but never preempted while holding the GIL
-        limiter = ErrorLimiter(self.c.errors_per_second)
         while True:
-            try:
-                item = self._reliable.get(timeout=0.2)
-            except queue.Empty:
-                item = None
-            for summary in limiter.tick(time.monotonic(), time.time()):
-                self._send(P.ERROR, summary)
-            if item is None:
-                continue
+            item = self._reliable.get()
             if item is _STOP:
-                for summary in limiter.flush(time.time()):
-                    self._send(P.ERROR, summary)
                 return
             name, message = item
-            if name == P.ERROR and not limiter.admit(message["key"]):
-                continue
             self._send(name, message)
 
-    def _send(self, name: str, message: dict) -> None:
+    def _send(self, name: str, message: dict[str, Any]) -> None:
         try:
             self._pubs[name].put(P.encode(message))
             self.published += 1

@@ -249,3 +249,26 @@ def test_every_state_command_in_every_state_keeps_to_the_table():
             h.send(P.MOVE_JP, {"position": [float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3))]})
         h.step(int(rng.integers(1, 40)))
     _pairs_ok([m["state"] for m in h.states()])
+
+
+@pytest.mark.parametrize("then", ["pause", "disable"])
+def test_the_setpoint_follows_a_homing_so_pausing_or_disabling_it_makes_no_jump(then):
+    """While the drive homes by itself the setpoint is where the drive is; stopping the homing steps nothing."""
+    sim = dataclasses.replace(CFG.hal.sim, initial_position=(2.9, -2.9))
+    h = Harness(dataclasses.replace(CFG, hal=dataclasses.replace(CFG.hal, sim=sim)))
+    h.send(P.STATE_COMMAND, {"command": "enable"})
+    h.step()
+    h.send(P.STATE_COMMAND, {"command": "home"})
+    h.run(0.3)
+    assert h.core.homing
+    k0 = len(h.samples) - 1
+    h.send(P.STATE_COMMAND, {"command": then})
+    h.run(0.5)
+    vmax = MOTION.max_velocity[0]
+    for (t0, a), (t1, b) in zip(h.samples[k0 - 200:], h.samples[k0 - 199:]):
+        for i in range(2):
+            assert abs(b.position[i] - a.position[i]) <= vmax * (t1 - t0) + 1e-9, (t1, a, b)
+    if then == "disable":
+        assert h.core.state == "DISABLED"
+    else:
+        assert h.core.state == "PAUSED" and not h.core.homed
