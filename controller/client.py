@@ -42,7 +42,7 @@ class Feedback:
 
 
 #: What each state command leads to, as a test on operating_state.
-_EXPECT: dict[str, Callable[[dict], bool]] = {
+_EXPECT: dict[str, Callable[[dict[str, Any]], bool]] = {
     "enable": lambda s: s["state"] == "ENABLED",
     "disable": lambda s: s["state"] == "DISABLED",
     "home": lambda s: s["state"] == "ENABLED" and s["is_homed"] and not s["is_busy"],
@@ -83,7 +83,7 @@ class WristClient:
 
     def __init__(self, connect: Sequence[str] | None = None, prefix: str | None = None,
                  zenoh_config: str | None = None, mode: str = "peer",
-                 on_message: Callable[[str, dict, float], None] | None = None,
+                 on_message: Callable[[str, dict[str, Any], float], None] | None = None,
                  secrets: str | None = None, principal: str | None = None,
                  allow_insecure_permissions: bool = False) -> None:
         settings = load_config().controller.zenoh
@@ -116,7 +116,11 @@ class WristClient:
         self._reliable_pub = {n: self._bus.publisher(P.key(self.prefix, n), reliable=True)
                               for n in (P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP)}
         for name in P.FEEDBACK_KEYS:
-            self._bus.subscribe(P.key(self.prefix, name), lambda _k, b, n=name: self._receive(n, b))
+
+            def on_feedback(_k: str, b: bytes, n: str = name) -> None:
+                self._receive(n, b)
+
+            self._bus.subscribe(P.key(self.prefix, name), on_feedback)
 
     def __enter__(self) -> "WristClient":
         return self
@@ -146,7 +150,7 @@ class WristClient:
         if self._on_message is not None:
             self._on_message(name, msg, now)
 
-    def set_on_message(self, callback: Callable[[str, dict, float], None] | None) -> None:
+    def set_on_message(self, callback: Callable[[str, dict[str, Any], float], None] | None) -> None:
         """Replace the callback that sees every feedback message."""
         self._on_message = callback
 
@@ -155,7 +159,7 @@ class WristClient:
         with self._cond:
             return self._latest.get(name)
 
-    def wait_for(self, name: str, predicate: Callable[[dict], bool] = lambda m: True,
+    def wait_for(self, name: str, predicate: Callable[[dict[str, Any]], bool] = lambda m: True,
                  timeout: float = 5.0, after: float | None = None) -> Feedback:
         """Wait until the newest `name` message (arrived after `after`, monotonic) satisfies `predicate`."""
         deadline = time.monotonic() + timeout
@@ -170,7 +174,7 @@ class WristClient:
                                       f"{fb.value if fb else None}; recent errors: {self.recent_errors()}")
                 self._cond.wait(left)
 
-    def wait_errors(self, count: int, timeout: float = 5.0, start: int = 0) -> list[dict]:
+    def wait_errors(self, count: int, timeout: float = 5.0, start: int = 0) -> list[dict[str, Any]]:
         """Wait until at least `count` errors arrived since index `start`; return them."""
         deadline = time.monotonic() + timeout
         with self._cond:
@@ -217,22 +221,22 @@ class WristClient:
         expect = _EXPECT[command]
         return self.wait_for(P.OPERATING_STATE, expect, timeout, after=sent).value
 
-    def enable(self, timeout: float = 5.0) -> dict:
+    def enable(self, timeout: float = 5.0) -> dict[str, Any]:
         return self.command("enable", timeout=timeout)  # type: ignore[return-value]
 
-    def disable(self, timeout: float = 5.0) -> dict:
+    def disable(self, timeout: float = 5.0) -> dict[str, Any]:
         return self.command("disable", timeout=timeout)  # type: ignore[return-value]
 
-    def home(self, timeout: float = 15.0) -> dict:
+    def home(self, timeout: float = 15.0) -> dict[str, Any]:
         return self.command("home", timeout=timeout)  # type: ignore[return-value]
 
-    def pause(self, timeout: float = 5.0) -> dict:
+    def pause(self, timeout: float = 5.0) -> dict[str, Any]:
         return self.command("pause", timeout=timeout)  # type: ignore[return-value]
 
-    def resume(self, timeout: float = 5.0) -> dict:
+    def resume(self, timeout: float = 5.0) -> dict[str, Any]:
         return self.command("resume", timeout=timeout)  # type: ignore[return-value]
 
-    def reset(self, timeout: float = 5.0) -> dict:
+    def reset(self, timeout: float = 5.0) -> dict[str, Any]:
         return self.command("reset", timeout=timeout)  # type: ignore[return-value]
 
     def _next_seq(self, seq: int | None) -> int:
@@ -277,7 +281,7 @@ class WristClient:
         """A complete jerk-limited motion to these displacements (mm)."""
         self._move(P.MOVE_JP, {"position": [float(x) for x in position]}, wait, timeout)
 
-    def _move(self, name: str, goal: dict, wait: bool, timeout: float) -> None:
+    def _move(self, name: str, goal: dict[str, Any], wait: bool, timeout: float) -> None:
         sent = time.monotonic()
         self._reliable_pub[name].put(P.encode(goal))
         if not wait:

@@ -15,7 +15,7 @@ from wristctl.controller.smoothing import Setpoint
 from wristctl.hal import MotorState, wire_displacements
 from wristctl.kinematics import WristModel, quaternion
 
-Publish = Callable[[str, dict], None]
+Publish = Callable[[str, dict[str, Any]], None]
 
 
 class Tracker(Protocol):
@@ -60,7 +60,7 @@ class Feedback:
         self._state_period = 1.0 / state_rate_hz
         self._next_feedback = 0.0
         self._next_state = 0.0
-        self._published: tuple | None = None
+        self._published: tuple[str, bool, bool, str | None] | None = None
         self._wall_offset: float | None = None  # wall clock minus the loop's clock, resynchronised each second
         self._next_sync = 0.0
 
@@ -121,7 +121,7 @@ class Feedback:
         g.update(stamp=stamp, seq=seq, saturated=saturated)
         self.publish(P.SETPOINT_CP, g)
 
-    def pose(self, q: tuple[float, float]) -> dict:
+    def pose(self, q: tuple[float, float]) -> dict[str, Any]:
         """Cartesian feedback of q, clipped into the joint limits the model is defined on."""
         lim = self.limits
         qc = (max(-lim[0], min(lim[0], q[0])), max(-lim[1], min(lim[1], q[1])))

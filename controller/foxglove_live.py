@@ -130,7 +130,8 @@ def layout(prefix: str = "wrist") -> str:
     """
     import foxglove.layouts as fl
 
-    t = lambda name: topic(prefix, name)  # noqa: E731
+    def t(name: str) -> str:
+        return topic(prefix, name)
 
     def angle(field: str) -> fl.PlotPanel:
         return fl.PlotPanel(

@@ -12,8 +12,10 @@ import signal
 import socket
 import subprocess
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from wristctl.controller.client import ClientError, WristClient
 
@@ -24,7 +26,7 @@ log = logging.getLogger(__name__)
 class Controller:
     """A controller this runner started (None when one was already running)."""
 
-    process: subprocess.Popen | None
+    process: subprocess.Popen[bytes] | None
 
     def stop(self) -> None:
         if self.process is not None and self.process.poll() is None:
@@ -45,7 +47,8 @@ def start_controller(endpoint: str, prefix: str | None = None, plant: str = "mot
     return Controller(subprocess.Popen(cmd, stdout=logf, stderr=logf))
 
 
-def connect(endpoint: str, prefix: str | None, on_message, start_if_missing: bool = True,
+def connect(endpoint: str, prefix: str | None, on_message: Callable[[str, dict[str, Any], float], None] | None,
+            start_if_missing: bool = True,
             probe_s: float = 2.0, secrets: str | None = None, plant: str = "motors") -> tuple[WristClient, Controller]:
     """A client connected to a controller on `endpoint`; start one there if none answers."""
     client = WristClient(connect=[endpoint], prefix=prefix, on_message=on_message, secrets=secrets)

@@ -225,7 +225,7 @@ SPACEMOUSE_VENDORS = (0x046D, 0x256F)
 def open_spacemouse(path: str | None = None) -> Iterator[bytes]:
     """Reports from the first 3Dconnexion device (or the hidraw `path`), through hidapi (``pip install hidapi``)."""
     try:
-        import hid  # type: ignore[import-not-found]
+        import hid
     except ImportError:
         raise RuntimeError("the SpaceMouse needs hidapi: pip install 'wristctl[devices]'") from None
     dev = hid.device()
@@ -250,7 +250,7 @@ def open_spacemouse(path: str | None = None) -> Iterator[bytes]:
 def open_gamepad(path: str | None = None) -> tuple[dict[int, tuple[int, int]], Iterator[tuple[int, int, int]]]:
     """The absinfo and the events of an evdev gamepad (`path`, or the first with sticks), through python-evdev."""
     try:
-        import evdev  # type: ignore[import-not-found]
+        import evdev
     except ImportError:
         raise RuntimeError("the gamepad needs python-evdev (Linux): pip install 'wristctl[devices]'") from None
     if path is None:
@@ -470,7 +470,7 @@ def feed_device(runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecode
     runner.push("rate", (0.0, 0.0, 0.0))
 
 
-def paced(items: Iterable[tuple[float, ...]], stop: threading.Event, speed: float = 1.0) -> Iterator[Any]:
+def paced(items: Iterable[tuple[Any, ...]], stop: threading.Event, speed: float = 1.0) -> Iterator[Any]:
     """A recording's items at their recorded times (the first at once); yields each without its time."""
     start = time.monotonic()
     t0: float | None = None

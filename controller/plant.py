@@ -147,6 +147,7 @@ class TwinTracker:
                     self._cv.wait()
                 if self._closed:
                     return
+                assert self._request is not None  # not closed: the loop above waited for one
                 q, sampled, token = self._request
                 self._request = None
                 self._busy = True
@@ -250,4 +251,5 @@ def _rotation(theta: float, phi: float) -> np.ndarray:
     c, s = math.cos(phi), math.sin(phi)
     rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     ry = np.array([[math.cos(theta), 0, math.sin(theta)], [0, 1, 0], [-math.sin(theta), 0, math.cos(theta)]])
-    return rz @ ry @ rz.T
+    out: np.ndarray = rz @ ry @ rz.T
+    return out

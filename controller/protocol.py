@@ -316,7 +316,7 @@ def _state_command(obj: dict[str, Any]) -> StateCommand:
 def _cartesian(obj: dict[str, Any]) -> CartesianGoal:
     _unknown(obj, ("direction", "theta", "phi", "orientation", "seq", "stamp"))
     seq, stamp = _meta(obj)
-    forms = [f for f in ("direction", "orientation") if f in obj]
+    forms: list[str] = [f for f in ("direction", "orientation") if f in obj]
     if "theta" in obj or "phi" in obj:
         forms.append("theta/phi")
     if len(forms) != 1:
@@ -396,4 +396,5 @@ def encode(message: dict[str, Any]) -> bytes:
 
 def decode(payload: bytes) -> dict[str, Any]:
     """Parse a feedback payload (for clients)."""
-    return json.loads(payload)
+    message: dict[str, Any] = json.loads(payload)
+    return message

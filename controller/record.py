@@ -92,7 +92,12 @@ class Tap:
                         break
                     got += 1
                     self.received += 1
-                    self._run(lambda n=name, b=payload: self._consumer(n, b, time.time_ns()))
+                    assert isinstance(payload, bytes)  # the channels have no max_bytes: never Oversized
+
+                    def deliver(n: str = name, b: bytes = payload) -> None:
+                        self._consumer(n, b, time.time_ns())
+
+                    self._run(deliver)
             while not self._calls.empty():
                 self._run(self._calls.get())
             if not got:
@@ -151,7 +156,11 @@ def record(
             if not writer.configured and now >= next_query:
                 answer = tap.query_config(timeout=1.0)
                 if answer is not None:
-                    tap.call(lambda a=answer: writer.configuration(a))
+
+                    def configure(a: dict[str, Any] = answer) -> None:
+                        writer.configuration(a)
+
+                    tap.call(configure)
                 next_query = time.monotonic() + 2.0
             if on_receiving is not None and tap.received:
                 on_receiving()

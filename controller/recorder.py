@@ -34,17 +34,17 @@ class Recorder:
     def __init__(self, prefix: str) -> None:
         self.prefix = prefix
         self.lock = threading.Lock()
-        self.feedback: list[tuple[str, dict]] = []
+        self.feedback: list[tuple[str, dict[str, Any]]] = []
         #: (wall-clock receive time in ns, key, message); commands at the time they were sent
-        self.timeline: list[tuple[int, str, dict]] = []
+        self.timeline: list[tuple[int, str, dict[str, Any]]] = []
 
-    def __call__(self, name: str, msg: dict, received: float) -> None:
+    def __call__(self, name: str, msg: dict[str, Any], received: float) -> None:
         now = time.time_ns()
         with self.lock:
             self.feedback.append((name, msg))
             self.timeline.append((now, name, msg))
 
-    def command(self, name: str, msg: dict) -> None:
+    def command(self, name: str, msg: dict[str, Any]) -> None:
         now = time.time_ns()
         with self.lock:
             self.timeline.append((now, name, msg))
@@ -82,11 +82,12 @@ class Session:
         if isinstance(payload, dict):
             msg = payload
         else:
-            msg, reason = _decode(name, payload)
-            if msg is None:
+            decoded, reason = _decode(name, payload)
+            if decoded is None:
                 text = bytes(payload[:4000]).decode("utf-8", errors="replace")[:1000]
                 rej = {"key": name, "reason": reason, "payload": text, "size": len(payload)}
                 return [Out("rejected", schema_title("rejected"), rej, received_ns, received_ns)]
+            msg = decoded
             data = bytes(payload)
         out = [Out(name, schema_title(name), msg, received_ns, stamp_ns(msg, received_ns), data)]
         for derived, m in self.derive.feed(name, msg):

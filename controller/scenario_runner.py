@@ -14,7 +14,7 @@ import json
 import time
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
@@ -25,18 +25,26 @@ from wristctl.scenarios import RunRecord, Scenario, ScenarioError, compute, load
 from wristctl.scenarios.plots import plot_run
 from wristctl.scenarios.loader import resolve
 
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
+
+
 def prepare(client: WristClient) -> None:
     """Bring the controller to ENABLED and homed, whatever state it is in."""
     st = client.latest(P.OPERATING_STATE)
     state = st.value if st else client.wait_for(P.OPERATING_STATE).value
     if state["state"] == "FAULT":
         client.reset()
-        state = client.latest(P.OPERATING_STATE).value
+        st = client.latest(P.OPERATING_STATE)
+        assert st is not None  # one has arrived (above), and the newest is always kept
+        state = st.value
     if state["state"] == "PAUSED":
         client.resume()
     elif state["state"] != "ENABLED":
         client.enable()
-    if not client.latest(P.OPERATING_STATE).value["is_homed"]:
+    st = client.latest(P.OPERATING_STATE)
+    assert st is not None  # one has arrived (above), and the newest is always kept
+    if not st.value["is_homed"]:
         client.home()
 
 
@@ -83,7 +91,7 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
     return rec
 
 
-def _progress(enabled: bool, scenario: Scenario):
+def _progress(enabled: bool, scenario: Scenario) -> tuple[Progress, TaskID] | None:
     if not enabled:
         return None
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
@@ -111,7 +119,7 @@ def write_report(rec: RunRecord, recorder: Recorder, out: Path, source: str | No
     return metrics
 
 
-def _write_recording(rec: RunRecord, prefix: str, timeline: list[tuple[int, str, dict]], path: Path,
+def _write_recording(rec: RunRecord, prefix: str, timeline: list[tuple[int, str, dict[str, Any]]], path: Path,
                      source: str | None) -> Path:
     """The run's MCAP: typed channels, the scene, the controller's configuration, versions, the scenario and its seed."""
     sc = rec.scenario
@@ -149,7 +157,7 @@ def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None
     recorder = Recorder(prefix or "wrist")
     ctl = Controller(None)
     own = client is None
-    if own:
+    if client is None:
         client, ctl = connect(endpoint, prefix, recorder, start_if_missing=start_if_missing and secrets is None,
                               secrets=secrets, plant=plant)
     else:

@@ -23,8 +23,12 @@ import re
 import secrets
 import stat
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from wristctl.config import DEFAULT_DIR, ConfigError
+
+if TYPE_CHECKING:
+    import zenoh
 
 log = logging.getLogger("wristctl.security")
 
@@ -99,7 +103,7 @@ def init_secrets(directory: Path | str, hosts: tuple[str, ...] = ("localhost", "
     _private_dir(d)
     now = datetime.datetime.now(datetime.timezone.utc)
 
-    def write_key(path: Path, key) -> None:
+    def write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
         _write(path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                        serialization.NoEncryption()), 0o600)
 
@@ -238,7 +242,7 @@ def render_acl(text: str, bindings: dict[str, str]) -> str:
                          "subjects": [who]})
         ids.append(who)
 
-    def block(items: list) -> str:
+    def block(items: list[dict[str, Any]]) -> str:
         return "".join(json.dumps(i) + ",\n    " for i in items)
 
     for marker, value in (("// {{operator rules}}", block(rules)), ("// {{operator subjects}}", block(subjects)),
@@ -250,7 +254,7 @@ def render_acl(text: str, bindings: dict[str, str]) -> str:
 
 def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: list[str] | None = None,
                   connect: list[str] | None = None, config_dir: Path | None = None, template: Path | None = None,
-                  allow_insecure_permissions: bool = False):
+                  allow_insecure_permissions: bool = False) -> zenoh.Config:
     """The zenoh configuration of `principal` in `role` ("listen": the controller others connect to,
     "client": a node that connects, "router"), with every referenced file checked first. `template`
     overrides the shipped template of the role. `allow_insecure_permissions` turns the refusal of a

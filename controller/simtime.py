@@ -41,7 +41,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller import protocol as P
@@ -51,6 +51,9 @@ from wristctl.controller.recorder import Recorder
 from wristctl.hal import create_backend
 from wristctl.kinematics import WristModel, load_model
 from wristctl.scenarios import RunRecord, Scenario, ScenarioError, compute, load_scenario
+
+if TYPE_CHECKING:
+    from wristctl.kinematics.twin import Twin
 
 #: An operator message that arrives within this of a tick's time is taken by that tick (s): the
 #: float sums of send times and tick times must not decide which tick takes a message.
@@ -73,11 +76,11 @@ class SimRecorder(Recorder):
         super().__init__(prefix)
         self.clock = clock
 
-    def __call__(self, name: str, msg: dict, received: float) -> None:
+    def __call__(self, name: str, msg: dict[str, Any], received: float) -> None:
         self.feedback.append((name, msg))
         self.timeline.append((_ns(self.clock()), name, msg))
 
-    def command(self, name: str, msg: dict, at: float | None = None) -> None:
+    def command(self, name: str, msg: dict[str, Any], at: float | None = None) -> None:
         self.timeline.append((_ns(self.clock() if at is None else at), name, msg))
 
 
@@ -87,7 +90,7 @@ def _ns(t: float) -> int:
 
 # ------------------------------------------------------------------ caches (per process)
 _MODELS: dict[tuple[str, bytes], WristModel] = {}
-_TWINS: dict[bytes, Any] = {}
+_TWINS: dict[bytes, Twin] = {}
 
 
 def cached_model(cfg: Config, name: str | None = None) -> WristModel:
@@ -99,7 +102,7 @@ def cached_model(cfg: Config, name: str | None = None) -> WristModel:
     return _MODELS[key]
 
 
-def _cached_twin(cfg: Config):
+def _cached_twin(cfg: Config) -> Twin:
     from wristctl.kinematics.twin import Twin
 
     key = pickle.dumps(cfg.wrist)
@@ -129,7 +132,8 @@ class Lockstep:
 
     def __init__(self, cfg: Config, plant: str = "motors", prefix: str | None = None,
                  tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0, tracker_seed: int = 0,
-                 fault_injection: bool = False, on_publish: Callable[[str, dict, float], None] | None = None) -> None:
+                 fault_injection: bool = False,
+                 on_publish: Callable[[str, dict[str, Any], float], None] | None = None) -> None:
         from wristctl.controller.service import PER_TICK, channel_capacity
 
         c = cfg.controller
@@ -155,7 +159,7 @@ class Lockstep:
         self.prefix = self.core.prefix
         names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if fault_injection else ())
         capacity = channel_capacity(c.max_payload_bytes, len(names))
-        self._channels: dict[str, deque] = {n: deque(maxlen=capacity if n in SERVO else None) for n in names}
+        self._channels: dict[str, deque[bytes]] = {n: deque(maxlen=capacity if n in SERVO else None) for n in names}
         # the service's Inbox, on channels that this loop fills; its time budget never runs out here
         # (the budget's clock stands still within a take), so what it takes does not depend on the machine
         self.inbox = Inbox({n: _poll(ch) for n, ch in self._channels.items()}, c.max_payload_bytes,
@@ -173,7 +177,7 @@ class Lockstep:
         return self.now
 
     # ------------------------------------------------------------ the operator's side
-    def send(self, name: str, message: dict | bytes, at: float | None = None) -> None:
+    def send(self, name: str, message: dict[str, Any] | bytes, at: float | None = None) -> None:
         """An operator message on key `name`, arriving at simulated time `at` (default: now)."""
         payload = message if isinstance(message, bytes) else P.encode(message)
         self._order += 1
@@ -242,7 +246,7 @@ class Lockstep:
         return ControllerService(self.cfg, self.backend, self.model, None, prefix=self.prefix).describe()  # type: ignore[arg-type]
 
     # ------------------------------------------------------------ publishing
-    def _publish(self, name: str, message: dict) -> None:
+    def _publish(self, name: str, message: dict[str, Any]) -> None:
         if self.on_publish is not None:
             self.on_publish(name, message, self.now)
 
@@ -267,7 +271,7 @@ class Lockstep:
         self._publish(P.STATS, figures)
 
 
-def _poll(ch: deque) -> Callable[[], bytes | None]:
+def _poll(ch: deque[bytes]) -> Callable[[], bytes | None]:
     def poll() -> bytes | None:
         return ch.popleft() if ch else None
 
@@ -373,7 +377,7 @@ class Setup:
 
 
 #: operator.KEY -> (Operator field, conversion of the value given)
-_OPERATOR = {
+_OPERATOR: dict[str, tuple[str, Callable[[Any], float]]] = {
     "rate_hz": ("rate_hz", float), "jitter_s": ("jitter_s", float), "tremor_hz": ("tremor_hz", float),
     "tremor_amplitude_deg": ("tremor_amplitude", lambda v: math.radians(float(v))),
     "seed": ("seed", int), "delay_s": ("delay_s", float), "delay_jitter_s": ("delay_jitter_s", float),
@@ -471,7 +475,8 @@ def apply_overrides(cfg: Config, scenario: Scenario, overrides: dict[str, Any], 
                 raise ConfigError(f"--set {key}={value!r}: not a number") from None
             if not (math.isfinite(x) and x >= 0) or (fld == "rate_hz" and not 0 < x <= 5000):
                 raise ConfigError(f"--set {key}={value!r}: out of range")
-            op = replace(op, **{fld: x})
+            field_value: dict[str, Any] = {fld: x}  # a field named at run time
+            op = replace(op, **field_value)
         else:
             raise ConfigError(f"--set {key}: unknown key (model, plant, controller.KEY, motion.KEY, hal.sim.KEY, "
                               "operator.KEY, tracker.noise_mm, tracker.noise_deg)")

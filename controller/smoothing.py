@@ -13,6 +13,7 @@ Outputs before the first plan: the hold position given to `hold` (the measured p
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from ruckig import ControlInterface, InputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
@@ -90,7 +91,7 @@ class JointSmoother:
         """True while the accepted plan (and its tail) is still moving."""
         if self._hold is not None:
             return False
-        return t - self._t0 < self._duration + self._tail.duration
+        return t - self._t0 < self._duration + float(self._tail.duration)
 
     def plan(self, t: float, target: tuple[float, float], velocity: tuple[float, float] = (0.0, 0.0)) -> PlanResult:
         """Re-plan at time t from the present setpoint to `target` (mm, within the limits), arriving with `velocity` (mm/s)."""
@@ -138,7 +139,7 @@ class JointSmoother:
         return PlanResult(True)
 
     # ------------------------------------------------------------------
-    def _stop_plan(self, p, v, a, out: Trajectory) -> str | None:
+    def _stop_plan(self, p: Sequence[float], v: Sequence[float], a: Sequence[float], out: Trajectory) -> str | None:
         inp = self._inp
         inp.control_interface = ControlInterface.Velocity
         inp.current_position, inp.current_velocity, inp.current_acceleration = list(p), list(v), list(a)

@@ -66,7 +66,7 @@ def parse_axes(sets: list[str], random: bool = False) -> list[Axis]:
     """``KEY=V1,V2,...`` (and, for random sampling, ``KEY=LO..HI``) as axes."""
     from wristctl.controller.simtime import parse_value
 
-    axes = []
+    axes: list[Axis] = []
     for item in sets:
         key, sep, spec = item.partition("=")
         key, spec = key.strip(), spec.strip()
@@ -97,7 +97,8 @@ def variants(axes: list[Axis], random: int | None = None, seed: int = 0) -> list
     if random < 1:
         raise ConfigError(f"--random {random}: needs at least 1 variant")
     rng = _random.Random(seed)
-    return [{a.key: (rng.uniform(a.low, a.high) if a.low is not None else rng.choice(a.values)) for a in axes}
+    return [{a.key: (rng.uniform(a.low, a.high) if a.low is not None and a.high is not None else rng.choice(a.values))
+             for a in axes}
             for _ in range(random)]
 
 
@@ -160,7 +161,8 @@ def run_tasks(tasks: list[dict[str, Any]], jobs: int | None = None, dask: str | 
     if dask:
         from distributed import Client
 
-        with Client(dask) as client:
+        # distributed leaves Client.__init__ unannotated
+        with Client(dask) as client:  # type: ignore[no-untyped-call]
             return list(client.gather(client.map(run_variant, tasks, pure=False)))
     jobs = jobs or os.cpu_count() or 1
     if jobs < 1:

@@ -23,8 +23,11 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable, Iterable
+from typing import Any
 
 from wristctl.config import load_config
+from wristctl.config.controller import TeleopConfig
 from wristctl.controller import options
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
@@ -38,6 +41,7 @@ from wristctl.controller.masters import (
     feed_device,
     master_session,
 )
+from wristctl.controller.transport import Bus
 from wristctl.kinematics import quaternion
 
 log = logging.getLogger(__name__)
@@ -88,7 +92,7 @@ class Console:
         st = self.client.latest(P.OPERATING_STATE)
         return st is not None and st.value["state"] == "ENABLED" and st.value["is_homed"] and not st.value["is_busy"]
 
-    def draw(self, scr) -> None:
+    def draw(self, scr: curses.window) -> None:
         scr.erase()
         c = self.client
         st = c.latest(P.OPERATING_STATE)
@@ -119,13 +123,13 @@ def keyboard_runner(client: WristClient, console: Console) -> TeleopRunner:
     cfg = load_config().controller.teleop
     cfg = dataclasses.replace(cfg, rate_hz=RATE_HZ, scale=1.0, filter=dataclasses.replace(cfg.filter, kind="none"))
 
-    def note(status: dict) -> None:
+    def note(status: dict[str, Any]) -> None:
         console.note = status["message"]
 
     return TeleopRunner(client, MasterMapping(cfg), cfg, status=note, source="keyboard", log_events=False)
 
 
-def run(scr, client: WristClient) -> None:
+def run(scr: curses.window, client: WristClient) -> None:
     curses.curs_set(0)
     scr.nodelay(True)
     scr.keypad(True)
@@ -156,7 +160,7 @@ def run(scr, client: WristClient) -> None:
         time.sleep(max(0.0, min(next_send, next_draw) - time.monotonic()))
 
 
-def add_parser(sub) -> None:
+def add_parser(sub: Any) -> None:
     t = sub.add_parser("teleop", help="operator consoles")
     ts = t.add_subparsers(dest="teleop_kind", required=True)
     kb = ts.add_parser("keyboard", help="drive the wrist from the terminal")
@@ -216,7 +220,7 @@ def _teleop_options(p: argparse.ArgumentParser) -> None:
                    help="publish NAME/teleop_status (default: the master's prefix, or spacemouse / gamepad)")
 
 
-def _teleop_config(args: argparse.Namespace):
+def _teleop_config(args: argparse.Namespace) -> TeleopConfig:
     cfg = load_config().controller.teleop
     if args.filter is not None:
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, kind=args.filter))
@@ -232,7 +236,7 @@ def _stop_on_signals(stop: threading.Event) -> None:
         signal.signal(sig, lambda *_: stop.set())
 
 
-def _drive(args: argparse.Namespace, source: str, attach) -> int:
+def _drive(args: argparse.Namespace, source: str, attach: Callable[[TeleopRunner, Bus, threading.Event], None]) -> int:
     """Open the wrist client and a status publisher, attach the source (`attach(runner, bus, stop)`), run."""
     cfg = _teleop_config(args)
     try:
@@ -248,7 +252,8 @@ def _drive(args: argparse.Namespace, source: str, attach) -> int:
             st = client.latest(P.OPERATING_STATE)
             if st is None or st.value["state"] != "ENABLED":
                 client.enable()
-            if not client.latest(P.OPERATING_STATE).value["is_homed"]:
+            st = client.latest(P.OPERATING_STATE)
+            if st is None or not st.value["is_homed"]:
                 client.home()
         connect = getattr(args, "master_connect", None) or [args.connect]
         with master_session(settings, connect) as bus:
@@ -264,13 +269,14 @@ def _drive(args: argparse.Namespace, source: str, attach) -> int:
 
 
 def cmd_master(args: argparse.Namespace) -> int:
-    def attach(runner: TeleopRunner, bus, stop) -> None:
+    def attach(runner: TeleopRunner, bus: Bus, stop: threading.Event) -> None:
         ZenohMaster(bus, args.master, runner.push, invert_clutch=args.invert_clutch)
 
     return _drive(args, args.master, attach)
 
 
-def _device_thread(runner: TeleopRunner, decoder, inputs, stop: threading.Event) -> None:
+def _device_thread(runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecoder, inputs: Iterable[Any],
+                   stop: threading.Event) -> None:
     def read() -> None:
         try:
             feed_device(runner, decoder, inputs, stop)
@@ -286,7 +292,7 @@ def cmd_spacemouse(args: argparse.Namespace) -> int:
 
     cfg = _teleop_config(args)
 
-    def attach(runner: TeleopRunner, bus, stop) -> None:
+    def attach(runner: TeleopRunner, bus: Bus, stop: threading.Event) -> None:
         decoder = SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
         if args.replay:
             _header, records = M.read_recording(args.replay)
@@ -303,7 +309,7 @@ def cmd_gamepad(args: argparse.Namespace) -> int:
 
     cfg = _teleop_config(args)
 
-    def attach(runner: TeleopRunner, bus, stop) -> None:
+    def attach(runner: TeleopRunner, bus: Bus, stop: threading.Event) -> None:
         if args.replay:
             header, records = M.read_recording(args.replay)
             absinfo, inputs = M.gamepad_absinfo(header), M.paced(M.gamepad_events(records), stop)

@@ -32,7 +32,7 @@ import json
 import logging
 import threading
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import zenoh
 
@@ -146,7 +146,7 @@ class Bus:
             self.session = zenoh.open(conf)
         except Exception as e:  # ZError: e.g. the endpoint is in use
             raise ConnectionError(f"cannot open the zenoh session: {e}") from None
-        self._declared: list = []
+        self._declared: list[zenoh.Publisher | zenoh.Subscriber[Any] | zenoh.Queryable[Any]] = []
         self._threads: list[threading.Thread] = []
 
     def __enter__(self) -> "Bus":
@@ -155,7 +155,7 @@ class Bus:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def publisher(self, key: str, *, reliable: bool, express: bool = False):
+    def publisher(self, key: str, *, reliable: bool, express: bool = False) -> zenoh.Publisher:
         """A JSON publisher. `reliable`: blocking congestion control (never dropped), on a priority of
         its own; else stale samples may drop (a stream), on the data priority."""
         pub = self.session.declare_publisher(
@@ -187,7 +187,8 @@ class Bus:
         `max_bytes`: a payload longer than this is never copied out of zenoh; the poll gives
         ``Oversized(size)`` for it instead.
         """
-        handler = zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        handler: zenoh.handlers.RingChannel[zenoh.Sample] | zenoh.handlers.FifoChannel[zenoh.Sample] = (
+            zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity))
         sub = self.session.declare_subscriber(key, handler)
         self._declared.append(sub)
         limit = max_bytes
@@ -255,7 +256,7 @@ class Bus:
                 log.debug("undeclare: %s", e)
         self._declared.clear()
         try:
-            self.session.close()
+            self.session.close()  # type: ignore[no-untyped-call]  # zenoh's stub leaves Session.close unannotated
         except Exception as e:
             log.debug("session close: %s", e)
         for th in self._threads:
@@ -278,5 +279,7 @@ def query_replies(bus: Bus, key: str, timeout: float) -> list[tuple[str | None, 
         if reply.ok is not None:
             out.append((replier, True, reply.ok.payload.to_bytes()))
         else:
-            out.append((replier, False, reply.err.payload.to_bytes()))
+            err = reply.err
+            assert err is not None  # a reply is either ok or an error
+            out.append((replier, False, err.payload.to_bytes()))
     return out

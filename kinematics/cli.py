@@ -6,15 +6,18 @@ import argparse
 import json
 import math
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from wristctl.config import load_config
 from wristctl.kinematics.coefficients import BendingCoefficients
 from wristctl.kinematics.errors import KinematicsError
-from wristctl.kinematics.model import MODELS, Pose, load_model
+from wristctl.kinematics.model import MODELS, Pose, WristModel, load_model
 from wristctl.kinematics.workspace import GRID_DL, GRID_RATIOS, paper_grid, plot_workspace
+
+if TYPE_CHECKING:
+    from wristctl.kinematics.twin import Twin
 
 #: The paper's eq. (9) and (10): the fits of row psi = 0, highest power first.
 PAPER_EQ9_V = (0.006209, 0.02245, 0.002291)
@@ -86,15 +89,16 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        return args.func(args)
+        rc: int = args.func(args)
+        return rc
     except KinematicsError as e:
         print(f"wristctl kin: {e}", file=sys.stderr)
         return 2
 
 
-def _models(args: argparse.Namespace, names: tuple[str, ...]) -> list:
+def _models(args: argparse.Namespace, names: tuple[str, ...]) -> list[WristModel | Twin]:
     wrist = load_config(args.config).wrist
-    out = []
+    out: list[WristModel | Twin] = []
     for n in names:
         if n == "twin":
             from wristctl.kinematics.twin import Twin
@@ -103,6 +107,12 @@ def _models(args: argparse.Namespace, names: tuple[str, ...]) -> list:
         else:
             out.append(load_model(wrist, n))
     return out
+
+
+def _wrist_models(args: argparse.Namespace, names: tuple[str, ...]) -> list[WristModel]:
+    """The named kinematic models, none of them the twin (the commands that need a WristModel's methods)."""
+    wrist = load_config(args.config).wrist
+    return [load_model(wrist, n) for n in names]
 
 
 def pose_json(q: np.ndarray, pose: Pose) -> dict[str, Any]:
@@ -131,7 +141,7 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 
 def cmd_ik(args: argparse.Namespace) -> int:
-    (model,) = _models(args, (args.model,))
+    (model,) = _wrist_models(args, (args.model,))
     res = model.inverse_angles(math.radians(args.theta_deg), math.radians(args.phi_deg))
     if args.json:
         print(json.dumps({"q": res.q.tolist(), "saturated": res.saturated, "residual": res.residual}))
@@ -148,7 +158,7 @@ def cmd_ik(args: argparse.Namespace) -> int:
 def cmd_compare(args: argparse.Namespace) -> int:
     if args.reference == "twin":
         return cmd_compare_twin(args)
-    inc, cc = _models(args, ("inconstant", "constant"))
+    inc, cc = _wrist_models(args, ("inconstant", "constant"))
     Q = paper_grid()
     a, b = inc.forward_many(Q), cc.forward_many(Q)
     rows = []
@@ -347,7 +357,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
 
 def cmd_workspace(args: argparse.Namespace) -> int:
-    models = _models(args, ("inconstant", "constant"))
+    models = _wrist_models(args, ("inconstant", "constant"))
     print(f"{'phi (deg)':>9} | " + " | ".join(f"theta_max {m.name} (deg)" for m in models))
     for phi_deg in range(0, 91, 15):
         vals = [math.degrees(float(m.theta_max(math.radians(phi_deg)))) for m in models]

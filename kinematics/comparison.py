@@ -17,7 +17,7 @@ def serpentine(n: int, lim: np.ndarray) -> np.ndarray:
     return np.array([[x, y] for i, x in enumerate(a) for y in (b if i % 2 == 0 else b[::-1])])
 
 
-def compare_with_twin(models: list, twin, grid: int = 25, labels: list[str] | None = None) -> dict[str, Any]:
+def compare_with_twin(models: list[Any], twin: Any, grid: int = 25, labels: list[str] | None = None) -> dict[str, Any]:
     """Tip position error (mm) and bending-angle error (deg) of each model against the twin.
 
     `labels` names the models in the result (default: their names; two models of one kind, e.g. the

@@ -45,7 +45,8 @@ from wristctl.config import DEFAULT_DIR, WristConfig
 from wristctl.kinematics.errors import KinematicsError
 from wristctl.kinematics.model import _CSE, WristModel
 
-SX, MX = ca.SX, ca.MX
+SX = ca.SX
+MX = ca.MX
 
 FORMAT = "wristctl-fitted-1"
 #: The coefficient file shipped with wristctl, fitted to the twin of the default geometry.
@@ -77,7 +78,8 @@ class Series:
         n = self.degree
         A = np.polynomial.chebyshev.chebvander(np.asarray(x1, dtype=float), n)
         B = np.polynomial.chebyshev.chebvander(np.asarray(x2, dtype=float), n)
-        return np.einsum("nk,nk,k->n", A[:, self.i], B[:, self.j], self.c)
+        out: np.ndarray = np.einsum("nk,nk,k->n", A[:, self.i], B[:, self.j], self.c)
+        return out
 
     def casadi(self, ta: list[Any], tb: list[Any]) -> Any:
         """Evaluate on CasADi expressions given T_0..T_n of x1 (ta) and of x2 (tb): grouped by i."""
@@ -411,13 +413,13 @@ def _lstsq(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
     return c, float(np.sqrt(np.mean(loo**2)))
 
 
-def _fit_odd_even(Q, L, fx, fy, degree):
+def _fit_odd_even(Q: np.ndarray, L: float, fx: np.ndarray, fy: np.ndarray, degree: int) -> tuple[Series, float]:
     A, i, j = _design_odd_even(Q, L, degree)
     c, loo = _lstsq(A, np.concatenate([fx, fy]))
     return Series(i, j, c), loo
 
 
-def _fit_even(Q, L, fz, degree):
+def _fit_even(Q: np.ndarray, L: float, fz: np.ndarray, degree: int) -> tuple[Series, float]:
     A, pairs = _design_even(Q, L, degree)
     c, loo = _lstsq(A, fz)
     terms = {}

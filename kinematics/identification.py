@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from wristctl.config import CoefficientTables, WristConfig
@@ -29,7 +30,7 @@ def grid(rows: int, columns: int, dl_max: float = 3.0) -> tuple[np.ndarray, np.n
     return np.linspace(0.0, math.pi / 4, rows), np.linspace(0.5, dl_max, columns)
 
 
-def samples_from_twin(twin, psi: np.ndarray, dl: np.ndarray) -> list[dict[str, float]]:
+def samples_from_twin(twin: Any, psi: np.ndarray, dl: np.ndarray) -> list[dict[str, float]]:
     """The twin's tip at every grid point: q, theta (rad), position (mm)."""
     out = []
     for p in psi:
@@ -63,7 +64,7 @@ def samples_from_csv(path: Path | str) -> list[dict[str, float]]:
     return rows
 
 
-def fit_sample(s: dict[str, float], wrist: WristConfig, centre) -> tuple[float, float, float, float]:
+def fit_sample(s: dict[str, float], wrist: WristConfig, centre: ca.Function) -> tuple[float, float, float, float]:
     """(psi, dl_c, v, k) of one sample."""
     l0 = wrist.geometry.l0
     d = max(abs(s["dl1"]), abs(s["dl2"]))
@@ -118,7 +119,7 @@ def write_coefficients(tables: CoefficientTables, path: Path | str, note: str) -
     """A coefficient file in the form of wrist.toml's [coefficients] (point `coefficients_file` at it)."""
     ratios = ", ".join(repr(math.tan(p)) for p in tables.psi)
 
-    def mat(m) -> str:
+    def mat(m: tuple[tuple[float, ...], ...]) -> str:
         return "[\n" + "".join("    [" + ", ".join(f"{x:.6g}" for x in row) + "],\n" for row in m) + "]"
 
     text = (f"# {note}\n[coefficients]\ndl2_over_dl1 = [{ratios}]\n"
@@ -131,7 +132,7 @@ def write_coefficients(tables: CoefficientTables, path: Path | str, note: str) -
     return out
 
 
-def model_errors(model, samples: list[dict[str, float]]) -> dict[str, Any]:
+def model_errors(model: Any, samples: list[dict[str, float]]) -> dict[str, Any]:
     """Tip position error (mm) of a model against the samples."""
     Q = np.array([[s["dl1"], s["dl2"]] for s in samples])
     P = np.array([[s["x"], s["y"], s["z"]] for s in samples])

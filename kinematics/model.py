@@ -24,7 +24,8 @@ from wristctl.kinematics.coefficients import BendingCoefficients
 from wristctl.kinematics.errors import KinematicsError
 from wristctl.kinematics.profiles import PROFILES, Profile
 
-SX, MX = ca.SX, ca.MX
+SX = ca.SX
+MX = ca.MX
 
 #: Newton steps of the unrolled IK iteration (from the constant-curvature guess it converges
 #: to machine precision in four to five steps over the workspace).
@@ -373,7 +374,8 @@ class WristModel:
         out = self._bulk(tp, 5, self._ik_chunk if self._native else None, self.ik_plain_function, split=True)
         return IKArrays(q=out[:, 0:2], saturated=out[:, 2] > 0.5, residual=out[:, 3], theta_goal=out[:, 4])
 
-    def _bulk(self, a: np.ndarray, n_out: int, chunk_fn, plain: ca.Function, split: bool = False) -> np.ndarray:
+    def _bulk(self, a: np.ndarray, n_out: int, chunk_fn: native.NativeFunction | None, plain: ca.Function,
+              split: bool = False) -> np.ndarray:
         n = a.shape[0]
         if chunk_fn is None:
             f = plain.map(n) if n else None

@@ -60,7 +60,7 @@ def parabola_arc_length(z: SX, c: SX) -> SX:
     return 0.5 * z * (ca.sqrt(1.0 + u * u) + _asinh_over_x(u))
 
 
-def _hermite(t: SX, f0: SX, m0: SX, f1: SX, m1: SX, width: float) -> SX:
+def _hermite(t: SX, f0: SX | float, m0: SX | float, f1: SX | float, m1: SX | float, width: float) -> SX:
     """Cubic Hermite on [0, width] with values f0, f1 and slopes m0, m1 at the ends; t in [0, 1]."""
     t2, t3 = t * t, t * t * t
     return (

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import casadi as ca
@@ -32,7 +33,8 @@ from wristctl.kinematics import native
 from wristctl.kinematics.errors import KinematicsError
 from wristctl.kinematics.model import Pose, direction_to_angles
 
-SX, MX = ca.SX, ca.MX
+SX = ca.SX
+MX = ca.MX
 
 #: A warm start is taken from the previous solution only within this distance in q (mm); beyond it,
 #: Newton may land on another equilibrium branch, so the solve continues from the straight pose.
@@ -100,11 +102,11 @@ class TwinSolution:
     evaluations: int = 0
 
 
-def _hat(v):
+def _hat(v: SX) -> SX:
     return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
 
 
-def _rodrigues(w):
+def _rodrigues(w: SX) -> SX:
     """Rotation matrix of rotation vector w (exact at w = 0)."""
     th2 = ca.dot(w, w)
     th = ca.sqrt(th2 + 1e-300)
@@ -155,7 +157,7 @@ class Twin:
         kinv = ca.diag(ca.vertcat(1 / self.EI, 1 / self.EI, 1 / self.GJ))
         sinv = ca.diag(ca.vertcat(1 / self.GA, 1 / self.GA, 1 / self.EA))
 
-        def f(yy):
+        def f(yy: SX) -> SX:
             R = ca.reshape(yy[3:12], 3, 3)
             n, m = yy[12:15], yy[15:18]
             u = kinv @ (R.T @ m)
@@ -275,7 +277,8 @@ class Twin:
         """Drop the warm start: the next solve starts from the straight pose."""
         self._last = None
 
-    def solve(self, q, wext=None, x0: np.ndarray | None = None, time_budget_s: float | None = None) -> TwinSolution:
+    def solve(self, q: Sequence[float] | np.ndarray, wext: Sequence[float] | np.ndarray | None = None,
+              x0: np.ndarray | None = None, time_budget_s: float | None = None) -> TwinSolution:
         """Solve at q (mm): warm from x0 (or the last solution nearby), else by continuation from the
         last solution or from the straight pose; bounded by `max_evals` evaluations and by
         `time_budget_s` seconds (this call's, else the parameters'), beyond which it raises
@@ -337,7 +340,8 @@ class Twin:
             raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {tol:.0e})", norm)
         return self._done(qa, x, norm, total, w, budget.evals)
 
-    def _done(self, q, x, norm, iterations, w, evals) -> TwinSolution:
+    def _done(self, q: np.ndarray, x: np.ndarray, norm: float, iterations: int, w: np.ndarray,
+              evals: int) -> TwinSolution:
         _, _, pose = self._eval(x, q, w)
         R = pose[3:12].reshape(3, 3, order="F")
         d = R[:, 2]
@@ -345,11 +349,11 @@ class Twin:
         self._last = (q.copy(), w.copy(), x.copy())
         return TwinSolution(Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations, evals)
 
-    def forward(self, q) -> Pose:
+    def forward(self, q: Sequence[float] | np.ndarray) -> Pose:
         """Pose of the tool at motor displacements q (mm), as the other models give it."""
         return self.solve(q).pose
 
-    def shape(self, q, x: np.ndarray) -> np.ndarray:
+    def shape(self, q: Sequence[float] | np.ndarray, x: np.ndarray) -> np.ndarray:
         """Points along each wire, shape (4, N + 1, 3) mm, of a solution x at q."""
         out = np.asarray(self.shape_function(x, np.asarray(q, dtype=float))).ravel()
         return out.reshape(4, 3, self.params.steps + 1, order="F").transpose(0, 2, 1)

@@ -7,12 +7,14 @@ e.g. ``esd.toml: segment[2] (cone): theta_deg: missing key``.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from wristctl.config.errors import ConfigError
 from wristctl.config.reader import Section, read_toml
 from wristctl.scenarios.scenario import Operator, Scenario
-from wristctl.scenarios.segments import KINDS, Segment
+from wristctl.scenarios.segments import KINDS, Arc, Segment
 
 LIBRARY = Path(__file__).resolve().parent / "library"
 
@@ -56,14 +58,14 @@ def _theta(s: Section, key: str = "theta_deg") -> float:
     return _deg(s, key, 0.0, 180.0)
 
 
-def _opt(s: Section, key: str, fn) -> float | None:
+def _opt(s: Section, key: str, fn: Callable[[Section, str], float]) -> float | None:
     return fn(s, key) if s.has(key) else None
 
 
 def _segment(s: Section) -> Segment:
     kind = s.string("type", choices=tuple(KINDS))
     duration = s.number("duration_s", positive=True) if kind != "dots" else None
-    common: dict = {}
+    common: dict[str, Any] = {}
     if s.has("settle_s"):
         common["settle"] = s.number("settle_s", nonnegative=True)
     if s.has("saturated"):
@@ -72,15 +74,18 @@ def _segment(s: Section) -> Segment:
         seg: Segment = KINDS[kind](duration=duration, **common)
     elif kind in ("move", "step"):
         if kind == "step":
+            assert duration is not None  # every kind but dots has one
             common.setdefault("settle", min(0.4, duration))
         seg = KINDS[kind](duration=duration, theta=_theta(s), phi=_deg(s, "phi_deg"), **common)
     elif kind == "cone":
         seg = KINDS[kind](duration=duration, theta=_theta(s), phi_from=_deg(s, "phi_from_deg"),
                           phi_to=_deg(s, "phi_to_deg"), **common)
     elif kind == "arc":
-        seg = KINDS[kind](duration=duration, theta=_theta(s), phi=_deg(s, "phi_deg"),
-                          theta_from=_opt(s, "theta_from_deg", _theta), phi_from=_opt(s, "phi_from_deg", _deg), **common)
-        if (seg.theta_from is None) != (seg.phi_from is None):
+        assert duration is not None  # every kind but dots has one
+        arc = Arc(duration=duration, theta=_theta(s), phi=_deg(s, "phi_deg"),
+                  theta_from=_opt(s, "theta_from_deg", _theta), phi_from=_opt(s, "phi_from_deg", _deg), **common)
+        seg = arc
+        if (arc.theta_from is None) != (arc.phi_from is None):
             raise ScenarioError(f"{s.where('theta_from_deg')}: theta_from_deg and phi_from_deg go together")
     elif kind == "zigzag":
         seg = KINDS[kind](duration=duration, theta_a=_theta(s, "theta_a_deg"), phi_a=_deg(s, "phi_a_deg"),

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wristctl.kinematics.figures import pyplot, save_figure
 from wristctl.scenarios.metrics import RunRecord
 from wristctl.scenarios.scenario import Scenario
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
 
 
 def _phi_deg(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -21,7 +25,7 @@ def _phi_deg(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return out
 
 
-def _shade(ax, scenario: Scenario) -> None:
+def _shade(ax: Axes, scenario: Scenario) -> None:
     colours = {"saturated": "tab:red", "settle": "tab:gray", "dropout": "tab:purple"}
     seen = set()
     for s in scenario.spans():

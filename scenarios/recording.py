@@ -27,7 +27,7 @@ from mcap.writer import CompressionType, Writer
 from wristctl.scenarios import schemas
 
 try:  # optional: the mcap writer compresses only with it
-    import zstandard  # type: ignore  # noqa: F401
+    import zstandard  # noqa: F401
 
     _COMPRESSION = CompressionType.ZSTD
 except ImportError:
@@ -45,7 +45,8 @@ def topic(prefix: str, name: str) -> str:
 def schema_title(name: str) -> str:
     """The schema title of a wire key or derived channel (``measured_js`` -> ``wristctl.measured_js``)."""
     if name in schemas.WIRE:
-        return schemas.WIRE[name]["title"]
+        title: str = schemas.WIRE[name]["title"]
+        return title
     if name in schemas.DERIVED:
         return schemas.DERIVED[name]
     raise KeyError(
@@ -133,7 +134,7 @@ class RecordingWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
+            self._writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves Writer.finish unannotated
         finally:
             self._file.close()
 

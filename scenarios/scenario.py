@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -138,7 +139,8 @@ class Scenario:
         plus the operator's transport delay (s), seeded; for simulated time."""
         op = self.operator
         rng = random.Random(f"{op.seed}/transport")
-        extra = (lambda: abs(rng.gauss(0.0, op.delay_jitter_s))) if op.delay_jitter_s > 0 else (lambda: 0.0)
+        extra: Callable[[], float] = (
+            (lambda: abs(rng.gauss(0.0, op.delay_jitter_s))) if op.delay_jitter_s > 0 else (lambda: 0.0))
         return [c[0] + op.delay_s + extra() for c in commands]
 
     def _tremor(self, d: np.ndarray, t: float, pa: float, pb: float) -> np.ndarray:

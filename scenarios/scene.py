@@ -110,7 +110,7 @@ def _color(rgb: tuple[float, ...], a: float = 1.0) -> dict[str, float]:
 _IDENTITY = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
 
 
-def _entity(stamp: float, eid: str, **primitives: list) -> dict[str, Any]:
+def _entity(stamp: float, eid: str, **primitives: list[dict[str, Any]]) -> dict[str, Any]:
     e: dict[str, Any] = {
         "timestamp": time_of(stamp),
         "frame_id": "base",
@@ -268,7 +268,7 @@ class Derive:
         self._next_scene = -math.inf
         self._goal: dict[str, Any] | None = None
         self._wires: Any = None
-        self._state: tuple | None = None
+        self._state: tuple[Any, ...] | None = None
 
     def feed(self, name: str, msg: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
         try:
