@@ -118,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
             from wristctl.kinematics import cli as kin_cli
 
             return kin_cli.run(args)
-        return args.func(args)
+        code: int = args.func(args)
+        return code
     except ConfigError as e:
         print(f"wristctl: {e}", file=sys.stderr)
         return 2

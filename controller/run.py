@@ -9,6 +9,7 @@ import gc
 import logging
 import signal
 import threading
+from pathlib import Path
 
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller.realtime import RealtimeSettings
@@ -94,7 +95,8 @@ def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = F
     if secure:
         role = "router" if router else ("client" if opts.connect or opts.mode == "client" else "listen")
         return security.secure_config(security.secrets_dir(opts.secrets), principal, role,
-                                      listen=opts.listen, connect=opts.connect, template=template or None,
+                                      listen=opts.listen, connect=opts.connect,
+                                      template=Path(template) if template else None,
                                       allow_insecure_permissions=opts.allow_insecure_permissions)
     mode = "router" if router else opts.mode
     return session_config(cfg.controller.zenoh, mode=mode, listen=opts.listen, connect=opts.connect,
