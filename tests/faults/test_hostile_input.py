@@ -71,7 +71,9 @@ _fields = st.sampled_from(["command", "direction", "theta", "phi", "orientation"
 def _payloads():
     raw = st.binary(max_size=200)
     objects = st.dictionaries(_fields, _json_values, max_size=4).map(lambda d: json.dumps(d).encode())
-    deep = st.integers(1000, 20000).map(lambda n: b"[" * n + b"]" * n)
+    # within zenoh's 8 KiB message limit (beyond it, zenoh itself refuses the message and nothing reaches the
+    # controller to report); above 4096 bytes they are refused unread and reported
+    deep = st.integers(1000, 3900).map(lambda n: b"[" * n + b"]" * n)
     # beyond max_payload_bytes (4096) but within zenoh's 8 KiB message limit: refused unread, and reported
     huge = st.integers(4_200, 7_000).map(lambda n: b'{"position": [' + b"1," * (n // 2 - 8) + b"1]}")
     constants = st.sampled_from([b'{"direction": [NaN, 0, 1]}', b'{"theta": Infinity, "phi": 0}',
@@ -103,8 +105,15 @@ def test_fuzz_was_all_reported_and_nothing_moved(target):
 
 
 def test_flood_at_20_khz(target):
+    """Every flooded message that reaches the controller is reported (individually or counted in a summary),
+    or, where its ring overflowed, the overflow is said on the key. A stream is sent with dropping puts, so
+    the sender's own zenoh may drop some before they leave: the controller's count (stats) is the reference."""
     c, ctl = target
-    n0 = c.sent.get(P.SERVO_CP, 0)
+    key = f"wrist/{P.SERVO_CP}"
+    _wait_all_reported(c)  # the fuzz before this test is all in
+    rep0 = _reported(c).get(key, 0)
+    recv0 = c.wait_for(P.STATS, lambda m: m["stamp"] > time.time() + 0.01 - 1.0, timeout=5.0).value
+    recv0 = c.wait_for(P.STATS, lambda m: m["stamp"] > recv0["stamp"], timeout=5.0).value["commands_received"]
     start = time.monotonic()
     start_wall = time.time()
     sent = 0
@@ -115,13 +124,22 @@ def test_flood_at_20_khz(target):
         delay = start + sent / 20_000 - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-    c.sent[P.SERVO_CP] = n0 + sent
     end = time.time()
     assert sent >= 15_000
-    _wait_all_reported(c, timeout=20.0)
+    after = c.wait_for(P.STATS, lambda m: m["stamp"] > end + 1.5, timeout=10.0).value
+    received = after["commands_received"] - recv0
+    assert received <= sent, (received, sent)
+    deadline = time.monotonic() + 20.0
+    while _reported(c).get(key, 0) - rep0 < received and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling the recorded errors, with a deadline
+    said = [e["message"] for e in list(c.errors) if e["key"] == key]
+    overflowed = any("arrive faster than the loop parses them" in m for m in said)
+    print(f"flood: {sent} sent, {received} reached the controller, {_reported(c).get(key, 0) - rep0} reported, "
+          f"overflow said: {overflowed}, backlog ticks {after.get('servo_backlog_ticks')}")
+    assert _reported(c).get(key, 0) - rep0 >= received, "a rejection that reached the controller went unreported"
+    assert received >= 0.9 * sent or overflowed, "samples lost in silence"
     during = [m["rate_hz"] for _, m in c.rec.of(P.STATS) if start_wall <= m["stamp"] <= end + 1.0]
     assert during and min(during) > 500, during  # slowed while both cores are busy, never stalled
-    after = c.wait_for(P.STATS, lambda m: m["stamp"] > end + 1.5, timeout=10.0).value
     assert after["rate_hz"] > 950  # and back at full rate once the flood is over
     assert ctl.alive()
     s = c.latest(P.OPERATING_STATE).value

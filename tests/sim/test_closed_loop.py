@@ -154,7 +154,7 @@ def test_bad_input_over_zenoh_is_rejected_with_an_error_and_no_motion(inproc, cl
     c = client_of(endpoint)
     c.enable()
     c.home()
-    held = c.wait_for(P.SETPOINT_JS).value["position"]
+    held = c.wait_for(P.SETPOINT_JS, after=c.latest(P.OPERATING_STATE).received).value["position"]  # after homing
     for name, payload, expected in BAD:
         start = len(c.errors)
         c.put_raw(name, payload)
