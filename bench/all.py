@@ -21,8 +21,12 @@ def main() -> int:
     missed: list[str] = []
     for script in scripts:
         print(f"== bench/{script.name}", flush=True)
-        proc = subprocess.Popen([sys.executable, str(script), *ARGS.get(script.name, [])],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(
+            [sys.executable, str(script), *ARGS.get(script.name, [])],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         assert proc.stdout is not None
         for line in proc.stdout:
             print(line, end="", flush=True)

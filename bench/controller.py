@@ -31,7 +31,6 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
-
 from wristctl.config import load_config  # noqa: E402
 from wristctl.controller.launcher import free_port  # noqa: E402
 from wristctl.controller.service import ControllerService  # noqa: E402
@@ -129,13 +128,18 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> di
 
     c = cfg.controller
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    service = ControllerService(cfg, create_backend(cfg.hal, cfg.wrist.limits), load_model(cfg.wrist, c.model),
-                                session_config(c.zenoh, listen=[endpoint]),
-                                realtime=RealtimeSettings(enabled=realtime, priority=80, lock_memory=realtime))
+    service = ControllerService(
+        cfg,
+        create_backend(cfg.hal, cfg.wrist.limits),
+        load_model(cfg.wrist, c.model),
+        session_config(c.zenoh, listen=[endpoint]),
+        realtime=RealtimeSettings(enabled=realtime, priority=80, lock_memory=realtime),
+    )
     service.stats.keep_history()
     service.start()
-    op = subprocess.Popen([sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds)], stdout=subprocess.PIPE,
-                          text=True)
+    op = subprocess.Popen(
+        [sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds)], stdout=subprocess.PIPE, text=True
+    )
     assert op.stdout is not None
     assert op.stdout.readline().strip() == "STREAMING"
     ticks0, skipped0, t0 = service.stats.ticks, service.stats.skipped, time.monotonic()
@@ -150,8 +154,14 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> di
     service.stop()
     late = np.array(service.stats.history["lateness"][n0:])
     trips = int(out.split("WATCHDOG")[-1]) if "WATCHDOG" in out else -1
-    return {"rate": (ticks1 - ticks0) / (t1 - t0), "p99": pct(late, 99), "late": int((late > c.late_tick_s).sum()),
-            "skipped": skipped1 - skipped0, "trips": trips, "mode": mode}
+    return {
+        "rate": (ticks1 - ticks0) / (t1 - t0),
+        "p99": pct(late, 99),
+        "late": int((late > c.late_tick_s).sum()),
+        "skipped": skipped1 - skipped0,
+        "trips": trips,
+        "mode": mode,
+    }
 
 
 def realtime_comparison(seconds: float, load: int) -> int:
@@ -159,8 +169,10 @@ def realtime_comparison(seconds: float, load: int) -> int:
     cfg = load_config()
     c = cfg.controller
     print(f"machine: {machine()}")
-    print(f"load: {load} busy process(es) on all cores, {seconds:g} s each run; a 200 Hz operator stream "
-          "from another process during the controller runs")
+    print(
+        f"load: {load} busy process(es) on all cores, {seconds:g} s each run; a 200 Hz operator stream "
+        "from another process during the controller runs"
+    )
     quiet = bare_loop(seconds, c.rate_hz, c.late_tick_s)
     hogs = _busy(load, seconds)
     loaded = bare_loop(seconds, c.rate_hz, c.late_tick_s)
@@ -169,14 +181,12 @@ def realtime_comparison(seconds: float, load: int) -> int:
     normal = _controller_under_load(cfg, seconds, load, realtime=False)
     rt = _controller_under_load(cfg, seconds, load, realtime=True)
     us = 1e6
-    print(f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} "
-          f"{'watchdog':>9s}")
+    print(f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} {'watchdog':>9s}")
     for name, a in (("bare loop, quiet", quiet), ("bare loop, loaded", loaded)):
         late = int((a > c.late_tick_s).sum())
         print(f"{name:34s} {len(a) / seconds:10.1f} {pct(a, 99) * us:14.1f} {late:11d} {'-':>8s} {'-':>9s}")
     for name, r in (("controller, loaded", normal), ("controller, loaded, --realtime", rt)):
-        print(f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} "
-              f"{r['trips']:9d}")
+        print(f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} {r['trips']:9d}")
     print(f"    --realtime ran in: {rt['mode']}")
     goals = [
         ("--realtime loaded: rate >= 999 Hz", rt["rate"] >= 999.0),
@@ -195,13 +205,24 @@ def pct(a, q) -> float:
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--backend", metavar="NAME", help="motor backend, with its drive emulator (canopen: two emulated "
-                    "CiA 402 drives on the virtual bus); default: hal.toml's, sim")
-    ap.add_argument("--load", type=int, metavar="N",
-                    help="instead: N busy processes beside the loop, four runs side by side (quiet and loaded bare "
-                         "loop, controller loaded with and without --realtime)")
-    ap.add_argument("--realtime", action="store_true", help="with --load: the comparison includes --realtime "
-                    "(always on; kept for the command line of the README)")
+    ap.add_argument(
+        "--backend",
+        metavar="NAME",
+        help="motor backend, with its drive emulator (canopen: two emulated "
+        "CiA 402 drives on the virtual bus); default: hal.toml's, sim",
+    )
+    ap.add_argument(
+        "--load",
+        type=int,
+        metavar="N",
+        help="instead: N busy processes beside the loop, four runs side by side (quiet and loaded bare "
+        "loop, controller loaded with and without --realtime)",
+    )
+    ap.add_argument(
+        "--realtime",
+        action="store_true",
+        help="with --load: the comparison includes --realtime (always on; kept for the command line of the README)",
+    )
     args = ap.parse_args()
     if args.load is not None:
         return realtime_comparison(args.seconds, args.load)
@@ -238,8 +259,8 @@ def main() -> int:
     backend.close()
     h = service.stats.history
     # the same number of ticks as the bare loop, from the end of the run (past start-up and homing)
-    late = np.array(h["lateness"])[-len(bare):]
-    compute = np.array(h["compute"])[-len(bare):]
+    late = np.array(h["lateness"])[-len(bare) :]
+    compute = np.array(h["compute"])[-len(bare) :]
     lat = np.array(h["latency"])
     thr = c.late_tick_s
 
@@ -248,16 +269,24 @@ def main() -> int:
     ctl_late = int((late > thr).sum())
     print(f"backend: {type(backend).__name__}")
     print(f"(1) loop at {c.rate_hz:g} Hz, {args.seconds:g} s each; a tick is late beyond {thr * 1e3:g} ms")
-    print(f"    bare timer loop : lateness p50 {pct(bare, 50) * us:7.1f} us  p99 {pct(bare, 99) * us:7.1f} us  "
-          f"late {bare_late} of {len(bare)}")
-    print(f"    controller loop : lateness p50 {pct(late, 50) * us:7.1f} us  p99 {pct(late, 99) * us:7.1f} us  "
-          f"late {ctl_late} of {len(late)}")
+    print(
+        f"    bare timer loop : lateness p50 {pct(bare, 50) * us:7.1f} us  p99 {pct(bare, 99) * us:7.1f} us  "
+        f"late {bare_late} of {len(bare)}"
+    )
+    print(
+        f"    controller loop : lateness p50 {pct(late, 50) * us:7.1f} us  p99 {pct(late, 99) * us:7.1f} us  "
+        f"late {ctl_late} of {len(late)}"
+    )
     r_p99 = pct(late, 99) / pct(bare, 99)
     r_late = (ctl_late + 1) / (bare_late + 1)
     print(f"    ratio controller/bare: p99 lateness {r_p99:.2f}, late ticks {r_late:.2f} (counts + 1)")
-    print(f"(2) servo_cp publish -> applying tick: p50 {pct(lat, 50) * 1e3:.3f} ms  p99 {pct(lat, 99) * 1e3:.3f} ms "
-          f"({len(lat)} commands)")
-    print(f"    bare zenoh one-way             : p50 {pct(bare_lat_a, 50) * 1e3:.3f} ms  p99 {pct(bare_lat_a, 99) * 1e3:.3f} ms")
+    print(
+        f"(2) servo_cp publish -> applying tick: p50 {pct(lat, 50) * 1e3:.3f} ms  p99 {pct(lat, 99) * 1e3:.3f} ms "
+        f"({len(lat)} commands)"
+    )
+    print(
+        f"    bare zenoh one-way             : p50 {pct(bare_lat_a, 50) * 1e3:.3f} ms  p99 {pct(bare_lat_a, 99) * 1e3:.3f} ms"
+    )
     print(f"(3) tick compute: p50 {pct(compute, 50) * us:.1f} us  p99 {pct(compute, 99) * us:.1f} us")
     goals = [
         ("late ticks <= 1.5 x bare", r_late <= 1.5),

@@ -143,8 +143,12 @@ class Monitor:
 
 
 def run_sender(endpoint: str, keys: list[str], kind: str, size: int, seconds: float, count: int = 0) -> dict:
-    out = subprocess.run([sys.executable, "-c", SENDER, endpoint, ",".join(keys), kind, str(size), str(seconds),
-                          str(count)], capture_output=True, text=True, timeout=seconds + 120)
+    out = subprocess.run(
+        [sys.executable, "-c", SENDER, endpoint, ",".join(keys), kind, str(size), str(seconds), str(count)],
+        capture_output=True,
+        text=True,
+        timeout=seconds + 120,
+    )
     if out.returncode != 0:
         raise RuntimeError(f"sender failed: {out.stderr[-2000:]}")
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -162,8 +166,9 @@ def bare_zenoh_rate(seconds: float) -> float:
     return res["sent"]["bench/flood"] / res["seconds"]
 
 
-def phase_row(mon: Monitor, label: str, t0: float, t1: float, sent: dict[str, int] | None, rss0: float,
-              note: str = "") -> dict:
+def phase_row(
+    mon: Monitor, label: str, t0: float, t1: float, sent: dict[str, int] | None, rss0: float, note: str = ""
+) -> dict:
     stats = [m for _, m in mon.of(P.STATS, t0 + 1.0, t1 + 1.0)]  # windows that lie in the phase
     rates = [m["rate_hz"] for m in stats]
     rss = [r for t, r in mon.rss if t0 <= t <= t1 + 1.0]
@@ -230,26 +235,54 @@ def main() -> int:
         rows.append(phase_row(mon, "idle", t0, time.monotonic(), None, rss0))
 
         t0 = time.monotonic()
-        res = run_sender(endpoint, [key(P.STATE_COMMAND), key(P.MOVE_CP), key(P.SERVO_CP)], "max",
-                         c.max_payload_bytes, S)
-        rows.append(phase_row(mon, f"(a) {c.max_payload_bytes} B payloads", t0, time.monotonic(), res["sent"], rss0,
-                              f"{sum(res['sent'].values()) / res['seconds']:.0f}/s sent"))
+        res = run_sender(
+            endpoint, [key(P.STATE_COMMAND), key(P.MOVE_CP), key(P.SERVO_CP)], "max", c.max_payload_bytes, S
+        )
+        rows.append(
+            phase_row(
+                mon,
+                f"(a) {c.max_payload_bytes} B payloads",
+                t0,
+                time.monotonic(),
+                res["sent"],
+                rss0,
+                f"{sum(res['sent'].values()) / res['seconds']:.0f}/s sent",
+            )
+        )
 
         t0 = time.monotonic()
         res = run_sender(endpoint, [key(P.STATE_COMMAND), key(P.MOVE_CP), key(P.MOVE_JP)], "huge", 16 * 2**20, 0, 8)
         time.sleep(1.0)  # what the controller would report has a second to arrive
-        rows.append(phase_row(mon, "(a) 16 MiB payloads", t0, time.monotonic(), res["sent"], rss0,
-                              "refused by zenoh's transport (rx max_message_size), never reach the controller"))
+        rows.append(
+            phase_row(
+                mon,
+                "(a) 16 MiB payloads",
+                t0,
+                time.monotonic(),
+                res["sent"],
+                rss0,
+                "refused by zenoh's transport (rx max_message_size), never reach the controller",
+            )
+        )
 
         t0 = time.monotonic()
         res = run_sender(endpoint, [key(P.SERVO_JP)], "small", 0, S)
-        rows.append(phase_row(mon, "(b) small invalid, fastest", t0, time.monotonic(), res["sent"], rss0,
-                              f"{sum(res['sent'].values()) / res['seconds']:.0f}/s sent "
-                              f"(bare zenoh {bare_rate:.0f}/s)"))
+        rows.append(
+            phase_row(
+                mon,
+                "(b) small invalid, fastest",
+                t0,
+                time.monotonic(),
+                res["sent"],
+                rss0,
+                f"{sum(res['sent'].values()) / res['seconds']:.0f}/s sent (bare zenoh {bare_rate:.0f}/s)",
+            )
+        )
 
         keys = ",".join(key(n) for n in P.FEEDBACK_KEYS)
-        stalled = subprocess.Popen([sys.executable, "-c", STALLING, endpoint, keys],
-                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        stalled = subprocess.Popen(
+            [sys.executable, "-c", STALLING, endpoint, keys], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
         if stalled.stdout.readline().strip() != "READY":
             raise RuntimeError("the stalling subscriber did not start")
         tb = time.monotonic()
@@ -261,18 +294,28 @@ def main() -> int:
         t_pause = time.monotonic()
         mon.client.command("pause", wait=False)
         try:
-            pause = mon.client.wait_for(P.OPERATING_STATE, lambda m: m["state"] == "PAUSED", timeout=10.0,
-                                        after=t_pause)
+            pause = mon.client.wait_for(
+                P.OPERATING_STATE, lambda m: m["state"] == "PAUSED", timeout=10.0, after=t_pause
+            )
             paused = f"pause seen after {(pause.received - t_pause) * 1e3:.0f} ms"
         except ClientError:  # e.g. a FAULT earlier in the run: pause is refused there (reported below)
             paused = "pause not seen"
         t1 = time.monotonic()
         mon.client.wait_for(P.MEASURED_JS, timeout=10.0, after=t1)
         gaps = np.diff([t for t, _ in mon.of(P.MEASURED_JS, t0)])
-        rows.append(phase_row(mon, "(c) stopped subscriber", t0, t1, res["sent"], rss0,
-                              f"measured_js gap max {gaps.max() * 1e3:.1f} ms "
-                              f"(before the stop {base.max() * 1e3:.1f}), "
-                              f"p99 {np.percentile(gaps, 99) * 1e3:.1f} ms; {paused}"))
+        rows.append(
+            phase_row(
+                mon,
+                "(c) stopped subscriber",
+                t0,
+                t1,
+                res["sent"],
+                rss0,
+                f"measured_js gap max {gaps.max() * 1e3:.1f} ms "
+                f"(before the stop {base.max() * 1e3:.1f}), "
+                f"p99 {np.percentile(gaps, 99) * 1e3:.1f} ms; {paused}",
+            )
+        )
         os.kill(stalled.pid, signal.SIGCONT)
         faults = sorted({m["fault"] or "" for _, m in mon.of(P.OPERATING_STATE, t_start) if m["state"] == "FAULT"})
     except Exception as e:  # a crash: the controller or a client failed
@@ -298,19 +341,27 @@ def main() -> int:
         crashed = crashed or not alive or code != 0
 
     us = 1e6
-    print(f"baselines, {S:g} s each: bare timer loop lateness p99 {np.percentile(bare, 99) * us:.0f} us, "
-          f"period p99 {np.percentile(bare_periods, 99) * us:.0f} us, skipped "
-          f"{int((bare > period).sum())}; bare zenoh: one client process puts {bare_rate:.0f} small messages/s")
-    print(f"controller `wristctl run` on {endpoint}, RSS at start {rss0:.1f} MiB, max_payload_bytes "
-          f"{c.max_payload_bytes}; exit code {code}")
-    hdr = (f"| {'phase':<28} | rate p50 / min (Hz) | period p99 (us) | late | skipped | RSS growth (MiB) | sent | "
-           "received | reported | note")
+    print(
+        f"baselines, {S:g} s each: bare timer loop lateness p99 {np.percentile(bare, 99) * us:.0f} us, "
+        f"period p99 {np.percentile(bare_periods, 99) * us:.0f} us, skipped "
+        f"{int((bare > period).sum())}; bare zenoh: one client process puts {bare_rate:.0f} small messages/s"
+    )
+    print(
+        f"controller `wristctl run` on {endpoint}, RSS at start {rss0:.1f} MiB, max_payload_bytes "
+        f"{c.max_payload_bytes}; exit code {code}"
+    )
+    hdr = (
+        f"| {'phase':<28} | rate p50 / min (Hz) | period p99 (us) | late | skipped | RSS growth (MiB) | sent | "
+        "received | reported | note"
+    )
     print(hdr)
     print("|" + "---|" * 10)
     for r in rows:
-        print(f"| {r['phase']:<28} | {r['rate_p50']:7.1f} / {r['rate_min']:7.1f} | {r['period_p99_us']:15.0f} | "
-              f"{r['late']:4d} | {r['skipped']:7d} | {r['rss_max_growth']:16.1f} | {r.get('sent', '-')!s:>4} | "
-              f"{r['received']:>8} | {r.get('reported', '-')!s:>8} | {r['note']}")
+        print(
+            f"| {r['phase']:<28} | {r['rate_p50']:7.1f} / {r['rate_min']:7.1f} | {r['period_p99_us']:15.0f} | "
+            f"{r['late']:4d} | {r['skipped']:7d} | {r['rss_max_growth']:16.1f} | {r.get('sent', '-')!s:>4} | "
+            f"{r['received']:>8} | {r.get('reported', '-')!s:>8} | {r['note']}"
+        )
     goals = [
         ("rate p50 >= 990 Hz in every phase", all(r["rate_p50"] >= 990 for r in rows)),
         ("no FAULT", not faults),

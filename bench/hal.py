@@ -84,12 +84,18 @@ def main() -> int:
     r = per_call_us(cycle, n=20000)
     substeps = math.ceil(dt / cfg.hal.sim.substep_s)
     print(f"baseline (empty call in the same timer loop): p50 {base['p50_us']:.2f} us")
-    print(f"sim read+write at dt = 1 ms ({substeps} sub-steps per axis): p50 {r['p50_us']:.2f} us, p99 {r['p99_us']:.2f} us")
-    for lockstep, how in ((True, "drives in lockstep, their work included (wristctl run --emulate-drives)"),
-                          (False, "drives in their own thread, their work not included")):
+    print(
+        f"sim read+write at dt = 1 ms ({substeps} sub-steps per axis): p50 {r['p50_us']:.2f} us, p99 {r['p99_us']:.2f} us"
+    )
+    for lockstep, how in (
+        (True, "drives in lockstep, their work included (wristctl run --emulate-drives)"),
+        (False, "drives in their own thread, their work not included"),
+    ):
         c, health = canopen_paced(cfg, lockstep)
-        print(f"canopen read+write over the virtual bus at 1 kHz, {how}: p50 {c['p50_us']:.1f} us, "
-              f"p99 {c['p99_us']:.1f} us; drives at the end: {health}")
+        print(
+            f"canopen read+write over the virtual bus at 1 kHz, {how}: p50 {c['p50_us']:.1f} us, "
+            f"p99 {c['p99_us']:.1f} us; drives at the end: {health}"
+        )
     met = r["p50_us"] <= 20.0
     print(f"goal read+write <= 20 us median: {'met' if met else 'NOT MET'}")
     return 0 if met else 1

@@ -17,7 +17,6 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import baseline_us, machine, per_call_us  # noqa: E402
-
 from wristctl.config import load_config  # noqa: E402
 from wristctl.kinematics import load_model  # noqa: E402
 
@@ -52,12 +51,16 @@ def main() -> int:
         R = model.inverse_many(D)
         t_ik = time.perf_counter() - t0
         err = float(np.abs(R.q - Q).max())
-        print(f"  forward_many {N_BULK / t_fk / 1e6:5.2f} M points/s   inverse_many {N_BULK / t_ik / 1e6:5.2f} M points/s"
-              f"   (round-trip max |dq| {err:.1e} mm)")
+        print(
+            f"  forward_many {N_BULK / t_fk / 1e6:5.2f} M points/s   inverse_many {N_BULK / t_ik / 1e6:5.2f} M points/s"
+            f"   (round-trip max |dq| {err:.1e} mm)"
+        )
         if name == "inconstant":
-            goals = [("single IK <= 20 us median", ik["p50_us"] <= 20.0),
-                     ("bulk FK >= 2 M points/s", N_BULK / t_fk >= 2e6),
-                     ("bulk IK >= 2 M points/s", N_BULK / t_ik >= 2e6)]
+            goals = [
+                ("single IK <= 20 us median", ik["p50_us"] <= 20.0),
+                ("bulk FK >= 2 M points/s", N_BULK / t_fk >= 2e6),
+                ("bulk IK >= 2 M points/s", N_BULK / t_ik >= 2e6),
+            ]
             for label, met in goals:
                 print(f"  goal {label}: {'met' if met else 'NOT MET'}")
                 ok = ok and met

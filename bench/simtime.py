@@ -66,12 +66,16 @@ def main() -> int:
         cpu_x = sc.duration / best.cpu_s
         met = wall_x >= goal
         ok &= met
-        print(f"{args.scenario} on the {plant} plant: {sc.duration:.1f} s of scenario "
-              f"({best.simulated_s:.2f} s simulated, "
-              f"{best.record.extra['simulated']['ticks']} ticks) in {best.wall_s:.2f} s wall, {best.cpu_s:.2f} s CPU: "
-              f"{wall_x:.1f}x real time by the wall clock, {cpu_x:.1f}x by CPU time; the report {report_s:.1f} s more")
-        print(f"goal: {args.scenario} on the {plant} plant >= {goal:g}x real time: "
-              + ("met" if met else f"NOT MET ({wall_x:.1f}x)"))
+        print(
+            f"{args.scenario} on the {plant} plant: {sc.duration:.1f} s of scenario "
+            f"({best.simulated_s:.2f} s simulated, "
+            f"{best.record.extra['simulated']['ticks']} ticks) in {best.wall_s:.2f} s wall, {best.cpu_s:.2f} s CPU: "
+            f"{wall_x:.1f}x real time by the wall clock, {cpu_x:.1f}x by CPU time; the report {report_s:.1f} s more"
+        )
+        print(
+            f"goal: {args.scenario} on the {plant} plant >= {goal:g}x real time: "
+            + ("met" if met else f"NOT MET ({wall_x:.1f}x)")
+        )
     return 0 if ok else 0  # the goals missed are listed by bench/all.py from the lines above
 
 

@@ -25,7 +25,6 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
-
 from wristctl.config import load_config  # noqa: E402
 from wristctl.controller import protocol as P  # noqa: E402
 from wristctl.controller.client import WristClient, angle_between  # noqa: E402
@@ -50,8 +49,9 @@ def main() -> int:
     dl_max = cfg.wrist.limits.dl_max
     endpoint = free_endpoint()
     log = open(Path(os.environ.get("TMPDIR", "/tmp")) / "wristctl-soak.log", "wb")
-    proc = subprocess.Popen([str(Path(sys.executable).with_name("wristctl")), "run", "--listen", endpoint],
-                            stdout=log, stderr=log)
+    proc = subprocess.Popen(
+        [str(Path(sys.executable).with_name("wristctl")), "run", "--listen", endpoint], stdout=log, stderr=log
+    )
     violations: list[str] = []
     last_sp: list[dict] = []
     lock = threading.Lock()
@@ -66,14 +66,16 @@ def main() -> int:
                 violations.append(f"measured {msg['position']} beyond the joint limits")
         elif name == P.SETPOINT_JS:
             for i in range(2):
-                if abs(msg["velocity"][i]) > m.max_velocity[i] * (1 + 1e-9) or \
-                        abs(msg["acceleration"][i]) > m.max_acceleration[i] * (1 + 1e-9):
+                if abs(msg["velocity"][i]) > m.max_velocity[i] * (1 + 1e-9) or abs(
+                    msg["acceleration"][i]
+                ) > m.max_acceleration[i] * (1 + 1e-9):
                     violations.append(f"setpoint {msg} beyond the motion limits")
             if last_sp:
                 a = last_sp[0]
                 dt = msg["stamp"] - a["stamp"]
-                if 1e-6 < dt < 0.1 and any(abs(msg["acceleration"][i] - a["acceleration"][i]) / dt > m.max_jerk[i] * 1.05
-                                           for i in range(2)):
+                if 1e-6 < dt < 0.1 and any(
+                    abs(msg["acceleration"][i] - a["acceleration"][i]) / dt > m.max_jerk[i] * 1.05 for i in range(2)
+                ):
                     violations.append(f"jerk beyond the limit between {a} and {msg}")
             last_sp[:] = [msg]
         elif name == P.MEASURED_CP:
@@ -136,12 +138,18 @@ def main() -> int:
     for s in samples[::step] + ([samples[-1]] if (len(samples) - 1) % step else []):
         print(f"{s[0]:9.0f} {s[1]:10.1f} {s[2]:11d}")
     ticks = st.get("ticks", 0)
-    print(f"memory: {rss[0]:.1f} MiB at start, {base:.1f} after the first minute, {rss[-1]:.1f} at the end "
-          f"(growth {growth:+.1f} MiB)")
+    print(
+        f"memory: {rss[0]:.1f} MiB at start, {base:.1f} after the first minute, {rss[-1]:.1f} at the end "
+        f"(growth {growth:+.1f} MiB)"
+    )
     print(f"late ticks: {samples[-1][2]} of {ticks} ({1e3 * samples[-1][2] / max(ticks, 1):.2f} per thousand)")
-    print(f"tracking error (10 ms lag): RMS {np.sqrt(np.mean(err ** 2)):.3f} deg, p99 {np.percentile(err, 99):.3f}, "
-          f"max {err.max():.3f} deg over {len(err)} samples")
-    print(f"feedback messages: {counts['feedback']}, invariant violations: {len(violations)}, controller exit code {rc}")
+    print(
+        f"tracking error (10 ms lag): RMS {np.sqrt(np.mean(err**2)):.3f} deg, p99 {np.percentile(err, 99):.3f}, "
+        f"max {err.max():.3f} deg over {len(err)} samples"
+    )
+    print(
+        f"feedback messages: {counts['feedback']}, invariant violations: {len(violations)}, controller exit code {rc}"
+    )
     for v in violations[:5]:
         print(f"  {v}")
     grew = growth > max(8.0, 0.10 * base)

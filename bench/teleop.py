@@ -66,8 +66,9 @@ def main() -> int:
     settings = load_config().controller.zenoh
     port, mport = free_port(), free_port()
     endpoint, master_ep = f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{mport}"
-    ctl = subprocess.Popen([WRISTCTL, "run", "--listen", endpoint],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ctl = subprocess.Popen(
+        [WRISTCTL, "run", "--listen", endpoint], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     teleop = None
     try:
         stats: list[dict] = []
@@ -85,9 +86,12 @@ def main() -> int:
         bus.subscribe("wrist/servo_cp", lambda _k, b: hop.append(time.time() - json.loads(b)["stamp"]))
         status = threading.Event()
         bus.subscribe("bench/teleop_status", lambda _k, b: status.set() if b"FOLLOWING" in b else None)
-        teleop = subprocess.Popen([WRISTCTL, "teleop", "master", "--from", "bench", "--connect", endpoint,
-                                   "--master-connect", master_ep], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                  text=True)
+        teleop = subprocess.Popen(
+            [WRISTCTL, "teleop", "master", "--from", "bench", "--connect", endpoint, "--master-connect", master_ep],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         cp = bus.publisher("bench/measured_cp", reliable=False, express=True)
         hand = HandPath(seed=5)
         start = time.monotonic()
@@ -107,8 +111,10 @@ def main() -> int:
             if now - start > args.seconds + 60:
                 teleop.terminate()
                 st = client.latest("operating_state")
-                raise RuntimeError(f"the teleoperation never engaged: {teleop.communicate()[1][-1500:]}; "
-                                   f"controller {st.value if st else None}")
+                raise RuntimeError(
+                    f"the teleoperation never engaged: {teleop.communicate()[1][-1500:]}; "
+                    f"controller {st.value if st else None}"
+                )
             due = start + k / 250
             if due > now:
                 time.sleep(due - now)
@@ -126,14 +132,22 @@ def main() -> int:
     bare_a, hop_a = np.array(bare[50:]), np.array(hop[50:])
     p50s = [s["command_latency_p50_us"] / 1e3 for s in st]
     p99s = [s["command_latency_p99_us"] / 1e3 for s in st]
-    print(f"teleoperation latency ({machine()}; {args.seconds:.0f} s of a 250 Hz master, teleop at "
-          f"{load_config().controller.teleop.rate_hz:.0f} Hz)")
-    print(f"    master sample -> servo_cp arrival (1 hop past teleop): p50 {pct(hop_a, 50) * 1e3:.2f} ms  "
-          f"p99 {pct(hop_a, 99) * 1e3:.2f} ms  ({len(hop_a)} goals)")
-    print(f"    master sample -> applying tick (controller stats): p50 {np.median(p50s):.2f} ms  "
-          f"p99 {np.median(p99s):.2f} ms (worst second {max(p99s):.2f} ms; {len(st)} s)")
-    print(f"    bare zenoh one-way                                : p50 {pct(bare_a, 50) * 1e3:.3f} ms  "
-          f"p99 {pct(bare_a, 99) * 1e3:.3f} ms  ({len(bare_a)} messages)")
+    print(
+        f"teleoperation latency ({machine()}; {args.seconds:.0f} s of a 250 Hz master, teleop at "
+        f"{load_config().controller.teleop.rate_hz:.0f} Hz)"
+    )
+    print(
+        f"    master sample -> servo_cp arrival (1 hop past teleop): p50 {pct(hop_a, 50) * 1e3:.2f} ms  "
+        f"p99 {pct(hop_a, 99) * 1e3:.2f} ms  ({len(hop_a)} goals)"
+    )
+    print(
+        f"    master sample -> applying tick (controller stats): p50 {np.median(p50s):.2f} ms  "
+        f"p99 {np.median(p99s):.2f} ms (worst second {max(p99s):.2f} ms; {len(st)} s)"
+    )
+    print(
+        f"    bare zenoh one-way                                : p50 {pct(bare_a, 50) * 1e3:.3f} ms  "
+        f"p99 {pct(bare_a, 99) * 1e3:.3f} ms  ({len(bare_a)} messages)"
+    )
     return 0
 
 

@@ -17,7 +17,6 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import baseline_us, machine  # noqa: E402
-
 from wristctl.config import load_config  # noqa: E402
 from wristctl.kinematics.twin import Twin  # noqa: E402
 
@@ -27,8 +26,10 @@ def main() -> int:
     print(f"baseline (empty call in the same timer loop): p50 {baseline_us()['p50_us']:.2f} us")
     t0 = time.perf_counter()
     twin = Twin(load_config().wrist)
-    print(f"build (and compile, or load from the cache): {time.perf_counter() - t0:.2f} s; native: {twin.fast}; "
-          f"{twin.params.steps} RK4 steps per rod")
+    print(
+        f"build (and compile, or load from the cache): {time.perf_counter() - t0:.2f} s; native: {twin.fast}; "
+        f"{twin.params.steps} RK4 steps per rod"
+    )
     # warm: a 500 Hz stream along a cone (q moves about 0.01 mm between solves)
     warm, iters = [], []
     for k in range(2000):
@@ -39,8 +40,10 @@ def main() -> int:
         warm.append(time.perf_counter() - t)
         iters.append(s.iterations)
     warm_ms = np.array(warm[10:]) * 1e3
-    print(f"warm solve: p50 {np.median(warm_ms):.3f} ms, p99 {np.percentile(warm_ms, 99):.3f} ms "
-          f"({np.median(iters):.0f} Newton iterations median)")
+    print(
+        f"warm solve: p50 {np.median(warm_ms):.3f} ms, p99 {np.percentile(warm_ms, 99):.3f} ms "
+        f"({np.median(iters):.0f} Newton iterations median)"
+    )
     cold = []
     for a in np.linspace(-3, 3, 7):
         for b in np.linspace(-3, 3, 7):
@@ -49,8 +52,10 @@ def main() -> int:
             twin.solve([a, b])
             cold.append(time.perf_counter() - t)
     cold_ms = np.array(cold) * 1e3
-    print(f"cold solve by continuation over a 7x7 grid of the square: p50 {np.median(cold_ms):.1f} ms, "
-          f"max {cold_ms.max():.1f} ms")
+    print(
+        f"cold solve by continuation over a 7x7 grid of the square: p50 {np.median(cold_ms):.1f} ms, "
+        f"max {cold_ms.max():.1f} ms"
+    )
     goals = [("warm solve <= 2 ms median", np.median(warm_ms) <= 2.0), ("cold solve <= 300 ms", cold_ms.max() <= 300.0)]
     for label, met in goals:
         print(f"goal {label}: {'met' if met else 'NOT MET'}")

@@ -9,8 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from wristctl.config.errors import ConfigError, WristctlError
 from wristctl.config.controller import ControllerConfig, MotionLimits, ZenohSettings, load_controller
+from wristctl.config.errors import ConfigError, WristctlError
 from wristctl.config.hal import HalConfig, SimDriveConfig, load_hal
 from wristctl.config.wrist import CoefficientTables, Geometry, JointLimits, WristConfig, load_wrist
 
@@ -57,5 +57,8 @@ def load_config(directory: Path | str | None = None) -> Config:
     d = Path(directory) if directory is not None else DEFAULT_DIR
     if not d.is_dir():
         raise ConfigError(f"{d}: configuration directory not found")
-    return Config(wrist=load_wrist(d / "wrist.toml"), hal=load_hal(d / "hal.toml"),
-                  controller=load_controller(d / "controller.toml"))
+    return Config(
+        wrist=load_wrist(d / "wrist.toml"),
+        hal=load_hal(d / "hal.toml"),
+        controller=load_controller(d / "controller.toml"),
+    )

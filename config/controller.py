@@ -60,18 +60,24 @@ def _teleop(t: Section) -> TeleopConfig:
     rate = t.number("rate_hz", positive=True, maximum=2000.0)
     if band[1] >= rate / 2:
         raise ConfigError(f"{f.where('stopband_hz')}: {band[1]!r} Hz is not below half the stream rate {rate!r} Hz")
-    tf = TremorFilter(kind=f.string("kind", choices=("bandstop", "lowpass", "one_euro", "none")),
-                      stopband_hz=band,  # type: ignore[arg-type]
-                      stopband_db=f.number("stopband_db", minimum=3.0, maximum=80.0),
-                      order=f.integer("order", minimum=1, maximum=8),
-                      min_cutoff_hz=f.number("min_cutoff_hz", positive=True),
-                      beta=f.number("beta", nonnegative=True),
-                      d_cutoff_hz=f.number("d_cutoff_hz", positive=True))
+    tf = TremorFilter(
+        kind=f.string("kind", choices=("bandstop", "lowpass", "one_euro", "none")),
+        stopband_hz=band,  # type: ignore[arg-type]
+        stopband_db=f.number("stopband_db", minimum=3.0, maximum=80.0),
+        order=f.integer("order", minimum=1, maximum=8),
+        min_cutoff_hz=f.number("min_cutoff_hz", positive=True),
+        beta=f.number("beta", nonnegative=True),
+        d_cutoff_hz=f.number("d_cutoff_hz", positive=True),
+    )
     f.finish()
-    cfg = TeleopConfig(rate_hz=rate, scale=t.number("scale", positive=True, maximum=1.0),
-                       master_timeout_s=t.number("master_timeout_s", positive=True),
-                       max_rate_deg_s=t.number("max_rate_deg_s", positive=True),
-                       deadband=t.number("deadband", nonnegative=True, maximum=0.9), filter=tf)
+    cfg = TeleopConfig(
+        rate_hz=rate,
+        scale=t.number("scale", positive=True, maximum=1.0),
+        master_timeout_s=t.number("master_timeout_s", positive=True),
+        max_rate_deg_s=t.number("max_rate_deg_s", positive=True),
+        deadband=t.number("deadband", nonnegative=True, maximum=0.9),
+        filter=tf,
+    )
     t.finish()
     return cfg
 
@@ -90,8 +96,12 @@ def _realtime(r: Section) -> RealtimeConfig:
     cpus = r.raw("cpus")
     if not isinstance(cpus, list) or not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in cpus):
         raise ConfigError(f"{r.where('cpus')}: {cpus!r} is not a list of CPU numbers (integers >= 0)")
-    cfg = RealtimeConfig(enabled=r.boolean("enabled"), priority=r.integer("priority", minimum=1, maximum=99),
-                         lock_memory=r.boolean("lock_memory"), cpus=tuple(cpus))
+    cfg = RealtimeConfig(
+        enabled=r.boolean("enabled"),
+        priority=r.integer("priority", minimum=1, maximum=99),
+        lock_memory=r.boolean("lock_memory"),
+        cpus=tuple(cpus),
+    )
     r.finish()
     return cfg
 
@@ -127,8 +137,9 @@ def load_controller(path: Path) -> ControllerConfig:
         raise ConfigError(f"{top.where('feedback_rate_hz')}: {feedback!r} Hz exceeds the loop rate {rate!r} Hz")
     budget = top.number("parse_budget_s", positive=True)
     if budget >= 1.0 / rate:
-        raise ConfigError(f"{top.where('parse_budget_s')}: {budget!r} s is not shorter than the loop period "
-                          f"{1.0 / rate!r} s")
+        raise ConfigError(
+            f"{top.where('parse_budget_s')}: {budget!r} s is not shorter than the loop period {1.0 / rate!r} s"
+        )
     m = top.section("motion")
     motion = MotionLimits(
         max_velocity=m.numbers("max_velocity", 2, positive=True),  # type: ignore[arg-type]
@@ -168,4 +179,3 @@ def load_controller(path: Path) -> ControllerConfig:
     )
     top.finish()
     return cfg
-

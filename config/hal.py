@@ -164,9 +164,12 @@ def parse_sim(s: Section) -> SimDriveConfig:
 
 def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
     ids = s.raw("node_ids")
-    if (not isinstance(ids, list) or len(ids) != 2
-            or not all(isinstance(i, int) and not isinstance(i, bool) and 1 <= i <= 127 for i in ids)
-            or ids[0] == ids[1]):
+    if (
+        not isinstance(ids, list)
+        or len(ids) != 2
+        or not all(isinstance(i, int) and not isinstance(i, bool) and 1 <= i <= 127 for i in ids)
+        or ids[0] == ids[1]
+    ):
         raise ConfigError(f"{s.where('node_ids')}: must be two different node ids in 1..127, got {ids!r}")
     eds = s.strings("eds")
     if len(eds) != 2:
@@ -199,8 +202,10 @@ def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
         sdo_timeout_s=s.number("sdo_timeout_s", positive=True),
     )
     if not cfg.heartbeat_timeout_s > cfg.heartbeat_period_s:
-        raise ConfigError(f"{s.where('heartbeat_timeout_s')}: {cfg.heartbeat_timeout_s!r} s must exceed "
-                          f"heartbeat_period_s {cfg.heartbeat_period_s!r} s")
+        raise ConfigError(
+            f"{s.where('heartbeat_timeout_s')}: {cfg.heartbeat_timeout_s!r} s must exceed "
+            f"heartbeat_period_s {cfg.heartbeat_period_s!r} s"
+        )
     s.finish()
     return cfg
 
@@ -212,6 +217,6 @@ def load_hal(path: Path) -> HalConfig:
     sim = parse_sim(top.section("sim"))
     canopen = parse_canopen(top.section("canopen"), path.parent) if top.has("canopen") else None
     # Tables of other backends are kept raw for their own classes to validate.
-    others = {k: top.raw_table(k) for k in top.keys() if k not in ("backend", "sim", "canopen")}
+    others = {k: top.raw_table(k) for k in top.keys() if k not in ("backend", "sim", "canopen")}  # noqa: SIM118 (a Section, not a dict)
     top.finish()
     return HalConfig(backend=backend, sim=sim, tables=others, canopen=canopen)

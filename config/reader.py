@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from wristctl.config.errors import ConfigError
 
 
-def read_toml(path: Path) -> "Section":
+def read_toml(path: Path) -> Section:
     """Parse a TOML file into a top-level `Section`; a missing or malformed file is a ConfigError."""
     try:
         with open(path, "rb") as f:
@@ -68,13 +69,13 @@ class Section:
         self._used.add(key)
         return self._data[key]
 
-    def section(self, key: str) -> "Section":
+    def section(self, key: str) -> Section:
         value = self._take(key)
         if not isinstance(value, dict):
             raise ConfigError(f"{self.where(key)}: must be a table, got {value!r}")
         return Section(value, self._source, f"{self._path + '.' if self._path else ''}{key}")
 
-    def sections(self, key: str) -> list["Section"]:
+    def sections(self, key: str) -> list[Section]:
         """An array of tables (``[[key]]``)."""
         value = self._take(key)
         if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
@@ -138,21 +139,17 @@ class Section:
         if length is not None and len(value) != length:
             raise ConfigError(f"{where}: must have {length} elements, got {len(value)}: {value!r}")
         out = tuple(
-            _as_number(f"{where}[{i}]", x, positive, nonnegative, minimum, maximum)
-            for i, x in enumerate(value)
+            _as_number(f"{where}[{i}]", x, positive, nonnegative, minimum, maximum) for i, x in enumerate(value)
         )
         if increasing:
             for i in range(1, len(out)):
                 if not out[i] > out[i - 1]:
                     raise ConfigError(
-                        f"{where}: must be strictly increasing, but [{i - 1}] = {out[i - 1]!r} "
-                        f">= [{i}] = {out[i]!r}"
+                        f"{where}: must be strictly increasing, but [{i - 1}] = {out[i - 1]!r} >= [{i}] = {out[i]!r}"
                     )
         return out
 
-    def matrix(
-        self, key: str, rows: int, cols: int, *, positive: bool = False
-    ) -> tuple[tuple[float, ...], ...]:
+    def matrix(self, key: str, rows: int, cols: int, *, positive: bool = False) -> tuple[tuple[float, ...], ...]:
         value = self._take(key)
         where = self.where(key)
         if not isinstance(value, list) or len(value) != rows:

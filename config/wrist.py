@@ -97,7 +97,9 @@ def load_wrist(path: Path) -> WristConfig:
     coeffs = None
     if top.has("coefficients_file"):
         if top.has("coefficients"):
-            raise ConfigError(f"{top.where('coefficients_file')}: give either coefficients_file or [coefficients], not both")
+            raise ConfigError(
+                f"{top.where('coefficients_file')}: give either coefficients_file or [coefficients], not both"
+            )
         other = (path.parent / top.string("coefficients_file")).resolve()
         coeffs = read_toml(other)
     cfg = parse_wrist(top, coeffs)
@@ -123,8 +125,7 @@ def parse_wrist(top: Section, coefficients: Section | None = None) -> WristConfi
     expected = (0.0, 90.0, 180.0, 270.0)
     if any(abs(a - e) > 1e-9 for a, e in zip(angles, expected)):
         raise ConfigError(
-            f"{g.where('wire_angles_deg')}: the models assume wires at {list(expected)} degrees, "
-            f"got {list(angles)}"
+            f"{g.where('wire_angles_deg')}: the models assume wires at {list(expected)} degrees, got {list(angles)}"
         )
     g.finish()
 

@@ -8,7 +8,7 @@ import logging.handlers
 import queue
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from wristctl.config import ConfigError, WristctlError
 
@@ -41,12 +41,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     teleop.add_parser(sub)
     from wristctl.controller import foxglove_live, record  # wristctl record, wristctl foxglove
+
     record.add_parser(sub)
     foxglove_live.add_parser(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
-    run.add_argument("--emulate-drives", action="store_true",
-                     help="start the backend's drive emulator on its bus in this process (canopen: two CiA 402 drives)")
+    run.add_argument(
+        "--emulate-drives",
+        action="store_true",
+        help="start the backend's drive emulator on its bus in this process (canopen: two CiA 402 drives)",
+    )
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
     options.add_prefix(run)
     run.add_argument("--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")
@@ -59,37 +63,61 @@ def build_parser() -> argparse.ArgumentParser:
     options.add_plant(run)
     run.add_argument("--tracker-noise-mm", type=float, default=0.0, help="tracker position noise (mm, std)")
     run.add_argument("--tracker-noise-deg", type=float, default=0.0, help="tracker direction noise (deg, std)")
-    run.add_argument("--allow-insecure-permissions", action="store_true",
-                     help="only warn (instead of refusing to start) when its key, password or credentials file "
-                          "is accessible by group or others")
-    run.add_argument("--realtime", action="store_true", default=None,
-                     help="run the loop thread under SCHED_FIFO with locked memory (controller.toml [realtime]); "
-                          "where the system refuses, normal mode, said on the log and in stats")
+    run.add_argument(
+        "--allow-insecure-permissions",
+        action="store_true",
+        help="only warn (instead of refusing to start) when its key, password or credentials file "
+        "is accessible by group or others",
+    )
+    run.add_argument(
+        "--realtime",
+        action="store_true",
+        default=None,
+        help="run the loop thread under SCHED_FIFO with locked memory (controller.toml [realtime]); "
+        "where the system refuses, normal mode, said on the log and in stats",
+    )
     run.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority of the loop (1-99, default 80)")
     run.add_argument("--cpus", type=int, nargs="+", metavar="N", help="pin the loop thread to these CPUs")
-    run.add_argument("--fault-injection", action="store_true",
-                     help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)")
+    run.add_argument(
+        "--fault-injection",
+        action="store_true",
+        help="accept {prefix}/sim/inject (tests of the safety behaviour; never on a real wrist)",
+    )
     run.set_defaults(func=_run)
     sub.add_parser("backends", help="list the registered motor backends (entry points wristctl.backends)").set_defaults(
-        func=lambda a: __import__("wristctl.hal.registry", fromlist=["print_backends"]).print_backends())
+        func=lambda a: __import__("wristctl.hal.registry", fromlist=["print_backends"]).print_backends()
+    )
     router = sub.add_parser("router", help="run a zenoh router for multi-host deployments")
     router.add_argument("--listen", action="append", metavar="EP", help="endpoint to listen on (repeatable)")
-    router.add_argument("--secure", action="store_true", help="the secured profile (TLS, user/password, access control)")
+    router.add_argument(
+        "--secure", action="store_true", help="the secured profile (TLS, user/password, access control)"
+    )
     router.add_argument("--secrets", metavar="DIR", help="secrets folder (default $WRISTCTL_SECRETS or ./secrets)")
     router.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file")
     router.add_argument("--config", metavar="DIR", help="configuration directory")
-    router.add_argument("--allow-insecure-permissions", action="store_true",
-                        help="only warn (instead of refusing to start) when its key, password or credentials file "
-                             "is accessible by group or others")
+    router.add_argument(
+        "--allow-insecure-permissions",
+        action="store_true",
+        help="only warn (instead of refusing to start) when its key, password or credentials file "
+        "is accessible by group or others",
+    )
     router.set_defaults(func=lambda a: __import__("wristctl.controller.run", fromlist=["run_router"]).run_router(a))
     secure = sub.add_parser("secure", help="credentials of the secured profile")
     ss = secure.add_subparsers(dest="secure_command", required=True)
     init = ss.add_parser("init", help="create a development CA, certificates and credentials")
     init.add_argument("dir")
-    init.add_argument("--host", action="append", help="host name or address the certificates are valid for (repeatable)")
-    init.add_argument("--operator", action="append", metavar="WRIST",
-                      help="also make the principal operator-WRIST, which may command the prefix WRIST only (repeatable)")
-    init.set_defaults(func=lambda a: __import__("wristctl.controller.run", fromlist=["run_secure_init"]).run_secure_init(a))
+    init.add_argument(
+        "--host", action="append", help="host name or address the certificates are valid for (repeatable)"
+    )
+    init.add_argument(
+        "--operator",
+        action="append",
+        metavar="WRIST",
+        help="also make the principal operator-WRIST, which may command the prefix WRIST only (repeatable)",
+    )
+    init.set_defaults(
+        func=lambda a: __import__("wristctl.controller.run", fromlist=["run_secure_init"]).run_secure_init(a)
+    )
     demo = sub.add_parser("demo", help="show the whole system working on the simulated backend")
     demo.add_argument("--out", default="reports/demo", help="folder for the pictures and reports")
     demo.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")

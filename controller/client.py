@@ -16,8 +16,9 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 from wristctl.config import WristctlError, load_config
 from wristctl.controller import protocol as P
@@ -81,11 +82,17 @@ class WristClient:
     the access control lets only the controller's reply through).
     """
 
-    def __init__(self, connect: Sequence[str] | None = None, prefix: str | None = None,
-                 zenoh_config: str | None = None, mode: str = "peer",
-                 on_message: Callable[[str, dict[str, Any], float], None] | None = None,
-                 secrets: str | None = None, principal: str | None = None,
-                 allow_insecure_permissions: bool = False) -> None:
+    def __init__(
+        self,
+        connect: Sequence[str] | None = None,
+        prefix: str | None = None,
+        zenoh_config: str | None = None,
+        mode: str = "peer",
+        on_message: Callable[[str, dict[str, Any], float], None] | None = None,
+        secrets: str | None = None,
+        principal: str | None = None,
+        allow_insecure_permissions: bool = False,
+    ) -> None:
         settings = load_config().controller.zenoh
         self.prefix = prefix or settings.prefix
         endpoints = list(connect) if connect is not None else list(settings.listen)
@@ -96,13 +103,22 @@ class WristClient:
 
             if principal is None:
                 bound = f"operator-{self.prefix}"
-                principal = bound if BOUND_OPERATOR.fullmatch(bound) and (Path(secrets) / f"{bound}.pem").is_file() \
+                principal = (
+                    bound
+                    if BOUND_OPERATOR.fullmatch(bound) and (Path(secrets) / f"{bound}.pem").is_file()
                     else "operator"
-            conf = secure_config(secrets, principal, "client", connect=endpoints,
-                                 allow_insecure_permissions=allow_insecure_permissions)
+                )
+            conf = secure_config(
+                secrets, principal, "client", connect=endpoints, allow_insecure_permissions=allow_insecure_permissions
+            )
         else:
-            conf = session_config(settings, mode=mode, listen=[] if zenoh_config is None else None,
-                                  connect=endpoints, config_file=zenoh_config)
+            conf = session_config(
+                settings,
+                mode=mode,
+                listen=[] if zenoh_config is None else None,
+                connect=endpoints,
+                config_file=zenoh_config,
+            )
         self._bus = Bus(conf)
         self._cond = threading.Condition()
         self._latest: dict[str, Feedback] = {}
@@ -111,10 +127,14 @@ class WristClient:
         self.errors: list[dict[str, Any]] = []
         self._on_message = on_message
         self._seq = 0
-        self._servo_pub = {n: self._bus.publisher(P.key(self.prefix, n), reliable=False, express=True)
-                           for n in (P.SERVO_CP, P.SERVO_JP)}
-        self._reliable_pub = {n: self._bus.publisher(P.key(self.prefix, n), reliable=True)
-                              for n in (P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP)}
+        self._servo_pub = {
+            n: self._bus.publisher(P.key(self.prefix, n), reliable=False, express=True)
+            for n in (P.SERVO_CP, P.SERVO_JP)
+        }
+        self._reliable_pub = {
+            n: self._bus.publisher(P.key(self.prefix, n), reliable=True)
+            for n in (P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP)
+        }
         for name in P.FEEDBACK_KEYS:
 
             def on_feedback(_k: str, b: bytes, n: str = name) -> None:
@@ -122,7 +142,7 @@ class WristClient:
 
             self._bus.subscribe(P.key(self.prefix, name), on_feedback)
 
-    def __enter__(self) -> "WristClient":
+    def __enter__(self) -> WristClient:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -159,8 +179,13 @@ class WristClient:
         with self._cond:
             return self._latest.get(name)
 
-    def wait_for(self, name: str, predicate: Callable[[dict[str, Any]], bool] = lambda m: True,
-                 timeout: float = 5.0, after: float | None = None) -> Feedback:
+    def wait_for(
+        self,
+        name: str,
+        predicate: Callable[[dict[str, Any]], bool] = lambda m: True,
+        timeout: float = 5.0,
+        after: float | None = None,
+    ) -> Feedback:
         """Wait until the newest `name` message (arrived after `after`, monotonic) satisfies `predicate`."""
         deadline = time.monotonic() + timeout
         with self._cond:
@@ -170,8 +195,10 @@ class WristClient:
                     return fb
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise ClientError(f"no {name} satisfying the condition within {timeout} s; last: "
-                                      f"{fb.value if fb else None}; recent errors: {self.recent_errors()}")
+                    raise ClientError(
+                        f"no {name} satisfying the condition within {timeout} s; last: "
+                        f"{fb.value if fb else None}; recent errors: {self.recent_errors()}"
+                    )
                 self._cond.wait(left)
 
     def wait_errors(self, count: int, timeout: float = 5.0, start: int = 0) -> list[dict[str, Any]]:
@@ -181,7 +208,9 @@ class WristClient:
             while len(self.errors) - start < count:
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise ClientError(f"{len(self.errors) - start} error message(s) within {timeout} s, expected {count}")
+                    raise ClientError(
+                        f"{len(self.errors) - start} error message(s) within {timeout} s, expected {count}"
+                    )
                 self._cond.wait(left)
             return self.errors[start:]
 
@@ -246,8 +275,12 @@ class WristClient:
         return seq
 
     @staticmethod
-    def cartesian(direction: Sequence[float] | None = None, theta: float | None = None,
-                  phi: float | None = None, orientation: Sequence[float] | None = None) -> dict[str, Any]:
+    def cartesian(
+        direction: Sequence[float] | None = None,
+        theta: float | None = None,
+        phi: float | None = None,
+        orientation: Sequence[float] | None = None,
+    ) -> dict[str, Any]:
         """The goal part of a servo_cp / move_cp payload."""
         if direction is not None:
             return {"direction": [float(x) for x in direction]}
@@ -257,23 +290,42 @@ class WristClient:
             raise ValueError("give a direction, an orientation, or theta and phi")
         return {"theta": float(theta), "phi": float(phi)}
 
-    def servo_cp(self, direction: Sequence[float] | None = None, *, theta: float | None = None,
-                 phi: float | None = None, orientation: Sequence[float] | None = None,
-                 seq: int | None = None, stamp: float | None = None) -> int:
+    def servo_cp(
+        self,
+        direction: Sequence[float] | None = None,
+        *,
+        theta: float | None = None,
+        phi: float | None = None,
+        orientation: Sequence[float] | None = None,
+        seq: int | None = None,
+        stamp: float | None = None,
+    ) -> int:
         """Stream one desired tip orientation (stamped now unless `stamp` is given); returns its seq."""
         s = self._next_seq(seq)
-        msg = self.cartesian(direction, theta, phi, orientation) | {"seq": s, "stamp": time.time() if stamp is None else stamp}
+        msg = self.cartesian(direction, theta, phi, orientation) | {
+            "seq": s,
+            "stamp": time.time() if stamp is None else stamp,
+        }
         self._servo_pub[P.SERVO_CP].put(P.encode(msg))
         return s
 
     def servo_jp(self, position: Sequence[float], seq: int | None = None) -> int:
         """Stream one desired pair of motor displacements (mm); returns its seq."""
         s = self._next_seq(seq)
-        self._servo_pub[P.SERVO_JP].put(P.encode({"position": [float(x) for x in position], "seq": s, "stamp": time.time()}))
+        self._servo_pub[P.SERVO_JP].put(
+            P.encode({"position": [float(x) for x in position], "seq": s, "stamp": time.time()})
+        )
         return s
 
-    def move_cp(self, direction: Sequence[float] | None = None, *, theta: float | None = None,
-                phi: float | None = None, wait: bool = True, timeout: float = 10.0) -> None:
+    def move_cp(
+        self,
+        direction: Sequence[float] | None = None,
+        *,
+        theta: float | None = None,
+        phi: float | None = None,
+        wait: bool = True,
+        timeout: float = 10.0,
+    ) -> None:
         """A complete jerk-limited motion to this orientation; with `wait`, until it has finished."""
         self._move(P.MOVE_CP, self.cartesian(direction, theta, phi), wait, timeout)
 
@@ -292,18 +344,26 @@ class WristClient:
         with self._cond:
             while True:
                 st = self._latest.get(P.OPERATING_STATE)
-                if self._last_busy > sent and st is not None and st.received >= self._last_busy and not st.value["is_busy"]:
+                if (
+                    self._last_busy > sent
+                    and st is not None
+                    and st.received >= self._last_busy
+                    and not st.value["is_busy"]
+                ):
                     return
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise ClientError(f"{name} did not run to completion within {timeout} s; last state: "
-                                      f"{st.value if st else None}; recent errors: {self.recent_errors()}")
+                    raise ClientError(
+                        f"{name} did not run to completion within {timeout} s; last state: "
+                        f"{st.value if st else None}; recent errors: {self.recent_errors()}"
+                    )
                 self._cond.wait(left)
 
     def inject(self, fault: str, axis: int = 0, on: bool = True, counts: float = 0.0) -> None:
         """Inject a fault into a simulated backend (a controller started with --fault-injection)."""
-        self._bus.put(P.key(self.prefix, P.SIM_INJECT),
-                      P.encode({"fault": fault, "axis": axis, "on": on, "counts": counts}))
+        self._bus.put(
+            P.key(self.prefix, P.SIM_INJECT), P.encode({"fault": fault, "axis": axis, "on": on, "counts": counts})
+        )
 
     def put_raw(self, name: str, payload: bytes) -> None:
         """Publish raw bytes on a command key (for tests of bad input)."""
@@ -320,12 +380,16 @@ def config_answer(bus: Bus, key: str, timeout: float) -> dict[str, Any] | None:
     repliers = {r for r, _, _ in replies}
     payloads = {(ok, data) for _, ok, data in replies}
     if len(repliers) > 1 or len(payloads) > 1:
-        seen = "; ".join(f"{'replier ' + r if r else 'an unnamed replier'} "
-                         f"{'answered' if ok else 'replied with the error'} {_excerpt(data)}"
-                         for r, ok, data in replies)
-        raise ClientError(f"refusing the answer on {key}: only the controller may answer, with one answer, but "
-                          f"{len(replies)} replies came from {len(repliers)} replier(s): {seen}")
-    (ok, data), = payloads
+        seen = "; ".join(
+            f"{'replier ' + r if r else 'an unnamed replier'} "
+            f"{'answered' if ok else 'replied with the error'} {_excerpt(data)}"
+            for r, ok, data in replies
+        )
+        raise ClientError(
+            f"refusing the answer on {key}: only the controller may answer, with one answer, but "
+            f"{len(replies)} replies came from {len(repliers)} replier(s): {seen}"
+        )
+    ((ok, data),) = payloads
     if not ok:
         raise ClientError(f"{key} answered with an error: {_excerpt(data)}")
     try:

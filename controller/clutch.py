@@ -49,14 +49,19 @@ Vec = Sequence[float] | np.ndarray
 # Plain floats rather than numpy: these run on 4-vectors a few times per tick, where numpy's call
 # overhead is most of the cost.
 
+
 def q_mul(a: Vec, b: Vec) -> np.ndarray:
     """Hamilton product a * b (apply b, then a)."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
-    return np.array([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw])
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
 
 
 def q_conj(q: Vec) -> np.ndarray:
@@ -106,9 +111,9 @@ def rotate(q: Vec, v: Vec) -> np.ndarray:
     w, ux, uy, uz = q
     vx, vy, vz = v
     tx, ty, tz = 2.0 * (uy * vz - uz * vy), 2.0 * (uz * vx - ux * vz), 2.0 * (ux * vy - uy * vx)
-    return np.array([vx + w * tx + (uy * tz - uz * ty),
-                     vy + w * ty + (uz * tx - ux * tz),
-                     vz + w * tz + (ux * ty - uy * tx)])
+    return np.array(
+        [vx + w * tx + (uy * tz - uz * ty), vy + w * ty + (uz * tx - ux * tz), vz + w * tz + (ux * ty - uy * tx)]
+    )
 
 
 def swing(q: Vec, axis: Vec) -> np.ndarray:
@@ -127,6 +132,7 @@ def swing(q: Vec, axis: Vec) -> np.ndarray:
 
 # ------------------------------------------------------------------------ tremor filters
 
+
 def _inverse_chebyshev_prototype(order: int, stopband_db: float) -> tuple[list[complex], list[complex]]:
     """Zeros and poles of the analog inverse-Chebyshev (type II) low-pass whose stopband starts at 1 rad/s."""
     eps = 1.0 / math.sqrt(10.0 ** (stopband_db / 10.0) - 1.0)
@@ -141,8 +147,9 @@ def _inverse_chebyshev_prototype(order: int, stopband_db: float) -> tuple[list[c
     return zeros, poles
 
 
-def design_sos(kind: str, order: int, stopband_hz: tuple[float, float], stopband_db: float,
-               rate_hz: float) -> np.ndarray:
+def design_sos(
+    kind: str, order: int, stopband_hz: tuple[float, float], stopband_db: float, rate_hz: float
+) -> np.ndarray:
     """Second-order sections (rows b0 b1 b2 a0 a1 a2, DC gain 1) of an inverse-Chebyshev filter.
 
     ``kind`` "bandstop": at least `stopband_db` of attenuation between the two edges (Hz) and a
@@ -181,6 +188,7 @@ def design_sos(kind: str, order: int, stopband_hz: tuple[float, float], stopband
 
 def _pair_sections(zeros: list[complex], poles: list[complex]) -> np.ndarray:
     """Group conjugate pairs (and real ones) into biquads, each scaled to unit DC gain."""
+
     def pairs(roots: list[complex]) -> list[tuple[complex, complex]]:
         rest = sorted(roots, key=lambda r: (abs(r.imag) < 1e-9, -abs(r.imag), r.real))
         out: list[tuple[complex, complex]] = []
@@ -189,8 +197,9 @@ def _pair_sections(zeros: list[complex], poles: list[complex]) -> np.ndarray:
             if used[i]:
                 continue
             used[i] = True
-            best = min((j for j in range(len(rest)) if not used[j]),
-                       key=lambda j: abs(rest[j] - r.conjugate()), default=None)
+            best = min(
+                (j for j in range(len(rest)) if not used[j]), key=lambda j: abs(rest[j] - r.conjugate()), default=None
+            )
             if best is None:
                 out.append((r, complex(0.0)))
             else:
@@ -288,18 +297,19 @@ def frequency_response(filt: SosFilter, f_hz: float, rate_hz: float) -> complex:
     z = complex(math.cos(2 * math.pi * f_hz / rate_hz), math.sin(2 * math.pi * f_hz / rate_hz))
     h = complex(1.0)
     for b0, b1, b2, a0, a1, a2 in filt.sos:
-        h *= (b0 + b1 / z + b2 / z ** 2) / (a0 + a1 / z + a2 / z ** 2)
+        h *= (b0 + b1 / z + b2 / z**2) / (a0 + a1 / z + a2 / z**2)
     return h
 
 
 # ------------------------------------------------------------------------ the mapping
 
+
 class TeleopState(enum.StrEnum):
     """What the teleoperation component is doing."""
 
-    WAITING = "WAITING"      # streaming nothing: until the clutch engages while present and ready
+    WAITING = "WAITING"  # streaming nothing: until the clutch engages while present and ready
     FOLLOWING = "FOLLOWING"  # the wrist follows the master
-    CLUTCHED = "CLUTCHED"    # the clutch is out: the wrist holds the last goal
+    CLUTCHED = "CLUTCHED"  # the clutch is out: the wrist holds the last goal
 
 
 @dataclass(frozen=True)
@@ -348,7 +358,7 @@ class MasterMapping:
         self._ready_why = "no operating_state from the controller yet"
         self._clutch = False
         self._engage_pending = False
-        self._master: np.ndarray | None = None      # latest master orientation (or the integrated rate)
+        self._master: np.ndarray | None = None  # latest master orientation (or the integrated rate)
         self._master_t: float | None = None
         self._rate = np.zeros(3)
         self._rate_mode = False
@@ -359,8 +369,8 @@ class MasterMapping:
         self._m0 = np.array([1.0, 0.0, 0.0, 0.0])
         self._d0 = np.array([0.0, 0.0, 1.0])
         self._goal: tuple[float, float] | None = None
-        self._filtered = np.zeros(3)   # the filtered rotation since engage (rad), at the newest grid point
-        self._master_s: float | None = None   # the newest sample's time on the master's clock
+        self._filtered = np.zeros(3)  # the filtered rotation since engage (rad), at the newest grid point
+        self._master_s: float | None = None  # the newest sample's time on the master's clock
         self._prev: tuple[float, np.ndarray] = (0.0, np.zeros(3))
         self._next_grid = 0.0
         self._events: list[str] = []
@@ -460,13 +470,13 @@ class MasterMapping:
         return Step(self.state, goal, stamp, tuple(self._events))
 
     def _supervise(self, t: float) -> None:
-        stale = (not self._rate_mode and self._master_t is not None
-                 and t - self._master_t > self.cfg.master_timeout_s)
+        stale = not self._rate_mode and self._master_t is not None and t - self._master_t > self.cfg.master_timeout_s
         if self.present != self._present_reported:
             self._present_reported = self.present
             if self.state is TeleopState.WAITING:
-                self._events.append("operator present: engage the clutch to follow" if self.present else
-                                    "operator left")
+                self._events.append(
+                    "operator present: engage the clutch to follow" if self.present else "operator left"
+                )
         if self.state is not TeleopState.WAITING:
             why = None
             if not self.present:
@@ -476,8 +486,10 @@ class MasterMapping:
             elif stale:
                 why = f"master silent for {(t - (self._master_t or t)) * 1e3:.0f} ms"
             if why is not None:
-                self._to(TeleopState.WAITING, f"{why}: streaming stopped; the wrist brakes to rest and holds; "
-                         "engage the clutch again to follow")
+                self._to(
+                    TeleopState.WAITING,
+                    f"{why}: streaming stopped; the wrist brakes to rest and holds; engage the clutch again to follow",
+                )
                 self._engage_pending = False
                 return
             if self.state is TeleopState.FOLLOWING and not self._clutch:
@@ -485,10 +497,17 @@ class MasterMapping:
                 return
         if self._engage_pending:
             self._engage_pending = False
-            missing = ("operator not present" if not self.present else
-                       f"controller not ready ({self._ready_why})" if not self.ready else
-                       "no master sample yet" if self._master is None or stale else
-                       "no measured tip direction yet" if self._wrist is None else None)
+            missing = (
+                "operator not present"
+                if not self.present
+                else f"controller not ready ({self._ready_why})"
+                if not self.ready
+                else "no master sample yet"
+                if self._master is None or stale
+                else "no measured tip direction yet"
+                if self._wrist is None
+                else None
+            )
             if missing is not None:
                 self._events.append(f"clutch engaged but ignored: {missing}")
                 return
@@ -505,8 +524,11 @@ class MasterMapping:
         self._next_grid = s0 + 1.0 / self.cfg.rate_hz
         self._saturated_reported = self._saturated
         th, ph = direction_to_angles(self._d0)
-        self._to(TeleopState.FOLLOWING, f"clutch engaged: following at scale {self.scale:g} from theta "
-                 f"{math.degrees(th):.1f} deg, phi {math.degrees(ph):.1f} deg")
+        self._to(
+            TeleopState.FOLLOWING,
+            f"clutch engaged: following at scale {self.scale:g} from theta "
+            f"{math.degrees(th):.1f} deg, phi {math.degrees(ph):.1f} deg",
+        )
 
     def _map(self) -> tuple[float, float]:
         assert self._master is not None
@@ -521,8 +543,11 @@ class MasterMapping:
     def _report_saturation(self) -> None:
         if self._saturated != self._saturated_reported:
             self._saturated_reported = self._saturated
-            self._events.append("saturated at the workspace boundary: the wrist stops there along the same "
-                                "bending direction" if self._saturated else "back within the workspace")
+            self._events.append(
+                "saturated at the workspace boundary: the wrist stops there along the same bending direction"
+                if self._saturated
+                else "back within the workspace"
+            )
 
     def _to(self, state: TeleopState, why: str) -> None:
         self.state = state

@@ -19,8 +19,8 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 from wristctl.config import Config
 from wristctl.controller import protocol as P
@@ -95,9 +95,17 @@ class ControllerCore:
         The device prefix of every key (default: controller.toml's); errors name keys under it.
     """
 
-    def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, publish: Publish,
-                 wall: Callable[[], float] = time.time, tracker: Tracker | None = None,
-                 clock: Callable[[], float] = time.monotonic, prefix: str | None = None) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        backend: MotorBackend,
+        model: WristModel,
+        publish: Publish,
+        wall: Callable[[], float] = time.time,
+        tracker: Tracker | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        prefix: str | None = None,
+    ) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.prefix = prefix or cfg.controller.zenoh.prefix  # the device prefix errors name keys under
@@ -110,26 +118,27 @@ class ControllerCore:
         self.smoother = JointSmoother(self.c.motion, self.limits)
         self.stream = StreamVelocity(self.c.motion.max_velocity, self.c.command_timeout_s)
         truth = getattr(backend, "load_positions", None) if tracker is not None else None
-        self.feedback = Feedback(model, self.limits, publish, wall, clock, self.c.feedback_rate_hz,
-                                 self.c.state_rate_hz, tracker, truth)
+        self.feedback = Feedback(
+            model, self.limits, publish, wall, clock, self.c.feedback_rate_hz, self.c.state_rate_hz, tracker, truth
+        )
         self.state = S.DISABLED
         self.fault: str | None = None
         self.homed = False
         self.homing = False
         self.homing_since = 0.0
-        self.halting = False         # the drive is stopping a motion of its own (an interrupted homing)
+        self.halting = False  # the drive is stopping a motion of its own (an interrupted homing)
         self.halting_since = 0.0
-        self.moving = False          # a move_* is running
-        self.streaming = False       # following a servo_* stream (the watchdog is armed)
-        self.disabling = False       # `disable` is braking the setpoint before power is removed
+        self.moving = False  # a move_* is running
+        self.streaming = False  # following a servo_* stream (the watchdog is armed)
+        self.disabling = False  # `disable` is braking the setpoint before power is removed
         self.disabling_since = 0.0
-        self.last_servo = 0.0        # arrival of the newest servo command (the loop's clock, s)
+        self.last_servo = 0.0  # arrival of the newest servo command (the loop's clock, s)
         self.seq: int | None = None
         self.goal = Goal((0.0, 0.0))
         self.measured: MotorState | None = None
         self.setpoint: Setpoint | None = None
         self.times = TickTimes()
-        self._spans: dict[str, int] = {}      # key of an ongoing altered-command span -> commands in it
+        self._spans: dict[str, int] = {}  # key of an ongoing altered-command span -> commands in it
         self._said_roll = False
 
     # ------------------------------------------------------------ helpers
@@ -183,8 +192,9 @@ class ControllerCore:
                 self.error(P.OPERATING_STATE, f"FAULT cause now: {why}")
             return
         self._transition(Event.FAULT, why, now)
-        self.error(P.OPERATING_STATE, f"FAULT: {why}; motors stopped and powered off; reset clears it once "
-                                      "the cause is gone")
+        self.error(
+            P.OPERATING_STATE, f"FAULT: {why}; motors stopped and powered off; reset clears it once the cause is gone"
+        )
 
     def _hold_measured(self) -> None:
         if self.measured is not None:
@@ -235,8 +245,10 @@ class ControllerCore:
                 self._handle(now, inc)
             except Exception as e:  # a bug met by one message must not reach the tick or the next message
                 log.exception("handling %s", inc.name)
-                self.error(inc.name, f"{inc.name} rejected: internal error while handling it ({e!r}); "
-                                     "the previous motion goes on")
+                self.error(
+                    inc.name,
+                    f"{inc.name} rejected: internal error while handling it ({e!r}); the previous motion goes on",
+                )
         if self.state in POWERED:
             self._powered(now, dt, st)
         else:
@@ -252,8 +264,9 @@ class ControllerCore:
             self._power_off(now)
             self.setpoint = self.smoother.sample(now)
             return
-        if self.halting and (all(abs(v) < HALTED_MM_S for v in st.velocity)
-                             or now - self.halting_since > DISABLE_STOP_TIMEOUT_S):
+        if self.halting and (
+            all(abs(v) < HALTED_MM_S for v in st.velocity) or now - self.halting_since > DISABLE_STOP_TIMEOUT_S
+        ):
             self.halting = False
         if self.homing or self.halting:
             # the drive moves by itself (homing, or stopping it): the setpoint follows what it measures, so
@@ -266,8 +279,9 @@ class ControllerCore:
         sp = self.smoother.sample(now)
         for i in range(2):
             if not abs(sp.position[i]) <= self.limits[i] + 1e-9:
-                self._enter_fault(f"internal error: setpoint {sp.position[i]!r} mm on axis {i + 1} beyond the "
-                                  "joint limit", now)
+                self._enter_fault(
+                    f"internal error: setpoint {sp.position[i]!r} mm on axis {i + 1} beyond the joint limit", now
+                )
                 break
         else:
             status = self.backend.write(now, dt, MotorCommand(sp.position, sp.velocity))
@@ -304,9 +318,15 @@ class ControllerCore:
             self._inject(inc.name, cmd)
             return
         if self.state is not S.ENABLED or not self.homed or self.homing or self.halting or self.disabling:
-            why = ("homing is running" if self.homing else "the drive is halting" if self.halting else
-                   "disable is stopping the wrist" if self.disabling else
-                   f"state is {self.state}" + ("" if self.homed or self.state is not S.ENABLED else " but not homed"))
+            why = (
+                "homing is running"
+                if self.homing
+                else "the drive is halting"
+                if self.halting
+                else "disable is stopping the wrist"
+                if self.disabling
+                else f"state is {self.state}" + ("" if self.homed or self.state is not S.ENABLED else " but not homed")
+            )
             self.error(inc.name, f"{inc.name} rejected: {why} (motion needs ENABLED and homed)")
             return
         try:
@@ -320,8 +340,12 @@ class ControllerCore:
                 self.stream.clear()
             t = stamp if stamp is not None else inc.received
             result = self.smoother.plan(now, goal.q, self.stream.update(t, goal.q))
-            self._span("servo target refused by the limit guard", inc.name, not result.accepted,
-                       f"{inc.name}: {result.reason}: following the previous plan" if not result.accepted else None)
+            self._span(
+                "servo target refused by the limit guard",
+                inc.name,
+                not result.accepted,
+                f"{inc.name}: {result.reason}: following the previous plan" if not result.accepted else None,
+            )
             self.streaming = True
             self.moving = False
             self.last_servo = inc.received
@@ -349,9 +373,15 @@ class ControllerCore:
             return None
         off = stamp - self.wall()
         bad = not abs(off) <= STAMP_WINDOW_S
-        self._span(f"{name} stamp outside the window", name, bad,
-                   f"{name}: stamp {stamp!r} is {off:+.3g} s from the controller's clock, beyond "
-                   f"+/-{STAMP_WINDOW_S:g} s: left out of the latency figures and the velocity estimate" if bad else None)
+        self._span(
+            f"{name} stamp outside the window",
+            name,
+            bad,
+            f"{name}: stamp {stamp!r} is {off:+.3g} s from the controller's clock, beyond "
+            f"+/-{STAMP_WINDOW_S:g} s: left out of the latency figures and the velocity estimate"
+            if bad
+            else None,
+        )
         return None if bad else stamp
 
     def _inject(self, name: str, f: P.InjectFault) -> None:
@@ -389,10 +419,14 @@ class ControllerCore:
             q = (float(res.q[0]), float(res.q[1]))
             if not (math.isfinite(q[0]) and math.isfinite(q[1])):
                 raise KinematicsError(f"the solution {q!r} is not finite")
-            self._span(f"{name} saturation", name, res.saturated,
-                       f"{name}: theta {math.degrees(cmd.theta):.2f} deg is beyond reach along phi "
-                       f"{math.degrees(cmd.phi):.2f} deg: saturated at theta_max {math.degrees(res.theta_goal):.2f} deg "
-                       "(setpoint_cp.saturated is true while this lasts)")
+            self._span(
+                f"{name} saturation",
+                name,
+                res.saturated,
+                f"{name}: theta {math.degrees(cmd.theta):.2f} deg is beyond reach along phi "
+                f"{math.degrees(cmd.phi):.2f} deg: saturated at theta_max {math.degrees(res.theta_goal):.2f} deg "
+                "(setpoint_cp.saturated is true while this lasts)",
+            )
             return Goal(q, res.saturated, res.theta_goal, cmd.phi)
         pos = list(cmd.position)
         clamped = []
@@ -400,8 +434,12 @@ class ControllerCore:
             if abs(pos[i]) > self.limits[i]:
                 clamped.append(f"position[{i}] = {pos[i]!r} mm clamped to {math.copysign(self.limits[i], pos[i])!r} mm")
                 pos[i] = math.copysign(self.limits[i], pos[i])
-        self._span(f"{name} clamping", name, bool(clamped),
-                   f"{name}: " + "; ".join(clamped) + " (beyond the joint limits)" if clamped else None)
+        self._span(
+            f"{name} clamping",
+            name,
+            bool(clamped),
+            f"{name}: " + "; ".join(clamped) + " (beyond the joint limits)" if clamped else None,
+        )
         return Goal((pos[0], pos[1]), bool(clamped))
 
     def _state_command(self, now: float, name: str, c: str) -> None:
@@ -434,9 +472,13 @@ class ControllerCore:
         elif c == "home":
             moving = self.streaming or self.smoother.busy(now)  # homing takes over from a setpoint at rest only
             if s is not S.ENABLED or self.busy or moving:
-                self.error(name, f"home rejected: state is {s}" + (" and busy" if self.busy else "")
-                           + (" and the setpoint is moving" if moving and not self.busy else "")
-                           + " (needs ENABLED, idle, at rest)")
+                self.error(
+                    name,
+                    f"home rejected: state is {s}"
+                    + (" and busy" if self.busy else "")
+                    + (" and the setpoint is moving" if moving and not self.busy else "")
+                    + " (needs ENABLED, idle, at rest)",
+                )
                 return
             status = self.backend.home()
             if not status.ok:
@@ -492,6 +534,9 @@ class ControllerCore:
         self.streaming = False
         self.stream.clear()
         result = self.smoother.brake(now)
-        self.error(P.SERVO_CP, f"watchdog: no servo command for {gap * 1e3:.0f} ms (command_timeout_s "
-                   f"{self.c.command_timeout_s * 1e3:.0f} ms): stopping within the motion limits and holding"
-                   + ("" if result.accepted else f" (stop plan refused: {result.reason}; finishing the previous plan)"))
+        self.error(
+            P.SERVO_CP,
+            f"watchdog: no servo command for {gap * 1e3:.0f} ms (command_timeout_s "
+            f"{self.c.command_timeout_s * 1e3:.0f} ms): stopping within the motion limits and holding"
+            + ("" if result.accepted else f" (stop plan refused: {result.reason}; finishing the previous plan)"),
+        )

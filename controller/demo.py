@@ -45,6 +45,8 @@ def run_demo(args: argparse.Namespace) -> int:
     path = plot_workspace([load_model(wrist, "inconstant"), load_model(wrist, "constant")], out / "workspace.png")
     print(f"workspace of both models: {path}")
     bad = [m["scenario"] for m in rows if m["joints"]["limit_violations"] or m["joints"]["motion_limit_exceeded"]]
-    print(f"demo finished in {time.monotonic() - t_start:.0f} s; controller stopped"
-          + (f"; LIMITS VIOLATED in {', '.join(bad)}" if bad else "; no limit violations"))
+    print(
+        f"demo finished in {time.monotonic() - t_start:.0f} s; controller stopped"
+        + (f"; LIMITS VIOLATED in {', '.join(bad)}" if bad else "; no limit violations")
+    )
     return 1 if bad else 0

@@ -8,7 +8,8 @@ Joint and Cartesian feedback go out at `feedback_rate_hz`; `operating_state` on 
 
 from __future__ import annotations
 
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 from wristctl.controller import protocol as P
 from wristctl.controller.smoothing import Setpoint
@@ -45,10 +46,18 @@ class Feedback:
         Where the wires really are (the tracker's input), e.g. the simulated drive's load positions.
     """
 
-    def __init__(self, model: WristModel, limits: tuple[float, float], publish: Publish,
-                 wall: Callable[[], float], clock: Callable[[], float], feedback_rate_hz: float,
-                 state_rate_hz: float, tracker: Tracker | None = None,
-                 truth: Callable[[], tuple[float, float]] | None = None) -> None:
+    def __init__(
+        self,
+        model: WristModel,
+        limits: tuple[float, float],
+        publish: Publish,
+        wall: Callable[[], float],
+        clock: Callable[[], float],
+        feedback_rate_hz: float,
+        state_rate_hz: float,
+        tracker: Tracker | None = None,
+        truth: Callable[[], tuple[float, float]] | None = None,
+    ) -> None:
         self.model = model
         self.limits = limits
         self.publish = publish
@@ -70,8 +79,10 @@ class Feedback:
         self._published = (state, homed, busy, fault)
         if now is not None:
             self._next_state = now + self._state_period
-        self.publish(P.OPERATING_STATE, {"stamp": self.wall(), "state": str(state), "is_homed": homed,
-                                         "is_busy": busy, "fault": fault})
+        self.publish(
+            P.OPERATING_STATE,
+            {"stamp": self.wall(), "state": str(state), "is_homed": homed, "is_busy": busy, "fault": fault},
+        )
 
     def state_if_due(self, now: float, state: str, homed: bool, busy: bool, fault: str | None) -> None:
         """Publish operating_state if it changed since it was last published, or periodically."""
@@ -88,20 +99,42 @@ class Feedback:
         return now + self._wall_offset
 
     # ---------------------------------------------------------- joint, Cartesian
-    def joints_and_pose(self, now: float, st: MotorState, setpoint: Setpoint | None, goal_q: tuple[float, float],
-                        saturated: bool, seq: int | None) -> None:
+    def joints_and_pose(
+        self,
+        now: float,
+        st: MotorState,
+        setpoint: Setpoint | None,
+        goal_q: tuple[float, float],
+        saturated: bool,
+        seq: int | None,
+    ) -> None:
         """Publish measured_js, setpoint_js, measured_cp and setpoint_cp, if they are due at `now`."""
         if now < self._next_feedback:
             return
         self._next_feedback = max(self._next_feedback + self._feedback_period, now)
         stamp = self.stamp(now)
         q = st.position
-        self.publish(P.MEASURED_JS, {"stamp": stamp, "seq": seq, "position": list(q),
-                                     "velocity": list(st.velocity), "wires": list(wire_displacements(q))})
+        self.publish(
+            P.MEASURED_JS,
+            {
+                "stamp": stamp,
+                "seq": seq,
+                "position": list(q),
+                "velocity": list(st.velocity),
+                "wires": list(wire_displacements(q)),
+            },
+        )
         if setpoint is not None:
-            self.publish(P.SETPOINT_JS, {"stamp": stamp, "seq": seq, "position": list(setpoint.position),
-                                         "velocity": list(setpoint.velocity),
-                                         "acceleration": list(setpoint.acceleration)})
+            self.publish(
+                P.SETPOINT_JS,
+                {
+                    "stamp": stamp,
+                    "seq": seq,
+                    "position": list(setpoint.position),
+                    "velocity": list(setpoint.velocity),
+                    "acceleration": list(setpoint.acceleration),
+                },
+            )
         m = self.pose(q)
         m.update(stamp=stamp, seq=seq, source="model")
         if self.tracker is not None and self.truth is not None:
@@ -110,12 +143,20 @@ class Feedback:
             true_tip = self.tracker.measure(self.truth(), token=(stamp, m))
             if true_tip is not None:
                 sampled, est = getattr(true_tip, "token", None) or (stamp, m)
-                m = {"stamp": sampled, "seq": seq, "source": "tracker",
-                     "position": true_tip.position.tolist(),
-                     "orientation": quaternion(true_tip.theta, true_tip.phi).tolist(),
-                     "direction": true_tip.rotation[:, 2].tolist(), "theta": true_tip.theta, "phi": true_tip.phi,
-                     "model_position": est["position"], "model_direction": est["direction"],
-                     "model_theta": est["theta"], "model_phi": est["phi"]}
+                m = {
+                    "stamp": sampled,
+                    "seq": seq,
+                    "source": "tracker",
+                    "position": true_tip.position.tolist(),
+                    "orientation": quaternion(true_tip.theta, true_tip.phi).tolist(),
+                    "direction": true_tip.rotation[:, 2].tolist(),
+                    "theta": true_tip.theta,
+                    "phi": true_tip.phi,
+                    "model_position": est["position"],
+                    "model_direction": est["direction"],
+                    "model_theta": est["theta"],
+                    "model_phi": est["phi"],
+                }
         self.publish(P.MEASURED_CP, m)
         g = self.pose(goal_q)
         g.update(stamp=stamp, seq=seq, saturated=saturated)
@@ -127,5 +168,10 @@ class Feedback:
         qc = (max(-lim[0], min(lim[0], q[0])), max(-lim[1], min(lim[1], q[1])))
         pose = self.model.forward(qc)
         d = pose.rotation[:, 2]
-        return {"position": pose.position.tolist(), "orientation": quaternion(pose.theta, pose.phi).tolist(),
-                "direction": d.tolist(), "theta": pose.theta, "phi": pose.phi}
+        return {
+            "position": pose.position.tolist(),
+            "orientation": quaternion(pose.theta, pose.phi).tolist(),
+            "direction": d.tolist(),
+            "theta": pose.theta,
+            "phi": pose.phi,
+        }

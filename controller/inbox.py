@@ -57,16 +57,22 @@ class Inbox:
         The clock the budget is measured on (default time.perf_counter).
     """
 
-    def __init__(self, sources: dict[str, Poll], max_bytes: int, per_take: int = 64,
-                 budget_s: float = BUDGET_S, clock: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(
+        self,
+        sources: dict[str, Poll],
+        max_bytes: int,
+        per_take: int = 64,
+        budget_s: float = BUDGET_S,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self._sources = [(name, sources[name]) for name in ORDER if name in sources]
         self._max_bytes = max_bytes
         self._per_take = max(1, per_take)
         self._budget = budget_s
         self._clock = clock
-        self.replaced = 0      # valid servo samples superseded within a tick
-        self.received = 0      # samples taken (payloads, oversized markers and junk alike)
-        self.deferred = 0      # times a key's take stopped on the time budget (the rest waits or is overwritten)
+        self.replaced = 0  # valid servo samples superseded within a tick
+        self.received = 0  # samples taken (payloads, oversized markers and junk alike)
+        self.deferred = 0  # times a key's take stopped on the time budget (the rest waits or is overwritten)
         self.backlog_ticks = 0  # ticks that left samples in a servo ring (older ones may be overwritten unread)
         self._backlog: dict[str, int] = {}  # servo key -> ticks its ring has not been emptied
         self._carry: dict[str, bytes | P.Oversized] = {}  # key -> a sample polled past the bounds, taken next tick
@@ -91,9 +97,16 @@ class Inbox:
                     try:
                         payload = poll()
                     except Exception as e:  # a broken source is reported on its key, never propagated
-                        items.append(Incoming(name, P.ProtocolError(
-                            f"reading the key failed ({type(e).__name__}: {_short(e)}): nothing taken, "
-                            "polled again next tick"), now))
+                        items.append(
+                            Incoming(
+                                name,
+                                P.ProtocolError(
+                                    f"reading the key failed ({type(e).__name__}: {_short(e)}): nothing taken, "
+                                    "polled again next tick"
+                                ),
+                                now,
+                            )
+                        )
                         stopped = False
                         break
                 if payload is None:
@@ -135,9 +148,11 @@ class Inbox:
             ticks = self._backlog.get(name, 0)
             self._backlog[name] = ticks + 1
             if ticks == 0:
-                return (f"{name}: samples arrive faster than the loop parses them (at most {self._per_take} per "
-                        f"tick within its {self._budget * 1e6:.0f} us budget): the oldest in the ring may be "
-                        "overwritten unread while this lasts (the newest sample wins)")
+                return (
+                    f"{name}: samples arrive faster than the loop parses them (at most {self._per_take} per "
+                    f"tick within its {self._budget * 1e6:.0f} us budget): the oldest in the ring may be "
+                    "overwritten unread while this lasts (the newest sample wins)"
+                )
             return None
         ticks = self._backlog.pop(name, 0)
         if ticks:

@@ -43,13 +43,19 @@ def start_controller(endpoint: str, prefix: str | None = None, plant: str = "mot
     cmd = [str(Path(sys.executable).with_name("wristctl")), "run", "--listen", endpoint, "--plant", plant]
     if prefix:
         cmd += ["--prefix", prefix]
-    logf = open(Path("wristctl-controller.log"), "ab")
+    logf = open(Path("wristctl-controller.log"), "ab")  # noqa: SIM115  (the process writes to it after we return)
     return Controller(subprocess.Popen(cmd, stdout=logf, stderr=logf))
 
 
-def connect(endpoint: str, prefix: str | None, on_message: Callable[[str, dict[str, Any], float], None] | None,
-            start_if_missing: bool = True,
-            probe_s: float = 2.0, secrets: str | None = None, plant: str = "motors") -> tuple[WristClient, Controller]:
+def connect(
+    endpoint: str,
+    prefix: str | None,
+    on_message: Callable[[str, dict[str, Any], float], None] | None,
+    start_if_missing: bool = True,
+    probe_s: float = 2.0,
+    secrets: str | None = None,
+    plant: str = "motors",
+) -> tuple[WristClient, Controller]:
     """A client connected to a controller on `endpoint`; start one there if none answers."""
     client = WristClient(connect=[endpoint], prefix=prefix, on_message=on_message, secrets=secrets)
     try:

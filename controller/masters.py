@@ -50,6 +50,7 @@ STATE_STALE_S = 3.0
 
 # ------------------------------------------------------------------------ rate devices: decoding
 
+
 def _deadband(u: float, band: float) -> float:
     """Deflection u in [-1, 1] with |u| <= band ignored and the rest rescaled to reach 1 again."""
     u = max(-1.0, min(1.0, u))
@@ -194,6 +195,7 @@ class GamepadDecoder:
 
 # ------------------------------------------------------------------------ recordings and devices
 
+
 def read_recording(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """A device recording (JSON lines: a header object, then one object per report or event)."""
     lines = [json.loads(s) for s in Path(path).read_text().splitlines() if s.strip()]
@@ -275,18 +277,22 @@ def open_gamepad(path: str | None = None) -> tuple[dict[int, tuple[int, int]], I
 
 # ------------------------------------------------------------------------ the zenoh master
 
+
 def master_session(settings: ZenohSettings, connect: Sequence[str], listen: Sequence[str] | None = None) -> Bus:
     """A session for master keys, connected to `connect` and listening on `listen` (default: an
     ephemeral loopback port, so that peers it meets through the controller can reach it directly;
     a fixed endpoint there and ``--master-connect`` on the other side do not depend on that)."""
-    return Bus(session_config(settings, mode="peer", listen=list(listen) if listen else ["tcp/127.0.0.1:0"],
-                              connect=list(connect)))
+    return Bus(
+        session_config(
+            settings, mode="peer", listen=list(listen) if listen else ["tcp/127.0.0.1:0"], connect=list(connect)
+        )
+    )
 
 
 def _flag(payload: bytes) -> bool:
     msg = json.loads(payload)
     if not isinstance(msg, dict) or not isinstance(msg.get("value"), bool):
-        raise ValueError(f"expected {{\"value\": bool}}, got {payload[:80]!r}")
+        raise ValueError(f'expected {{"value": bool}}, got {payload[:80]!r}')
     return bool(msg["value"])
 
 
@@ -298,8 +304,9 @@ class ZenohMaster:
     clutch pedal: pressed frees the master).
     """
 
-    def __init__(self, bus: Bus, prefix: str, inbox: Callable[[str, Any, float | None], None],
-                 invert_clutch: bool = False) -> None:
+    def __init__(
+        self, bus: Bus, prefix: str, inbox: Callable[[str, Any, float | None], None], invert_clutch: bool = False
+    ) -> None:
         self.prefix = prefix
         self.bad = 0
         self.last_bad = ""
@@ -322,11 +329,11 @@ class ZenohMaster:
 
         bus.subscribe(f"{prefix}/{MASTER_MEASURED_CP}", guard(on_cp))
         bus.subscribe(f"{prefix}/{MASTER_OPERATOR_PRESENT}", guard(lambda b: inbox("present", _flag(b), None)))
-        bus.subscribe(f"{prefix}/{MASTER_CLUTCH}",
-                      guard(lambda b: inbox("clutch", _flag(b) != invert_clutch, None)))
+        bus.subscribe(f"{prefix}/{MASTER_CLUTCH}", guard(lambda b: inbox("clutch", _flag(b) != invert_clutch, None)))
 
 
 # ------------------------------------------------------------------------ the loop
+
 
 def controller_ready(st: dict[str, Any] | None, age: float) -> tuple[bool, str]:
     """Whether servo commands are accepted now, from the newest operating_state, and why not."""
@@ -347,9 +354,15 @@ class TeleopRunner:
     the mapping at each tick, so the mapping itself is only ever touched by one thread.
     """
 
-    def __init__(self, client: WristClient, mapping: MasterMapping, cfg: TeleopConfig,
-                 status: Callable[[dict[str, Any]], None] | None = None, source: str = "master",
-                 log_events: bool = True) -> None:
+    def __init__(
+        self,
+        client: WristClient,
+        mapping: MasterMapping,
+        cfg: TeleopConfig,
+        status: Callable[[dict[str, Any]], None] | None = None,
+        source: str = "master",
+        log_events: bool = True,
+    ) -> None:
         self.client = client
         self.mapping = mapping
         self.period = 1.0 / cfg.rate_hz
@@ -361,7 +374,7 @@ class TeleopRunner:
         self._master_wall: float | None = None
         self.stop_event = threading.Event()
         self.sent = 0
-        self.events: list[tuple[float, str, str]] = []   # (monotonic, state, message)
+        self.events: list[tuple[float, str, str]] = []  # (monotonic, state, message)
 
     def push(self, kind: str, value: Any, wall: float | None = None) -> None:
         with self._lock:
@@ -419,8 +432,14 @@ class TeleopRunner:
         if self.log_events:
             log.info("%s: %s: %s", self.source, state.value, message)
         if self.status is not None:
-            msg = {"stamp": time.time(), "source": self.source, "state": state.value, "message": message,
-                   "saturated": self.mapping.is_saturated, "scale": self.mapping.scale}
+            msg = {
+                "stamp": time.time(),
+                "source": self.source,
+                "state": state.value,
+                "message": message,
+                "saturated": self.mapping.is_saturated,
+                "scale": self.mapping.scale,
+            }
             if state is TeleopState.FOLLOWING:
                 msg["master_at_engage"], msg["wrist_at_engage"] = self.mapping.engaged_at
             self.status(msg)
@@ -428,8 +447,10 @@ class TeleopRunner:
     def run(self, seconds: float | None = None) -> None:
         """Tick on absolute deadlines until `stop_event` is set (or for `seconds`)."""
         start = time.monotonic()
-        self.report(self.mapping.state, f"started: waiting for the clutch (scale {self.mapping.scale:g}, "
-                                        f"{1.0 / self.period:g} Hz)")
+        self.report(
+            self.mapping.state,
+            f"started: waiting for the clutch (scale {self.mapping.scale:g}, {1.0 / self.period:g} Hz)",
+        )
         k = 0
         while not self.stop_event.is_set():
             due = start + k * self.period
@@ -445,8 +466,9 @@ class TeleopRunner:
             k += 1
 
 
-def feed_device(runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecoder, inputs: Iterable[Any],
-                stop: threading.Event) -> None:
+def feed_device(
+    runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecoder, inputs: Iterable[Any], stop: threading.Event
+) -> None:
     """Feed reports or events to a decoder and its state to the runner (a device reader's thread)."""
     last: DeviceState | None = None
     for item in inputs:

@@ -10,10 +10,16 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 def add_connect(parser: argparse.ArgumentParser, *, repeatable: bool = False) -> None:
     """--connect EP: the controller's endpoint (one, defaulting to loopback), or endpoints (repeatable)."""
     if repeatable:
-        parser.add_argument("--connect", action="append", metavar="EP", help="zenoh endpoint to connect to (repeatable)")
+        parser.add_argument(
+            "--connect", action="append", metavar="EP", help="zenoh endpoint to connect to (repeatable)"
+        )
     else:
-        parser.add_argument("--connect", metavar="EP", default=DEFAULT_ENDPOINT,
-                            help=f"the controller's zenoh endpoint (default {DEFAULT_ENDPOINT})")
+        parser.add_argument(
+            "--connect",
+            metavar="EP",
+            default=DEFAULT_ENDPOINT,
+            help=f"the controller's zenoh endpoint (default {DEFAULT_ENDPOINT})",
+        )
 
 
 def add_prefix(parser: argparse.ArgumentParser) -> None:
@@ -23,13 +29,20 @@ def add_prefix(parser: argparse.ArgumentParser) -> None:
 
 def add_secrets(parser: argparse.ArgumentParser, role: str = "operator") -> None:
     """--secrets DIR: the secured profile's folder (as `role` for a client)."""
-    parser.add_argument("--secrets", metavar="DIR",
-                        help=f"secrets folder of the secured profile ({role}; default $WRISTCTL_SECRETS or ./secrets "
-                             "where the profile is asked for)")
+    parser.add_argument(
+        "--secrets",
+        metavar="DIR",
+        help=f"secrets folder of the secured profile ({role}; default $WRISTCTL_SECRETS or ./secrets "
+        "where the profile is asked for)",
+    )
 
 
 def add_plant(parser: argparse.ArgumentParser, *, started: bool = False) -> None:
     """--plant motors|twin: what stands behind the simulated motors."""
-    parser.add_argument("--plant", choices=("motors", "twin"), default="motors",
-                        help=("for a controller this command starts: " if started else "")
-                        + "twin puts the Cosserat twin behind the motors and a simulated tracker publishes its tip")
+    parser.add_argument(
+        "--plant",
+        choices=("motors", "twin"),
+        default="motors",
+        help=("for a controller this command starts: " if started else "")
+        + "twin puts the Cosserat twin behind the motors and a simulated tracker publishes its tip",
+    )

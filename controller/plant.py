@@ -23,8 +23,8 @@ import math
 import random
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -70,9 +70,17 @@ class TwinTracker:
         The clock of `sampled` (default time.monotonic; simulated time passes its own).
     """
 
-    def __init__(self, twin: Twin, noise_mm: float = 0.0, noise_deg: float = 0.0, seed: int = 0,
-                 background: bool = True, max_age_s: float = 0.1, time_budget_s: float | None = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        twin: Twin,
+        noise_mm: float = 0.0,
+        noise_deg: float = 0.0,
+        seed: int = 0,
+        background: bool = True,
+        max_age_s: float = 0.1,
+        time_budget_s: float | None = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.twin = twin
         self.noise_mm = noise_mm
         self.noise_rad = math.radians(noise_deg)
@@ -81,10 +89,10 @@ class TwinTracker:
         self.time_budget_s = time_budget_s
         self.clock = clock
         self._rng = random.Random(seed)
-        self.failures = 0      # solves that failed (no solution, or over their bound)
-        self.solves = 0        # solves done
-        self.stale = 0         # measure calls that found no sample recent enough
-        self.slowest_s = 0.0   # the longest solve so far
+        self.failures = 0  # solves that failed (no solution, or over their bound)
+        self.solves = 0  # solves done
+        self.stale = 0  # measure calls that found no sample recent enough
+        self.slowest_s = 0.0  # the longest solve so far
         self._cv = threading.Condition()
         self._request: tuple[tuple[float, float], float, object] | None = None
         self._result: TrackedPose | None = None
@@ -94,8 +102,10 @@ class TwinTracker:
         self._next_warning = 0.0
         self._held = 0
         if not twin.fast:
-            log.warning("tracker: the twin runs on the CasADi virtual machine, which holds the interpreter lock "
-                        "for each evaluation (about 10 ms): the control loop will be late while it solves")
+            log.warning(
+                "tracker: the twin runs on the CasADi virtual machine, which holds the interpreter lock "
+                "for each evaluation (about 10 ms): the control loop will be late while it solves"
+            )
 
     def measure(self, q: tuple[float, float], token: object = None) -> TrackedPose | None:
         """The newest tracker sample (at most `max_age_s` old), or None; hands q over for the next one.
@@ -216,11 +226,19 @@ class LockstepTracker:
         As `TwinTracker`'s.
     """
 
-    def __init__(self, twin: Twin, clock: Callable[[], float], noise_mm: float = 0.0, noise_deg: float = 0.0,
-                 seed: int = 0, max_age_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        twin: Twin,
+        clock: Callable[[], float],
+        noise_mm: float = 0.0,
+        noise_deg: float = 0.0,
+        seed: int = 0,
+        max_age_s: float = 0.1,
+    ) -> None:
         twin.forget()
-        self.tracker = TwinTracker(twin, noise_mm, noise_deg, seed, background=False, max_age_s=max_age_s,
-                                   time_budget_s=None, clock=clock)
+        self.tracker = TwinTracker(
+            twin, noise_mm, noise_deg, seed, background=False, max_age_s=max_age_s, time_budget_s=None, clock=clock
+        )
         self.clock = clock
         self.max_age_s = max_age_s
         self.stale = 0

@@ -221,8 +221,10 @@ def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
         bare = _STRING.sub('""', text)
         containers = bare.count("[") + bare.count("{")
     if containers > MAX_CONTAINERS:
-        raise ProtocolError(f"payload nests too deeply or holds too many arrays and objects ({containers}, "
-                            f"at most {MAX_CONTAINERS}): rejected")
+        raise ProtocolError(
+            f"payload nests too deeply or holds too many arrays and objects ({containers}, "
+            f"at most {MAX_CONTAINERS}): rejected"
+        )
     try:
         obj = _DECODER.decode(text)
     except RecursionError:
@@ -250,8 +252,11 @@ def _unknown(obj: dict[str, Any], allowed: tuple[str, ...]) -> None:
     extra = sorted(set(obj) - set(allowed))
     if extra:
         more = ", ".join(_short(k) for k in extra[1:4]) + (f" and {len(extra) - 4} more" if len(extra) > 4 else "")
-        raise ProtocolError(f"unknown field {_short(extra[0])}" + (f" (and {more})" if more else "")
-                            + f"; allowed: {', '.join(allowed)}: rejected")
+        raise ProtocolError(
+            f"unknown field {_short(extra[0])}"
+            + (f" (and {more})" if more else "")
+            + f"; allowed: {', '.join(allowed)}: rejected"
+        )
 
 
 def _float(v: Any, label: str) -> float:
@@ -322,7 +327,8 @@ def _cartesian(obj: dict[str, Any]) -> CartesianGoal:
     if len(forms) != 1:
         raise ProtocolError(
             "exactly one of 'direction', 'theta' with 'phi', or 'orientation' is needed, got "
-            + (", ".join(forms) if forms else "none") + ": rejected"
+            + (", ".join(forms) if forms else "none")
+            + ": rejected"
         )
     note = None
     if "direction" in obj:
@@ -354,8 +360,10 @@ def _cartesian(obj: dict[str, Any]) -> CartesianGoal:
         if not 0.0 <= theta <= math.pi:
             raise ProtocolError(f"field 'theta' = {theta!r} rad is outside [0, pi]: rejected")
         if not abs(phi) <= PHI_MAX:
-            raise ProtocolError(f"field 'phi' = {phi!r} rad is beyond +/-{PHI_MAX:g} rad, where reducing it by "
-                                "2 pi loses precision (send phi modulo 2 pi): rejected")
+            raise ProtocolError(
+                f"field 'phi' = {phi!r} rad is beyond +/-{PHI_MAX:g} rad, where reducing it by "
+                "2 pi loses precision (send phi modulo 2 pi): rejected"
+            )
     return CartesianGoal(theta=theta, phi=phi, seq=seq, stamp=stamp, note=note)
 
 

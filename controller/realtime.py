@@ -63,15 +63,17 @@ class RealtimeStatus:
 
     @property
     def mode(self) -> str:
-        """"realtime" when everything asked for was granted, "normal" otherwise."""
+        """ "realtime" when everything asked for was granted, "normal" otherwise."""
         return "realtime" if self.requested and not self.problems else "normal"
 
     def describe(self) -> str:
         if not self.requested:
             return "normal mode (real-time scheduling not requested)"
-        parts = [f"SCHED_FIFO {self.priority}" if self.fifo else "SCHED_OTHER",
-                 "memory locked" if self.memory_locked else "memory not locked",
-                 f"CPUs {list(self.cpus)}" if self.cpus else "any CPU"]
+        parts = [
+            f"SCHED_FIFO {self.priority}" if self.fifo else "SCHED_OTHER",
+            "memory locked" if self.memory_locked else "memory not locked",
+            f"CPUs {list(self.cpus)}" if self.cpus else "any CPU",
+        ]
         text = ", ".join(parts)
         if self.problems:
             return f"NORMAL MODE ({text}): " + "; ".join(self.problems)
@@ -79,14 +81,23 @@ class RealtimeStatus:
 
     def as_stats(self) -> dict[str, object]:
         """The fields `stats` carries about it."""
-        return {"mode": self.mode, "sched_fifo": self.fifo, "rt_priority": self.priority,
-                "memory_locked": self.memory_locked, "cpus": list(self.cpus)}
+        return {
+            "mode": self.mode,
+            "sched_fifo": self.fifo,
+            "rt_priority": self.priority,
+            "memory_locked": self.memory_locked,
+            "cpus": list(self.cpus),
+        }
 
 
-_FIX_RTPRIO = ("grant CAP_SYS_NICE or raise the rtprio limit (`ulimit -r 99`, limits.conf `@wristctl - rtprio 99`, "
-               "or LimitRTPRIO=99 in config/wristctl.service)")
-_FIX_MEMLOCK = ("grant CAP_IPC_LOCK or raise the memlock limit (`ulimit -l unlimited`, limits.conf "
-                "`@wristctl - memlock unlimited`, or LimitMEMLOCK=infinity in config/wristctl.service)")
+_FIX_RTPRIO = (
+    "grant CAP_SYS_NICE or raise the rtprio limit (`ulimit -r 99`, limits.conf `@wristctl - rtprio 99`, "
+    "or LimitRTPRIO=99 in config/wristctl.service)"
+)
+_FIX_MEMLOCK = (
+    "grant CAP_IPC_LOCK or raise the memlock limit (`ulimit -l unlimited`, limits.conf "
+    "`@wristctl - memlock unlimited`, or LimitMEMLOCK=infinity in config/wristctl.service)"
+)
 
 
 def _mlockall() -> int:
@@ -107,8 +118,10 @@ def enter_realtime(settings: RealtimeSettings) -> RealtimeStatus:
             os.sched_setaffinity(0, set(settings.cpus))  # 0: the calling thread on Linux
             status.cpus = tuple(sorted(os.sched_getaffinity(0)))
         except (OSError, ValueError) as e:
-            status.problems.append(f"pinning to CPUs {list(settings.cpus)} refused ({e}): name CPUs this machine "
-                                   f"has, of {sorted(os.sched_getaffinity(0))}")
+            status.problems.append(
+                f"pinning to CPUs {list(settings.cpus)} refused ({e}): name CPUs this machine "
+                f"has, of {sorted(os.sched_getaffinity(0))}"
+            )
     if settings.lock_memory:
         err = _mlockall()
         if err == 0:

@@ -10,7 +10,6 @@ from wristctl.controller import protocol as P
 from wristctl.scenarios import ScenarioError
 from wristctl.scenarios.recording import read_mcap
 
-
 TOPICS = ("all", "commands", "feedback")
 
 

@@ -63,8 +63,10 @@ def build_service(opts: RunOptions) -> ControllerService:
         if not 0 < opts.rate <= 10000:
             raise ConfigError(f"--rate {opts.rate!r}: must be in (0, 10000] Hz")
         c = cfg.controller
-        cfg = dataclasses.replace(cfg, controller=dataclasses.replace(
-            c, rate_hz=opts.rate, feedback_rate_hz=min(c.feedback_rate_hz, opts.rate)))
+        cfg = dataclasses.replace(
+            cfg,
+            controller=dataclasses.replace(c, rate_hz=opts.rate, feedback_rate_hz=min(c.feedback_rate_hz, opts.rate)),
+        )
     backend = create_backend(cfg.hal, cfg.wrist.limits, opts.backend, emulate_drives=opts.emulate_drives)
     model = load_model(cfg.wrist, cfg.controller.model)
     zconf = zenoh_config(opts, cfg, "controller")
@@ -77,12 +79,23 @@ def build_service(opts: RunOptions) -> ControllerService:
             raise ConfigError(f"--plant twin needs a simulated backend, not {type(backend).__name__}")
         tracker = TwinTracker(Twin(cfg.wrist), opts.tracker_noise_mm, opts.tracker_noise_deg)
     rt = cfg.controller.realtime
-    realtime = RealtimeSettings(enabled=rt.enabled if opts.realtime is None else opts.realtime,
-                                priority=rt.priority if opts.rt_priority is None else opts.rt_priority,
-                                lock_memory=rt.lock_memory, cpus=rt.cpus if opts.cpus is None else tuple(opts.cpus))
-    return ControllerService(cfg, backend, model, zconf, prefix=opts.prefix,
-                             fault_injection=opts.fault_injection, tracker=tracker, realtime=realtime,
-                             demote_helpers=True)
+    realtime = RealtimeSettings(
+        enabled=rt.enabled if opts.realtime is None else opts.realtime,
+        priority=rt.priority if opts.rt_priority is None else opts.rt_priority,
+        lock_memory=rt.lock_memory,
+        cpus=rt.cpus if opts.cpus is None else tuple(opts.cpus),
+    )
+    return ControllerService(
+        cfg,
+        backend,
+        model,
+        zconf,
+        prefix=opts.prefix,
+        fault_injection=opts.fault_injection,
+        tracker=tracker,
+        realtime=realtime,
+        demote_helpers=True,
+    )
 
 
 def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = False) -> SessionConfig:
@@ -94,13 +107,19 @@ def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = F
     secure = opts.secure or (template is not None and security.is_template(template))
     if secure:
         role = "router" if router else ("client" if opts.connect or opts.mode == "client" else "listen")
-        return security.secure_config(security.secrets_dir(opts.secrets), principal, role,
-                                      listen=opts.listen, connect=opts.connect,
-                                      template=Path(template) if template else None,
-                                      allow_insecure_permissions=opts.allow_insecure_permissions)
+        return security.secure_config(
+            security.secrets_dir(opts.secrets),
+            principal,
+            role,
+            listen=opts.listen,
+            connect=opts.connect,
+            template=Path(template) if template else None,
+            allow_insecure_permissions=opts.allow_insecure_permissions,
+        )
     mode = "router" if router else opts.mode
-    return session_config(cfg.controller.zenoh, mode=mode, listen=opts.listen, connect=opts.connect,
-                          config_file=template)
+    return session_config(
+        cfg.controller.zenoh, mode=mode, listen=opts.listen, connect=opts.connect, config_file=template
+    )
 
 
 def run_service(args: argparse.Namespace) -> int:
@@ -169,11 +188,15 @@ def run_secure_init(args: argparse.Namespace) -> int:
     d = init_secrets(args.dir, tuple(args.host or ("localhost", "127.0.0.1")), operators=wrists)
     names = list(dict.fromkeys(wrists))
     bound = [operator_principal(w) for w in names]
-    print(f"wrote a development CA, certificates, keys and passwords for {', '.join(PRINCIPALS + tuple(bound))} in {d} "
-          "(the folder 0700, keys and passwords 0600)")
+    print(
+        f"wrote a development CA, certificates, keys and passwords for {', '.join(PRINCIPALS + tuple(bound))} in {d} "
+        "(the folder 0700, keys and passwords 0600)"
+    )
     print("keep this folder out of version control; for a real theatre, use certificates from your own CA")
-    print("  `operator` commands the default prefix only"
-          + "".join(f"; `{b}` commands the prefix {w} only" for b, w in zip(bound, names, strict=True)))
+    print(
+        "  `operator` commands the default prefix only"
+        + "".join(f"; `{b}` commands the prefix {w} only" for b, w in zip(bound, names, strict=True))
+    )
     print(f"  controller: wristctl run --secure --secrets {d} --listen tls/0.0.0.0:7447")
     print(f"  operator:   wristctl scenario run esd-marking --secrets {d} --connect tls/ROBOT_HOST:7447")
     print(f"  router:     wristctl router --secure --secrets {d} --listen tls/0.0.0.0:7447")

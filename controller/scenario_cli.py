@@ -30,15 +30,27 @@ def add_parsers(sub: Any) -> None:
     run.add_argument("--no-start", action="store_true", help="never start a controller when none answers")
     options.add_secrets(run)
     options.add_plant(run, started=True)
-    run.add_argument("--sim-time", action="store_true",
-                     help="run on simulated time in this process (no zenoh, deterministic, faster than real time)")
-    run.add_argument("--set", action="append", metavar="KEY=VALUE",
-                     help="with --sim-time: override a configuration or operator key (repeatable), e.g. motion.max_jerk=5e4")
+    run.add_argument(
+        "--sim-time",
+        action="store_true",
+        help="run on simulated time in this process (no zenoh, deterministic, faster than real time)",
+    )
+    run.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="with --sim-time: override a configuration or operator key (repeatable), e.g. motion.max_jerk=5e4",
+    )
     run.set_defaults(func=cmd_run)
     sw = ss.add_parser("sweep", help="run variants of a scenario on simulated time, in parallel, and tabulate them")
     sw.add_argument("name", help="a built-in name or a TOML file")
-    sw.add_argument("--set", action="append", metavar="KEY=V1,V2,...", required=True,
-                    help="a key and its values (repeatable; a grid over all of them); with --random, LO..HI is a range")
+    sw.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=V1,V2,...",
+        required=True,
+        help="a key and its values (repeatable; a grid over all of them); with --random, LO..HI is a range",
+    )
     sw.add_argument("--random", type=int, metavar="N", help="N variants drawn at random instead of the grid")
     sw.add_argument("--seed", type=int, default=0, help="seed of --random (default 0)")
     sw.add_argument("--jobs", type=int, metavar="J", help="parallel processes (default: the number of CPUs)")
@@ -51,8 +63,9 @@ def add_parsers(sub: Any) -> None:
     rp.add_argument("file")
     rp.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
     options.add_connect(rp)
-    rp.add_argument("--topics", choices=replay.TOPICS, default="all",
-                    help="what to republish (commands drive a running controller)")
+    rp.add_argument(
+        "--topics", choices=replay.TOPICS, default="all", help="what to republish (commands drive a running controller)"
+    )
     rp.set_defaults(func=replay.cmd_replay)
 
 
@@ -75,16 +88,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.sim_time:
         from wristctl.controller.simtime import parse_sets, run_scenario_sim
 
-        m = run_scenario_sim(args.name, args.rate, Path(args.report) if args.report else None, args.prefix,
-                             plant=args.plant, overrides=parse_sets(args.set))
+        m = run_scenario_sim(
+            args.name,
+            args.rate,
+            Path(args.report) if args.report else None,
+            args.prefix,
+            plant=args.plant,
+            overrides=parse_sets(args.set),
+        )
         print_metrics_table([m])
         sim = m.get("simulated", {})
         print(f"simulated time: {sim.get('seconds', 0.0):.2f} s in {sim.get('ticks', 0)} ticks")
         print("report: " + ", ".join(m["files"]))
         return 0
-    m = run_scenario(args.name, args.connect, args.prefix, args.rate,
-                     Path(args.report) if args.report else None, progress=not args.no_progress,
-                     start_if_missing=not args.no_start, secrets=args.secrets, plant=args.plant)
+    m = run_scenario(
+        args.name,
+        args.connect,
+        args.prefix,
+        args.rate,
+        Path(args.report) if args.report else None,
+        progress=not args.no_progress,
+        start_if_missing=not args.no_start,
+        secrets=args.secrets,
+        plant=args.plant,
+    )
     print_metrics_table([m])
     print("report: " + ", ".join(m["files"]))
     return 0
@@ -93,9 +120,17 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_sweep(args: argparse.Namespace) -> int:
     from wristctl.controller.sweep import parse_axes, print_table, sweep
 
-    result = sweep(args.name, parse_axes(args.set, random=args.random is not None), random=args.random,
-                   seed=args.seed, jobs=args.jobs, dask=args.dask, out=Path(args.out) if args.out else None,
-                   plant=args.plant, reports=args.reports)
+    result = sweep(
+        args.name,
+        parse_axes(args.set, random=args.random is not None),
+        random=args.random,
+        seed=args.seed,
+        jobs=args.jobs,
+        dask=args.dask,
+        out=Path(args.out) if args.out else None,
+        plant=args.plant,
+        reports=args.reports,
+    )
     print_table(result)
     print("wrote " + ", ".join(str(p) for p in result.files))
     return 0

@@ -9,6 +9,7 @@ summary, PNG plots and an MCAP recording.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import time
@@ -22,8 +23,8 @@ from wristctl.controller.launcher import Controller, connect
 from wristctl.controller.options import DEFAULT_ENDPOINT
 from wristctl.controller.recorder import Recorder, SessionWriter
 from wristctl.scenarios import RunRecord, Scenario, ScenarioError, compute, load_scenario, summary_markdown
-from wristctl.scenarios.plots import plot_run
 from wristctl.scenarios.loader import resolve
+from wristctl.scenarios.plots import plot_run
 
 if TYPE_CHECKING:
     from rich.progress import Progress, TaskID
@@ -96,8 +97,13 @@ def _progress(enabled: bool, scenario: Scenario) -> tuple[Progress, TaskID] | No
         return None
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-    p = Progress(TextColumn(f"[bold]{scenario.name}"), BarColumn(), TextColumn("{task.completed:.1f}/{task.total:.1f} s"),
-                 TimeRemainingColumn(), transient=True)
+    p = Progress(
+        TextColumn(f"[bold]{scenario.name}"),
+        BarColumn(),
+        TextColumn("{task.completed:.1f}/{task.total:.1f} s"),
+        TimeRemainingColumn(),
+        transient=True,
+    )
     p.start()
     return p, p.add_task(scenario.name, total=scenario.duration)
 
@@ -119,20 +125,31 @@ def write_report(rec: RunRecord, recorder: Recorder, out: Path, source: str | No
     return metrics
 
 
-def _write_recording(rec: RunRecord, prefix: str, timeline: list[tuple[int, str, dict[str, Any]]], path: Path,
-                     source: str | None) -> Path:
+def _write_recording(
+    rec: RunRecord, prefix: str, timeline: list[tuple[int, str, dict[str, Any]]], path: Path, source: str | None
+) -> Path:
     """The run's MCAP: typed channels, the scene, the controller's configuration, versions, the scenario and its seed."""
     sc = rec.scenario
-    scenario = {"name": sc.name, "description": sc.description, "seed": sc.operator.seed,
-                "rate_hz": sc.operator.rate_hz, "duration_s": sc.duration, "source": source or sc.name}
+    scenario = {
+        "name": sc.name,
+        "description": sc.description,
+        "seed": sc.operator.seed,
+        "rate_hz": sc.operator.rate_hz,
+        "duration_s": sc.duration,
+        "source": source or sc.name,
+    }
     files: list[Path] = []
-    try:
+    with contextlib.suppress(ScenarioError):  # a scenario made in code has no file
         files.append(resolve(source or sc.name))
-    except ScenarioError:
-        pass  # a scenario made in code has no file
     answer = rec.limits if isinstance(rec.limits, dict) and "geometry" in rec.limits else None
-    with SessionWriter(path, prefix, "wristctl scenario run", answer=answer, scenario=scenario,
-                       attachments=[f for f in files if f.is_file()]) as w:
+    with SessionWriter(
+        path,
+        prefix,
+        "wristctl scenario run",
+        answer=answer,
+        scenario=scenario,
+        attachments=[f for f in files if f.is_file()],
+    ) as w:
         for t, name, msg in timeline:
             w.feed(name, msg, t)
     return path
@@ -145,9 +162,18 @@ def _plain(o: Any) -> Any:
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
-def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None = None, rate: float | None = None,
-                 report: Path | None = None, progress: bool = True, client: WristClient | None = None,
-                 start_if_missing: bool = True, secrets: str | None = None, plant: str = "motors") -> dict[str, Any]:
+def run_scenario(
+    name: str,
+    endpoint: str = DEFAULT_ENDPOINT,
+    prefix: str | None = None,
+    rate: float | None = None,
+    report: Path | None = None,
+    progress: bool = True,
+    client: WristClient | None = None,
+    start_if_missing: bool = True,
+    secrets: str | None = None,
+    plant: str = "motors",
+) -> dict[str, Any]:
     """Run one scenario end to end and write its report; return the metrics."""
     scenario = load_scenario(name)
     if rate is not None:
@@ -158,8 +184,14 @@ def run_scenario(name: str, endpoint: str = DEFAULT_ENDPOINT, prefix: str | None
     ctl = Controller(None)
     own = client is None
     if client is None:
-        client, ctl = connect(endpoint, prefix, recorder, start_if_missing=start_if_missing and secrets is None,
-                              secrets=secrets, plant=plant)
+        client, ctl = connect(
+            endpoint,
+            prefix,
+            recorder,
+            start_if_missing=start_if_missing and secrets is None,
+            secrets=secrets,
+            plant=plant,
+        )
     else:
         client.set_on_message(recorder)  # a shared client: record through it from now on
     try:
@@ -178,12 +210,33 @@ def print_metrics_table(rows: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
     t = Table(title="scenario metrics (tracking error outside declared saturation, settling and dropouts)")
-    for col in ("scenario", "RMS err (deg)", "p99 err (deg)", "max err (deg)", "lag (ms)", "peak |v| (mm/s)",
-                "peak |a| (mm/s^2)", "limit viol.", "saturated (s)", "watchdog", "errors"):
+    for col in (
+        "scenario",
+        "RMS err (deg)",
+        "p99 err (deg)",
+        "max err (deg)",
+        "lag (ms)",
+        "peak |v| (mm/s)",
+        "peak |a| (mm/s^2)",
+        "limit viol.",
+        "saturated (s)",
+        "watchdog",
+        "errors",
+    ):
         t.add_column(col, justify="right")
     for m in rows:
         tr, j = m["tracking"], m["joints"]
-        t.add_row(m["scenario"], f"{tr['rms_deg']:.3f}", f"{tr['p99_deg']:.3f}", f"{tr['max_deg']:.3f}", f"{tr['lag_ms']:.0f}",
-                  f"{max(j['peak_velocity']):.2f}", f"{max(j['peak_acceleration']):.0f}", str(j["limit_violations"]),
-                  f"{m['time_saturated_s']:.2f}", str(m["watchdog_events"]), str(m["errors"]))
+        t.add_row(
+            m["scenario"],
+            f"{tr['rms_deg']:.3f}",
+            f"{tr['p99_deg']:.3f}",
+            f"{tr['max_deg']:.3f}",
+            f"{tr['lag_ms']:.0f}",
+            f"{max(j['peak_velocity']):.2f}",
+            f"{max(j['peak_acceleration']):.0f}",
+            str(j["limit_violations"]),
+            f"{m['time_saturated_s']:.2f}",
+            str(m["watchdog_events"]),
+            str(m["errors"]),
+        )
     Console(width=150).print(t)

@@ -33,7 +33,11 @@ if TYPE_CHECKING:
 log = logging.getLogger("wristctl.security")
 
 PRINCIPALS = ("controller", "operator", "monitor", "router")
-TEMPLATES = {"listen": "zenoh-secure.json5", "client": "zenoh-secure-client.json5", "router": "zenoh-secure-router.json5"}
+TEMPLATES = {
+    "listen": "zenoh-secure.json5",
+    "client": "zenoh-secure-client.json5",
+    "router": "zenoh-secure-router.json5",
+}
 #: An operator bound to one wrist: `operator-NAME` commands the prefix NAME only.
 BOUND_OPERATOR = re.compile(r"operator-([A-Za-z0-9][A-Za-z0-9_.-]{0,62})")
 _COMMANDS = ("state_command", "servo_cp", "servo_jp", "move_cp", "move_jp")
@@ -44,8 +48,10 @@ def operator_principal(wrist: str) -> str:
     """The principal of an operator bound to the wrist of prefix `wrist` (ConfigError if unusable)."""
     name = f"operator-{wrist}"
     if not BOUND_OPERATOR.fullmatch(name):
-        raise ConfigError(f"secured profile: {wrist!r} cannot name an operator's wrist "
-                          "(letters, digits, '_', '.', '-'; a single key chunk)")
+        raise ConfigError(
+            f"secured profile: {wrist!r} cannot name an operator's wrist "
+            "(letters, digits, '_', '.', '-'; a single key chunk)"
+        )
     return name
 
 
@@ -68,8 +74,9 @@ def _write(path: Path, data: bytes, mode: int) -> None:
     """Write `path` atomically, the file having `mode` from its creation (independent of the umask):
     a new file made with O_CREAT|O_EXCL and `mode`, then renamed over any previous one."""
     tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0),
-                 mode)
+    fd = os.open(
+        tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0), mode
+    )
     try:
         with os.fdopen(fd, "wb") as f:
             if hasattr(os, "fchmod"):
@@ -84,8 +91,9 @@ def _write(path: Path, data: bytes, mode: int) -> None:
         raise
 
 
-def init_secrets(directory: Path | str, hosts: tuple[str, ...] = ("localhost", "127.0.0.1"),
-                 operators: tuple[str, ...] = ()) -> Path:
+def init_secrets(
+    directory: Path | str, hosts: tuple[str, ...] = ("localhost", "127.0.0.1"), operators: tuple[str, ...] = ()
+) -> Path:
     """Create a development CA, per-principal certificates, keys and passwords in `directory`.
 
     `operators` names wrists (prefixes) to make a bound operator for: `operator-NAME` may command
@@ -101,22 +109,44 @@ def init_secrets(directory: Path | str, hosts: tuple[str, ...] = ("localhost", "
     bound = tuple(dict.fromkeys(operator_principal(w) for w in operators))
     d = Path(directory)
     _private_dir(d)
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
 
     def write_key(path: Path, key: ec.EllipticCurvePrivateKey) -> None:
-        _write(path, key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-                                       serialization.NoEncryption()), 0o600)
+        _write(
+            path,
+            key.private_bytes(
+                serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8, serialization.NoEncryption()
+            ),
+            0o600,
+        )
 
     ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "wristctl development CA")])
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
-          .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(minutes=5))
-          .not_valid_after(now + datetime.timedelta(days=365))
-          .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
-          .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True, content_commitment=False,
-                                       key_encipherment=False, data_encipherment=False, key_agreement=False,
-                                       encipher_only=False, decipher_only=False), critical=True)
-          .sign(ca_key, hashes.SHA256()))
+    ca = (
+        x509.CertificateBuilder()
+        .subject_name(ca_name)
+        .issuer_name(ca_name)
+        .public_key(ca_key.public_key())
+        .serial_number(x509.random_serial_number())
+        .not_valid_before(now - datetime.timedelta(minutes=5))
+        .not_valid_after(now + datetime.timedelta(days=365))
+        .add_extension(x509.BasicConstraints(ca=True, path_length=None), critical=True)
+        .add_extension(
+            x509.KeyUsage(
+                digital_signature=True,
+                key_cert_sign=True,
+                crl_sign=True,
+                content_commitment=False,
+                key_encipherment=False,
+                data_encipherment=False,
+                key_agreement=False,
+                encipher_only=False,
+                decipher_only=False,
+            ),
+            critical=True,
+        )
+        .sign(ca_key, hashes.SHA256())
+    )
     write_key(d / "ca.key", ca_key)
     _write(d / "ca.pem", ca.public_bytes(serialization.Encoding.PEM), 0o644)
     sans: list[x509.GeneralName] = []
@@ -128,15 +158,22 @@ def init_secrets(directory: Path | str, hosts: tuple[str, ...] = ("localhost", "
     credentials = []
     for who in PRINCIPALS + bound:
         key = ec.generate_private_key(ec.SECP256R1())
-        cert = (x509.CertificateBuilder()
-                .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, who)])).issuer_name(ca_name)
-                .public_key(key.public_key()).serial_number(x509.random_serial_number())
-                .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=90))
-                .add_extension(x509.SubjectAlternativeName(sans), critical=False)
-                .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
-                               critical=False)
-                .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-                .sign(ca_key, hashes.SHA256()))
+        cert = (
+            x509.CertificateBuilder()
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, who)]))
+            .issuer_name(ca_name)
+            .public_key(key.public_key())
+            .serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=5))
+            .not_valid_after(now + datetime.timedelta(days=90))
+            .add_extension(x509.SubjectAlternativeName(sans), critical=False)
+            .add_extension(
+                x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                critical=False,
+            )
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .sign(ca_key, hashes.SHA256())
+        )
         write_key(d / f"{who}.key", key)
         _write(d / f"{who}.pem", cert.public_bytes(serialization.Encoding.PEM), 0o644)
         password = secrets.token_urlsafe(18)
@@ -163,8 +200,7 @@ def _private(path: Path, what: str, allow_insecure: bool) -> None:
     mode = stat.S_IMODE(os.stat(path).st_mode)
     if not mode & 0o077:
         return
-    text = (f"secured profile: {what} {path} is accessible by group or others (mode {mode:04o}); "
-            f"run `chmod 600 {path}`")
+    text = f"secured profile: {what} {path} is accessible by group or others (mode {mode:04o}); run `chmod 600 {path}`"
     if not allow_insecure:
         raise ConfigError(f"{text} (or accept the risk with {_ALLOW_FLAG})")
     log.warning("%s; used anyway (%s)", text, _ALLOW_FLAG)
@@ -182,7 +218,9 @@ def _parses(path: Path, what: str, key: bool) -> None:
         else:
             x509.load_pem_x509_certificate(data)
     except (ValueError, TypeError) as e:
-        raise ConfigError(f"secured profile: {what} {path} is not a valid PEM {'key' if key else 'certificate'} ({e})") from None
+        raise ConfigError(
+            f"secured profile: {what} {path} is not a valid PEM {'key' if key else 'certificate'} ({e})"
+        ) from None
 
 
 def is_template(path: Path | str) -> bool:
@@ -233,28 +271,55 @@ def render_acl(text: str, bindings: dict[str, str]) -> str:
     rules, subjects, policies, ids = [], [], [], []
     for who, prefix in bindings.items():
         keys = [f"{prefix}/{c}" for c in _COMMANDS]
-        rules += [{"id": f"{who} commands {prefix}", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-                   "key_exprs": keys},
-                  {"id": f"{who} sees the subscribers of {prefix}", "permission": "allow", "flows": ["egress"],
-                   "messages": ["declare_subscriber"], "key_exprs": keys}]
+        rules += [
+            {
+                "id": f"{who} commands {prefix}",
+                "permission": "allow",
+                "flows": ["ingress"],
+                "messages": ["put"],
+                "key_exprs": keys,
+            },
+            {
+                "id": f"{who} sees the subscribers of {prefix}",
+                "permission": "allow",
+                "flows": ["egress"],
+                "messages": ["declare_subscriber"],
+                "key_exprs": keys,
+            },
+        ]
         subjects.append({"id": who, "cert_common_names": [who], "usernames": [who]})
-        policies.append({"id": who, "rules": [f"{who} commands {prefix}", f"{who} sees the subscribers of {prefix}"],
-                         "subjects": [who]})
+        policies.append(
+            {
+                "id": who,
+                "rules": [f"{who} commands {prefix}", f"{who} sees the subscribers of {prefix}"],
+                "subjects": [who],
+            }
+        )
         ids.append(who)
 
     def block(items: list[dict[str, Any]]) -> str:
         return "".join(json.dumps(i) + ",\n    " for i in items)
 
-    for marker, value in (("// {{operator rules}}", block(rules)), ("// {{operator subjects}}", block(subjects)),
-                          ("// {{operator policies}}", block(policies)),
-                          ("/* {{operator ids}} */", "".join(json.dumps(i) + ", " for i in ids))):
+    for marker, value in (
+        ("// {{operator rules}}", block(rules)),
+        ("// {{operator subjects}}", block(subjects)),
+        ("// {{operator policies}}", block(policies)),
+        ("/* {{operator ids}} */", "".join(json.dumps(i) + ", " for i in ids)),
+    ):
         text = text.replace(marker, value)
     return text
 
 
-def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: list[str] | None = None,
-                  connect: list[str] | None = None, config_dir: Path | None = None, template: Path | None = None,
-                  allow_insecure_permissions: bool = False) -> zenoh.Config:
+def secure_config(
+    secrets_dir: Path | str,
+    principal: str,
+    role: str,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    config_dir: Path | None = None,
+    template: Path | None = None,
+    allow_insecure_permissions: bool = False,
+) -> zenoh.Config:
     """The zenoh configuration of `principal` in `role` ("listen": the controller others connect to,
     "client": a node that connects, "router"), with every referenced file checked first. `template`
     overrides the shipped template of the role. `allow_insecure_permissions` turns the refusal of a
@@ -270,12 +335,17 @@ def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: li
     from wristctl.controller.transport import config_from_json5, set_json5
 
     if not is_principal(principal):
-        raise ConfigError(f"secured profile: unknown principal {principal!r}; one of {', '.join(PRINCIPALS)} "
-                          "or operator-NAME")
+        raise ConfigError(
+            f"secured profile: unknown principal {principal!r}; one of {', '.join(PRINCIPALS)} or operator-NAME"
+        )
     d = Path(secrets_dir).resolve()
     cdir = Path(config_dir) if config_dir else DEFAULT_DIR
-    needed = {"CA certificate": d / "ca.pem", "certificate": d / f"{principal}.pem", "private key": d / f"{principal}.key",
-              "password file": d / f"{principal}.password"}
+    needed = {
+        "CA certificate": d / "ca.pem",
+        "certificate": d / f"{principal}.pem",
+        "private key": d / f"{principal}.key",
+        "password file": d / f"{principal}.password",
+    }
     if role in ("listen", "router"):
         needed["credentials file"] = d / "credentials.txt"
     for what, path in needed.items():
@@ -289,8 +359,12 @@ def secure_config(secrets_dir: Path | str, principal: str, role: str, listen: li
     password = (d / f"{principal}.password").read_text().strip()
     template = Path(template) if template else cdir / TEMPLATES[role]
     _readable(template, "zenoh template")
-    text = (template.read_text().replace("{{secrets}}", str(d)).replace("{{user}}", principal)
-            .replace("{{password}}", password))
+    text = (
+        template.read_text()
+        .replace("{{secrets}}", str(d))
+        .replace("{{user}}", principal)
+        .replace("{{password}}", password)
+    )
     acl = cdir / "zenoh-acl.json5"
     if role in ("listen", "router"):
         _readable(acl, "access-control file")

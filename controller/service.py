@@ -56,14 +56,14 @@ from wristctl.kinematics import WristModel
 log = logging.getLogger(__name__)
 
 _RELIABLE = (P.OPERATING_STATE, P.ERROR, P.STATS)
-CHANNEL_MEMORY = 16 * 2**20   # what all command channels together may hold (bytes; see the module docstring)
-SAMPLE_OVERHEAD = 2048        # zenoh's record of one waiting sample, beside its buffers (bytes, measured ~1.3 KiB)
-PER_TICK = 128                # most samples parsed per key in one tick: a tick stays short while a backlog drains
-BLOCK_TIMEOUT_S = 0.1         # a reliable put waits this long on a subscriber that stopped reading, then
-                              # zenoh closes that subscriber's link (zenoh's default: 5 s)
-DROP_TIMEOUT_S = 0.0002       # a stream put waits this long on a full queue before it is dropped (default 1 ms)
-_SANE_S = 86400.0             # a measured duration beyond a day is no measurement (a stamp from elsewhere)
-HELPER_NICE = 5               # zenoh's threads and the publishers run this much nicer than the loop
+CHANNEL_MEMORY = 16 * 2**20  # what all command channels together may hold (bytes; see the module docstring)
+SAMPLE_OVERHEAD = 2048  # zenoh's record of one waiting sample, beside its buffers (bytes, measured ~1.3 KiB)
+PER_TICK = 128  # most samples parsed per key in one tick: a tick stays short while a backlog drains
+BLOCK_TIMEOUT_S = 0.1  # a reliable put waits this long on a subscriber that stopped reading, then
+# zenoh closes that subscriber's link (zenoh's default: 5 s)
+DROP_TIMEOUT_S = 0.0002  # a stream put waits this long on a full queue before it is dropped (default 1 ms)
+_SANE_S = 86400.0  # a measured duration beyond a day is no measurement (a stamp from elsewhere)
+HELPER_NICE = 5  # zenoh's threads and the publishers run this much nicer than the loop
 _STOP = object()
 
 
@@ -120,8 +120,10 @@ class ErrorLimiter:
         return self._summaries(stamp, "(flood)")
 
     def _summaries(self, stamp: float, why: str) -> list[dict[str, Any]]:
-        out = [{"stamp": stamp, "key": k, "message": f"{n} more error(s) on {k} held back {why}"}
-               for k, n in self._held.items()]
+        out = [
+            {"stamp": stamp, "key": k, "message": f"{n} more error(s) on {k} held back {why}"}
+            for k, n in self._held.items()
+        ]
         self._held.clear()
         return out
 
@@ -172,9 +174,18 @@ class ControllerService:
         granted is `realtime_status`, logged, and carried by `stats`.
     """
 
-    def __init__(self, cfg: Config, backend: MotorBackend, model: WristModel, zenoh_config: SessionConfig,
-                 prefix: str | None = None, fault_injection: bool = False, tracker: Tracker | None = None,
-                 realtime: RealtimeSettings | None = None, demote_helpers: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        backend: MotorBackend,
+        model: WristModel,
+        zenoh_config: SessionConfig,
+        prefix: str | None = None,
+        fault_injection: bool = False,
+        tracker: Tracker | None = None,
+        realtime: RealtimeSettings | None = None,
+        demote_helpers: bool = False,
+    ) -> None:
         self.cfg = cfg
         self.c = cfg.controller
         self.prefix = prefix or self.c.zenoh.prefix
@@ -193,9 +204,9 @@ class ControllerService:
         self._pub_threads: list[threading.Thread] = []
         self.published = 0
         self.fault_injection = fault_injection
-        self._said: set[str] = set()   # figures already logged as unusable (once each)
+        self._said: set[str] = set()  # figures already logged as unusable (once each)
         self._limiter = ErrorLimiter(self.c.errors_per_second)  # used on the loop's thread only
-        self._go = threading.Event()   # the session is open (or failed): the loop may start
+        self._go = threading.Event()  # the session is open (or failed): the loop may start
         self.demote_helpers = demote_helpers
         rt = self.c.realtime
         self.realtime = realtime or RealtimeSettings(rt.enabled, rt.priority, rt.lock_memory, rt.cpus)
@@ -222,22 +233,39 @@ class ControllerService:
         finally:
             self._go.set()
         self._loop_ready.wait(5.0)  # the loop has asked for its scheduling: realtime_status says what it got
-        log.info("controller up: prefix %r, model %s, %g Hz, backend %s",
-                 self.prefix, self.model.name, self.c.rate_hz, type(self.backend).__name__)
+        log.info(
+            "controller up: prefix %r, model %s, %g Hz, backend %s",
+            self.prefix,
+            self.model.name,
+            self.c.rate_hz,
+            type(self.backend).__name__,
+        )
         return self
 
     def _open(self) -> None:
-        limit_session(self._zconf, max_message_bytes=max_message(self.c.max_payload_bytes),
-                      block_timeout_s=BLOCK_TIMEOUT_S, drop_timeout_s=DROP_TIMEOUT_S)
+        limit_session(
+            self._zconf,
+            max_message_bytes=max_message(self.c.max_payload_bytes),
+            block_timeout_s=BLOCK_TIMEOUT_S,
+            drop_timeout_s=DROP_TIMEOUT_S,
+        )
         self._bus = bus = Bus(self._zconf)
-        self._pubs = {name: bus.publisher(P.key(self.prefix, name), reliable=name in _RELIABLE)
-                      for name in P.FEEDBACK_KEYS}
+        self._pubs = {
+            name: bus.publisher(P.key(self.prefix, name), reliable=name in _RELIABLE) for name in P.FEEDBACK_KEYS
+        }
         names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if self.fault_injection else ())
         capacity = channel_capacity(self.c.max_payload_bytes, len(names))
-        self.inbox = Inbox({name: bus.channel(P.key(self.prefix, name), capacity, ring=name in SERVO,
-                                              max_bytes=self.c.max_payload_bytes)
-                            for name in names}, self.c.max_payload_bytes, per_take=PER_TICK,
-                           budget_s=self.c.parse_budget_s)
+        self.inbox = Inbox(
+            {
+                name: bus.channel(
+                    P.key(self.prefix, name), capacity, ring=name in SERVO, max_bytes=self.c.max_payload_bytes
+                )
+                for name in names
+            },
+            self.c.max_payload_bytes,
+            per_take=PER_TICK,
+            budget_s=self.c.parse_budget_s,
+        )
         if self.fault_injection:
             log.warning("fault injection is on: %s accepts faults for the backend", P.key(self.prefix, P.SIM_INJECT))
         info = P.encode(self.describe())
@@ -281,8 +309,13 @@ class ControllerService:
             "rate_hz": self.c.rate_hz,
             "feedback_rate_hz": self.c.feedback_rate_hz,
             "command_timeout_s": self.c.command_timeout_s,
-            "geometry": {"l0": w.geometry.l0, "r": w.geometry.r, "wire_diameter": w.geometry.wire_diameter,
-                         "wire_angles": list(w.geometry.wire_angles), "h": w.geometry.h},
+            "geometry": {
+                "l0": w.geometry.l0,
+                "r": w.geometry.r,
+                "wire_diameter": w.geometry.wire_diameter,
+                "wire_angles": list(w.geometry.wire_angles),
+                "h": w.geometry.h,
+            },
             "joint_limits": {"dl_max": list(w.limits.dl_max)},
             "motion_limits": {k: list(v) for k, v in asdict(self.c.motion).items()},
             "backend": type(self.backend).__name__,

@@ -130,10 +130,17 @@ class Lockstep:
         ``on_publish(name, message, received)`` for everything the controller publishes.
     """
 
-    def __init__(self, cfg: Config, plant: str = "motors", prefix: str | None = None,
-                 tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0, tracker_seed: int = 0,
-                 fault_injection: bool = False,
-                 on_publish: Callable[[str, dict[str, Any], float], None] | None = None) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        plant: str = "motors",
+        prefix: str | None = None,
+        tracker_noise_mm: float = 0.0,
+        tracker_noise_deg: float = 0.0,
+        tracker_seed: int = 0,
+        fault_injection: bool = False,
+        on_publish: Callable[[str, dict[str, Any], float], None] | None = None,
+    ) -> None:
         from wristctl.controller.service import PER_TICK, channel_capacity
 
         c = cfg.controller
@@ -150,20 +157,34 @@ class Lockstep:
 
             if not hasattr(self.backend, "load_positions"):
                 raise ConfigError(f"plant twin needs a simulated backend, not {type(self.backend).__name__}")
-            self.tracker = LockstepTracker(_cached_twin(cfg), self.clock, tracker_noise_mm, tracker_noise_deg,
-                                           tracker_seed)
+            self.tracker = LockstepTracker(
+                _cached_twin(cfg), self.clock, tracker_noise_mm, tracker_noise_deg, tracker_seed
+            )
         elif plant != "motors":
             raise ConfigError(f"plant: {plant!r} is neither motors nor twin")
-        self.core = ControllerCore(cfg, self.backend, self.model, self._publish, wall=self.clock,
-                                   tracker=self.tracker, clock=self.clock, prefix=prefix)
+        self.core = ControllerCore(
+            cfg,
+            self.backend,
+            self.model,
+            self._publish,
+            wall=self.clock,
+            tracker=self.tracker,
+            clock=self.clock,
+            prefix=prefix,
+        )
         self.prefix = self.core.prefix
         names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if fault_injection else ())
         capacity = channel_capacity(c.max_payload_bytes, len(names))
         self._channels: dict[str, deque[bytes]] = {n: deque(maxlen=capacity if n in SERVO else None) for n in names}
         # the service's Inbox, on channels that this loop fills; its time budget never runs out here
         # (the budget's clock stands still within a take), so what it takes does not depend on the machine
-        self.inbox = Inbox({n: _poll(ch) for n, ch in self._channels.items()}, c.max_payload_bytes,
-                           per_take=PER_TICK, budget_s=c.parse_budget_s, clock=lambda: 0.0)
+        self.inbox = Inbox(
+            {n: _poll(ch) for n, ch in self._channels.items()},
+            c.max_payload_bytes,
+            per_take=PER_TICK,
+            budget_s=c.parse_budget_s,
+            clock=lambda: 0.0,
+        )
         self._pending: list[tuple[float, int, str, bytes]] = []
         self._order = 0
         self._queued = False
@@ -214,8 +235,10 @@ class Lockstep:
         while not done():
             if self.now >= end:
                 core = self.core
-                raise SimTimeError(f"simulated time: {what} did not happen within {timeout} s (state {core.state}, "
-                                   f"homed {core.homed}, busy {core.busy}, fault {core.fault})")
+                raise SimTimeError(
+                    f"simulated time: {what} did not happen within {timeout} s (state {core.state}, "
+                    f"homed {core.homed}, busy {core.busy}, fault {core.fault})"
+                )
             self.step()
 
     # ------------------------------------------------------------ what a client does
@@ -257,12 +280,20 @@ class Lockstep:
         lat = sorted(times.latency)
         us = 1e6
         figures = {
-            "stamp": now, "rate_hz": self._window / self._stats_period,
-            "period_p50_us": self.period * us, "period_p99_us": self.period * us,
-            "late_ticks": 0, "skipped_deadlines": 0, "ticks": self.ticks,
-            "tick_compute_p50_us": 0.0, "tick_compute_p99_us": 0.0, "ik_p50_us": 0.0,
-            "command_latency_p50_us": _pct(lat, 50) * us, "command_latency_p99_us": _pct(lat, 99) * us,
-            "commands_received": self.inbox.received, "servo_replaced": self.inbox.replaced,
+            "stamp": now,
+            "rate_hz": self._window / self._stats_period,
+            "period_p50_us": self.period * us,
+            "period_p99_us": self.period * us,
+            "late_ticks": 0,
+            "skipped_deadlines": 0,
+            "ticks": self.ticks,
+            "tick_compute_p50_us": 0.0,
+            "tick_compute_p99_us": 0.0,
+            "ik_p50_us": 0.0,
+            "command_latency_p50_us": _pct(lat, 50) * us,
+            "command_latency_p99_us": _pct(lat, 99) * us,
+            "commands_received": self.inbox.received,
+            "servo_replaced": self.inbox.replaced,
             "plans_refused": core.smoother.refused,
         }
         self._window = 0
@@ -296,18 +327,31 @@ class SimRun:
     simulated_s: float
     wall_s: float
     cpu_s: float
-    stream_wall_s: float = 0.0   # the stream alone: from the first command to the end of the tail
+    stream_wall_s: float = 0.0  # the stream alone: from the first command to the end of the tail
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def simulate(scenario: Scenario, cfg: Config | None = None, plant: str = "motors", prefix: str | None = None,
-             tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0) -> SimRun:
+def simulate(
+    scenario: Scenario,
+    cfg: Config | None = None,
+    plant: str = "motors",
+    prefix: str | None = None,
+    tracker_noise_mm: float = 0.0,
+    tracker_noise_deg: float = 0.0,
+) -> SimRun:
     """Run `scenario` against the controller on simulated time; the same RunRecord as the real-time runner."""
     wall0, cpu0 = time.perf_counter(), time.process_time()
     cfg = cfg or load_config()
     recorder = SimRecorder(prefix or cfg.controller.zenoh.prefix, lambda: ls.now)
-    ls = Lockstep(cfg, plant, prefix, tracker_noise_mm, tracker_noise_deg, tracker_seed=scenario.operator.seed,
-                  on_publish=recorder)
+    ls = Lockstep(
+        cfg,
+        plant,
+        prefix,
+        tracker_noise_mm,
+        tracker_noise_deg,
+        tracker_seed=scenario.operator.seed,
+        on_publish=recorder,
+    )
     recorder.prefix = ls.prefix
     ls.prepare()
     ls.move_cp(*scenario.initial())
@@ -331,9 +375,13 @@ def simulate(scenario: Scenario, cfg: Config | None = None, plant: str = "motors
     rec = RunRecord(scenario=scenario, t0=start, commands=sent, feedback=list(recorder.feedback), limits=ls.describe())
     rec.sent_at = sent_at
     rec.extra["clock"] = "simulated"
-    rec.extra["simulated"] = {"ticks": ls.ticks, "seconds": ls.now, "plant": plant,
-                              "transport_delay_s": scenario.operator.delay_s,
-                              "transport_delay_jitter_s": scenario.operator.delay_jitter_s}
+    rec.extra["simulated"] = {
+        "ticks": ls.ticks,
+        "seconds": ls.now,
+        "plant": plant,
+        "transport_delay_s": scenario.operator.delay_s,
+        "transport_delay_jitter_s": scenario.operator.delay_jitter_s,
+    }
     if ls.tracker is not None:
         rec.extra["simulated"]["tracker_solves"] = ls.tracker.solves
         rec.extra["simulated"]["tracker_failures"] = ls.tracker.failures
@@ -341,10 +389,18 @@ def simulate(scenario: Scenario, cfg: Config | None = None, plant: str = "motors
     return SimRun(rec, recorder, ls.now, wall1 - wall0, time.process_time() - cpu0, wall1 - stream0)
 
 
-def run_scenario_sim(name: str, rate: float | None = None, report: Path | None = None, prefix: str | None = None,
-                     plant: str = "motors", overrides: dict[str, Any] | None = None, cfg: Config | None = None,
-                     write: bool = True, tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0
-                     ) -> dict[str, Any]:
+def run_scenario_sim(
+    name: str,
+    rate: float | None = None,
+    report: Path | None = None,
+    prefix: str | None = None,
+    plant: str = "motors",
+    overrides: dict[str, Any] | None = None,
+    cfg: Config | None = None,
+    write: bool = True,
+    tracker_noise_mm: float = 0.0,
+    tracker_noise_deg: float = 0.0,
+) -> dict[str, Any]:
     """`wristctl scenario run NAME --sim-time`: the scenario on simulated time, and the same report as in real time.
 
     Returns the metrics (with ``files`` when `write`); `overrides` as `apply_overrides` takes them.
@@ -356,8 +412,14 @@ def run_scenario_sim(name: str, rate: float | None = None, report: Path | None =
         if not 0 < rate <= 5000:
             raise ScenarioError(f"--rate {rate!r}: must be in (0, 5000] Hz")
         scenario = replace(scenario, operator=replace(scenario.operator, rate_hz=rate))
-    setup = apply_overrides(cfg or load_config(), scenario, overrides or {}, plant=plant,
-                            tracker_noise_mm=tracker_noise_mm, tracker_noise_deg=tracker_noise_deg)
+    setup = apply_overrides(
+        cfg or load_config(),
+        scenario,
+        overrides or {},
+        plant=plant,
+        tracker_noise_mm=tracker_noise_mm,
+        tracker_noise_deg=tracker_noise_deg,
+    )
     run = simulate(setup.scenario, setup.cfg, setup.plant, prefix, setup.tracker_noise_mm, setup.tracker_noise_deg)
     if not write:
         return compute(run.record)
@@ -378,9 +440,13 @@ class Setup:
 
 #: operator.KEY -> (Operator field, conversion of the value given)
 _OPERATOR: dict[str, tuple[str, Callable[[Any], float]]] = {
-    "rate_hz": ("rate_hz", float), "jitter_s": ("jitter_s", float), "tremor_hz": ("tremor_hz", float),
+    "rate_hz": ("rate_hz", float),
+    "jitter_s": ("jitter_s", float),
+    "tremor_hz": ("tremor_hz", float),
     "tremor_amplitude_deg": ("tremor_amplitude", lambda v: math.radians(float(v))),
-    "seed": ("seed", int), "delay_s": ("delay_s", float), "delay_jitter_s": ("delay_jitter_s", float),
+    "seed": ("seed", int),
+    "delay_s": ("delay_s", float),
+    "delay_jitter_s": ("delay_jitter_s", float),
 }
 
 
@@ -437,8 +503,14 @@ def _replace_field(obj: Any, key: str, fld: str, value: Any) -> Any:
     return replace(obj, **{fld: _coerce(key, getattr(obj, fld), value)})
 
 
-def apply_overrides(cfg: Config, scenario: Scenario, overrides: dict[str, Any], plant: str = "motors",
-                    tracker_noise_mm: float = 0.0, tracker_noise_deg: float = 0.0) -> Setup:
+def apply_overrides(
+    cfg: Config,
+    scenario: Scenario,
+    overrides: dict[str, Any],
+    plant: str = "motors",
+    tracker_noise_mm: float = 0.0,
+    tracker_noise_deg: float = 0.0,
+) -> Setup:
     """The configuration and scenario with `overrides` (KEY -> value; the keys of the module docstring)."""
     c, op = cfg.controller, scenario.operator
     hal = cfg.hal
@@ -478,10 +550,19 @@ def apply_overrides(cfg: Config, scenario: Scenario, overrides: dict[str, Any], 
             field_value: dict[str, Any] = {fld: x}  # a field named at run time
             op = replace(op, **field_value)
         else:
-            raise ConfigError(f"--set {key}: unknown key (model, plant, controller.KEY, motion.KEY, hal.sim.KEY, "
-                              "operator.KEY, tracker.noise_mm, tracker.noise_deg)")
-    for name in ("rate_hz", "feedback_rate_hz", "state_rate_hz", "stats_rate_hz", "command_timeout_s",
-                 "homing_timeout_s", "parse_budget_s"):
+            raise ConfigError(
+                f"--set {key}: unknown key (model, plant, controller.KEY, motion.KEY, hal.sim.KEY, "
+                "operator.KEY, tracker.noise_mm, tracker.noise_deg)"
+            )
+    for name in (
+        "rate_hz",
+        "feedback_rate_hz",
+        "state_rate_hz",
+        "stats_rate_hz",
+        "command_timeout_s",
+        "homing_timeout_s",
+        "parse_budget_s",
+    ):
         if not getattr(c, name) > 0:
             raise ConfigError(f"controller.{name} = {getattr(c, name)!r}: must be positive")
     if c.feedback_rate_hz > c.rate_hz:

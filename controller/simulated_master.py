@@ -23,8 +23,14 @@ import numpy as np
 from wristctl.controller.clutch import q_from_rotvec, q_mul
 
 #: The demo's cycle (s): (time in the cycle, operator present, clutch in).
-DEMO_CYCLE = ((0.0, False, False), (0.5, True, False), (1.0, True, True), (9.0, True, False), (11.0, True, True),
-              (18.0, False, False))
+DEMO_CYCLE = (
+    (0.0, False, False),
+    (0.5, True, False),
+    (1.0, True, True),
+    (9.0, True, False),
+    (11.0, True, True),
+    (18.0, False, False),
+)
 DEMO_PERIOD_S = 20.0
 
 
@@ -97,9 +103,16 @@ class Schedule:
         return present, clutch
 
 
-def publish(put: Callable[[str, bytes], None], prefix: str, path: HandPath, schedule: Schedule,
-            rate_hz: float = 250.0, seconds: float | None = None, stop: threading.Event | None = None,
-            orientation: Callable[[float], np.ndarray] | None = None) -> int:
+def publish(
+    put: Callable[[str, bytes], None],
+    prefix: str,
+    path: HandPath,
+    schedule: Schedule,
+    rate_hz: float = 250.0,
+    seconds: float | None = None,
+    stop: threading.Event | None = None,
+    orientation: Callable[[float], np.ndarray] | None = None,
+) -> int:
     """Publish the path and the schedule on the master keys until `stop` (or for `seconds`); returns samples sent.
 
     `put(key, payload)` sends one message; `orientation(t)` replaces the path (tests script it).
@@ -126,7 +139,11 @@ def publish(put: Callable[[str, bytes], None], prefix: str, path: HandPath, sche
             next_flags = time.monotonic() + 0.5
         q = (orientation or path.orientation)(t)
         stamp = time.time() - (time.monotonic() - due)
-        put(f"{prefix}/measured_cp", json.dumps({"stamp": stamp, "seq": k, "position": [0.0, 0.0, 0.0],
-                                                 "orientation": [float(x) for x in q]}).encode())
+        put(
+            f"{prefix}/measured_cp",
+            json.dumps(
+                {"stamp": stamp, "seq": k, "position": [0.0, 0.0, 0.0], "orientation": [float(x) for x in q]}
+            ).encode(),
+        )
         k += 1
     return k

@@ -15,9 +15,9 @@ class OperatingState(str, enum.Enum):
     """The operating state published on `operating_state` (a str, so it compares and encodes as its name)."""
 
     DISABLED = "DISABLED"  #: motors unpowered (the initial state)
-    ENABLED = "ENABLED"    #: motors powered and holding; motion accepted once homed
-    PAUSED = "PAUSED"      #: motors powered and holding; motion (homing included) held
-    FAULT = "FAULT"        #: a fault stopped the motors; `reset` clears it once its cause is gone
+    ENABLED = "ENABLED"  #: motors powered and holding; motion accepted once homed
+    PAUSED = "PAUSED"  #: motors powered and holding; motion (homing included) held
+    FAULT = "FAULT"  #: a fault stopped the motors; `reset` clears it once its cause is gone
 
     def __str__(self) -> str:
         return self.value
@@ -31,8 +31,8 @@ class Event(str, enum.Enum):
     PAUSE = "pause"
     RESUME = "resume"
     RESET = "reset"
-    FAULT = "fault"            #: a drive fault, a failed solve or an internal error
-    DRIVE_OFF = "drive_off"    #: the drive reports it is no longer powered
+    FAULT = "fault"  #: a drive fault, a failed solve or an internal error
+    DRIVE_OFF = "drive_off"  #: the drive reports it is no longer powered
 
 
 S, E = OperatingState, Event

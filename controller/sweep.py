@@ -78,8 +78,10 @@ def parse_axes(sets: list[str], random: bool = False) -> list[Axis]:
             lo, hi = (parse_value(x) for x in spec.split("..", 1))
             if not random:
                 raise ConfigError(f"--set {item}: a range LO..HI needs --random N")
-            if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (lo, hi)) \
-                    or lo > hi:
+            if (
+                not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (lo, hi))
+                or lo > hi
+            ):
                 raise ConfigError(f"--set {item}: a range needs two finite numbers, LO <= HI")
             axes.append(Axis(key, low=float(lo), high=float(hi)))
         else:
@@ -97,9 +99,13 @@ def variants(axes: list[Axis], random: int | None = None, seed: int = 0) -> list
     if random < 1:
         raise ConfigError(f"--random {random}: needs at least 1 variant")
     rng = _random.Random(seed)
-    return [{a.key: (rng.uniform(a.low, a.high) if a.low is not None and a.high is not None else rng.choice(a.values))
-             for a in axes}
-            for _ in range(random)]
+    return [
+        {
+            a.key: (rng.uniform(a.low, a.high) if a.low is not None and a.high is not None else rng.choice(a.values))
+            for a in axes
+        }
+        for _ in range(random)
+    ]
 
 
 def run_variant(task: dict[str, Any]) -> dict[str, Any]:
@@ -147,12 +153,27 @@ class SweepResult:
     files: list[Path] = field(default_factory=list)
 
 
-def tasks_for(scenario: Scenario, cfg: Config, params: list[dict[str, Any]], plant: str = "motors",
-              report_root: Path | None = None, source: str | None = None) -> list[dict[str, Any]]:
+def tasks_for(
+    scenario: Scenario,
+    cfg: Config,
+    params: list[dict[str, Any]],
+    plant: str = "motors",
+    report_root: Path | None = None,
+    source: str | None = None,
+) -> list[dict[str, Any]]:
     """The picklable tasks of `run_variant`, one per variant."""
-    return [{"index": i, "scenario": scenario, "cfg": cfg, "params": p, "plant": plant, "source": source,
-             "report": str(report_root / f"variant-{i:04d}") if report_root is not None else None}
-            for i, p in enumerate(params)]
+    return [
+        {
+            "index": i,
+            "scenario": scenario,
+            "cfg": cfg,
+            "params": p,
+            "plant": plant,
+            "source": source,
+            "report": str(report_root / f"variant-{i:04d}") if report_root is not None else None,
+        }
+        for i, p in enumerate(params)
+    ]
 
 
 def run_tasks(tasks: list[dict[str, Any]], jobs: int | None = None, dask: str | None = None) -> list[dict[str, Any]]:
@@ -177,9 +198,19 @@ def run_tasks(tasks: list[dict[str, Any]], jobs: int | None = None, dask: str | 
         return list(pool.map(run_variant, tasks))
 
 
-def sweep(name: str, axes: list[Axis], random: int | None = None, seed: int = 0, jobs: int | None = None,
-          dask: str | None = None, out: Path | None = None, plant: str = "motors", reports: bool = False,
-          cfg: Config | None = None, plots: bool = True) -> SweepResult:
+def sweep(
+    name: str,
+    axes: list[Axis],
+    random: int | None = None,
+    seed: int = 0,
+    jobs: int | None = None,
+    dask: str | None = None,
+    out: Path | None = None,
+    plant: str = "motors",
+    reports: bool = False,
+    cfg: Config | None = None,
+    plots: bool = True,
+) -> SweepResult:
     """Run the variants of scenario `name` and write the table and the plots to `out`."""
     from wristctl.controller.simtime import apply_overrides
 
@@ -219,10 +250,19 @@ def write_table(res: SweepResult, out: Path, name: str) -> list[Path]:
         w = csv.DictWriter(f, fieldnames=cols)
         w.writeheader()
         w.writerows(res.rows)
-    (out / "sweep.json").write_text(json.dumps({"scenario": name, "keys": res.keys, "wall_s": res.wall_s,
-                                                "rows": res.rows, "variants": res.results}, indent=1, default=_plain))
-    lines = [f"# sweep of {name}: {len(res.rows)} variants", "", "| " + " | ".join(cols) + " |",
-             "|" + "---|" * len(cols)]
+    (out / "sweep.json").write_text(
+        json.dumps(
+            {"scenario": name, "keys": res.keys, "wall_s": res.wall_s, "rows": res.rows, "variants": res.results},
+            indent=1,
+            default=_plain,
+        )
+    )
+    lines = [
+        f"# sweep of {name}: {len(res.rows)} variants",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
     lines += ["| " + " | ".join(_cell(row[c]) for c in cols) + " |" for row in res.rows]
     (out / "sweep.md").write_text("\n".join(lines) + "\n")
     return [out / "sweep.csv", out / "sweep.json", out / "sweep.md"]
@@ -278,8 +318,19 @@ def print_table(res: SweepResult) -> None:
     from rich.table import Table
 
     t = Table(title=f"{len(res.rows)} variants in {res.wall_s:.1f} s")
-    cols = ["variant", *res.keys, "rms_deg", "p99_deg", "max_deg", "lag_ms", "peak_velocity_mm_s", "watchdog_events",
-            "limit_violations", "errors", "error"]
+    cols = [
+        "variant",
+        *res.keys,
+        "rms_deg",
+        "p99_deg",
+        "max_deg",
+        "lag_ms",
+        "peak_velocity_mm_s",
+        "watchdog_events",
+        "limit_violations",
+        "errors",
+        "error",
+    ]
     for c in cols:
         t.add_column(c, justify="right")
     for row in res.rows:

@@ -48,8 +48,14 @@ log = logging.getLogger(__name__)
 
 STEP_DEG = 2.0
 RATE_HZ = 100.0
-KEYS = {ord("e"): "enable", ord("h"): "home", ord("p"): "pause", ord("r"): "resume", ord("d"): "disable",
-        ord("x"): "reset"}
+KEYS = {
+    ord("e"): "enable",
+    ord("h"): "home",
+    ord("p"): "pause",
+    ord("r"): "resume",
+    ord("d"): "disable",
+    ord("x"): "reset",
+}
 
 
 class Console:
@@ -102,12 +108,20 @@ class Console:
         lines = [
             "wristctl teleop: arrows tilt, e enable, h home, p pause, r resume, d disable, x reset, c straight, q quit",
             "",
-            (f"state: {st.value['state']}  homed: {st.value['is_homed']}  busy: {st.value['is_busy']}  "
-             f"fault: {st.value['fault']}" if st else "state: (waiting for the controller)"),
+            (
+                f"state: {st.value['state']}  homed: {st.value['is_homed']}  busy: {st.value['is_busy']}  "
+                f"fault: {st.value['fault']}"
+                if st
+                else "state: (waiting for the controller)"
+            ),
             f"streaming: {'yes' if self.streaming() else 'no'}   {self.note}",
             f"commanded: theta {math.degrees(th):6.1f} deg  phi {math.degrees(ph):7.1f} deg",
-            (f"measured:  theta {math.degrees(mc.value['theta']):6.1f} deg  phi {math.degrees(mc.value['phi']):7.1f} deg"
-             f"  (age {mc.age * 1e3:.0f} ms)" if mc else "measured:  -"),
+            (
+                f"measured:  theta {math.degrees(mc.value['theta']):6.1f} deg  phi {math.degrees(mc.value['phi']):7.1f} deg"
+                f"  (age {mc.age * 1e3:.0f} ms)"
+                if mc
+                else "measured:  -"
+            ),
             (f"q: dl1 {mj.value['position'][0]:+.3f} mm  dl2 {mj.value['position'][1]:+.3f} mm" if mj else "q: -"),
             "",
             "errors:",
@@ -170,12 +184,24 @@ def add_parser(sub: Any) -> None:
     kb.set_defaults(func=cmd_keyboard)
 
     ms = ts.add_parser("master", help="follow a CRTK master on zenoh through a clutch")
-    ms.add_argument("--from", dest="master", required=True, metavar="PREFIX",
-                    help="the master's key prefix: PREFIX/measured_cp, PREFIX/operator_present, PREFIX/clutch")
-    ms.add_argument("--master-connect", action="append", metavar="EP",
-                    help="endpoint(s) where the master is reachable (default: --connect; peers met there are found)")
-    ms.add_argument("--invert-clutch", action="store_true",
-                    help="clutch true means released (a dVRK clutch pedal: pressed frees the master)")
+    ms.add_argument(
+        "--from",
+        dest="master",
+        required=True,
+        metavar="PREFIX",
+        help="the master's key prefix: PREFIX/measured_cp, PREFIX/operator_present, PREFIX/clutch",
+    )
+    ms.add_argument(
+        "--master-connect",
+        action="append",
+        metavar="EP",
+        help="endpoint(s) where the master is reachable (default: --connect; peers met there are found)",
+    )
+    ms.add_argument(
+        "--invert-clutch",
+        action="store_true",
+        help="clutch true means released (a dVRK clutch pedal: pressed frees the master)",
+    )
     _teleop_options(ms)
     ms.set_defaults(func=cmd_master)
 
@@ -194,16 +220,23 @@ def add_parser(sub: Any) -> None:
     sim = ts.add_parser("simulate-master", help="publish a simulated hand, clutch and presence on a master's keys")
     sim.add_argument("--prefix", default="master", metavar="PREFIX", help="the master's key prefix (default master)")
     options.add_connect(sim)
-    sim.add_argument("--listen", action="append", metavar="EP",
-                     help="endpoint to listen on for the teleoperation (its --master-connect); default an ephemeral one")
+    sim.add_argument(
+        "--listen",
+        action="append",
+        metavar="EP",
+        help="endpoint to listen on for the teleoperation (its --master-connect); default an ephemeral one",
+    )
     sim.add_argument("--seed", type=int, default=1)
     sim.add_argument("--rate", type=float, default=250.0, metavar="HZ", help="measured_cp rate (default 250)")
     sim.add_argument("--amplitude-deg", type=float, default=25.0, help="voluntary motion, roughly its peak (deg)")
     sim.add_argument("--tremor-deg", type=float, default=0.5, help="tremor amplitude (deg)")
     sim.add_argument("--tremor-hz", type=float, default=9.5, help="tremor frequency (Hz)")
     sim.add_argument("--duration", type=float, metavar="S", help="stop after this long (default: until SIGINT)")
-    sim.add_argument("--always-engaged", action="store_true",
-                     help="present throughout and the clutch in, re-pressed every 5 s, instead of the 20 s demo cycle")
+    sim.add_argument(
+        "--always-engaged",
+        action="store_true",
+        help="present throughout and the clutch in, re-pressed every 5 s, instead of the 20 s demo cycle",
+    )
     sim.set_defaults(func=cmd_simulate_master)
 
 
@@ -211,13 +244,19 @@ def _teleop_options(p: argparse.ArgumentParser) -> None:
     options.add_connect(p)
     p.add_argument("--prefix", metavar="WRIST", help="the wrist's key prefix (default wrist)")
     p.add_argument("--scale", type=float, metavar="S", help="motion scaling in (0, 1] (default: controller.toml's)")
-    p.add_argument("--filter", choices=("bandstop", "lowpass", "one_euro", "none"),
-                   help="tremor filter (default: controller.toml's)")
+    p.add_argument(
+        "--filter",
+        choices=("bandstop", "lowpass", "one_euro", "none"),
+        help="tremor filter (default: controller.toml's)",
+    )
     p.add_argument("--rate", type=float, metavar="HZ", help="stream rate (default: controller.toml's)")
     p.add_argument("--enable", action="store_true", help="enable and home the wrist first if it is not ready")
     p.add_argument("--duration", type=float, metavar="S", help="stop after this long (default: until SIGINT)")
-    p.add_argument("--status-prefix", metavar="NAME",
-                   help="publish NAME/teleop_status (default: the master's prefix, or spacemouse / gamepad)")
+    p.add_argument(
+        "--status-prefix",
+        metavar="NAME",
+        help="publish NAME/teleop_status (default: the master's prefix, or spacemouse / gamepad)",
+    )
 
 
 def _teleop_config(args: argparse.Namespace) -> TeleopConfig:
@@ -258,8 +297,7 @@ def _drive(args: argparse.Namespace, source: str, attach: Callable[[TeleopRunner
         connect = getattr(args, "master_connect", None) or [args.connect]
         with master_session(settings, connect) as bus:
             pub = bus.publisher(f"{status_prefix}/{TELEOP_STATUS}", reliable=True)
-            runner = TeleopRunner(client, mapping, cfg, status=lambda m: pub.put(json.dumps(m).encode()),
-                                  source=source)
+            runner = TeleopRunner(client, mapping, cfg, status=lambda m: pub.put(json.dumps(m).encode()), source=source)
             stop = runner.stop_event
             _stop_on_signals(stop)
             attach(runner, bus, stop)
@@ -275,8 +313,9 @@ def cmd_master(args: argparse.Namespace) -> int:
     return _drive(args, args.master, attach)
 
 
-def _device_thread(runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecoder, inputs: Iterable[Any],
-                   stop: threading.Event) -> None:
+def _device_thread(
+    runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecoder, inputs: Iterable[Any], stop: threading.Event
+) -> None:
     def read() -> None:
         try:
             feed_device(runner, decoder, inputs, stop)
@@ -325,18 +364,28 @@ def cmd_simulate_master(args: argparse.Namespace) -> int:
     from wristctl.controller.simulated_master import HandPath, Schedule, publish
 
     settings = load_config().controller.zenoh
-    path = HandPath(seed=args.seed, amplitude_deg=args.amplitude_deg, tremor_deg=args.tremor_deg,
-                    tremor_hz=args.tremor_hz)
+    path = HandPath(
+        seed=args.seed, amplitude_deg=args.amplitude_deg, tremor_deg=args.tremor_deg, tremor_hz=args.tremor_hz
+    )
     # always engaged: present throughout, the clutch pressed again every 5 s, so that a teleoperation
     # started later engages at the next press (a clutch already held when it starts moves nothing)
     schedule = Schedule(((0.0, True, False), (0.3, True, True)), 5.0) if args.always_engaged else Schedule()
     stop = threading.Event()
     _stop_on_signals(stop)
     with master_session(settings, [args.connect], args.listen) as bus:
-        pubs = {k: bus.publisher(f"{args.prefix}/{k}", reliable=k != "measured_cp")
-                for k in ("measured_cp", "operator_present", "clutch")}
-        n = publish(lambda key, b: pubs[key.rsplit("/", 1)[1]].put(b), args.prefix, path, schedule,
-                    rate_hz=args.rate, seconds=args.duration, stop=stop)
+        pubs = {
+            k: bus.publisher(f"{args.prefix}/{k}", reliable=k != "measured_cp")
+            for k in ("measured_cp", "operator_present", "clutch")
+        }
+        n = publish(
+            lambda key, b: pubs[key.rsplit("/", 1)[1]].put(b),
+            args.prefix,
+            path,
+            schedule,
+            rate_hz=args.rate,
+            seconds=args.duration,
+            stop=stop,
+        )
     log.info("simulated master %s: %d samples published", args.prefix, n)
     return 0
 

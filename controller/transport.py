@@ -31,8 +31,9 @@ from __future__ import annotations
 import json
 import logging
 import threading
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import zenoh
 
@@ -97,8 +98,7 @@ def session_config(
 SessionConfig = zenoh.Config
 
 
-def limit_session(conf: zenoh.Config, *, max_message_bytes: int, block_timeout_s: float,
-                  drop_timeout_s: float) -> None:
+def limit_session(conf: zenoh.Config, *, max_message_bytes: int, block_timeout_s: float, drop_timeout_s: float) -> None:
     """Receive limits and congestion settings for the controller's session (see the module docstring).
 
     Parameters
@@ -149,7 +149,7 @@ class Bus:
         self._declared: list[zenoh.Publisher | zenoh.Subscriber[Any] | zenoh.Queryable[Any]] = []
         self._threads: list[threading.Thread] = []
 
-    def __enter__(self) -> "Bus":
+    def __enter__(self) -> Bus:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -177,8 +177,9 @@ class Bus:
 
         self._declared.append(self.session.declare_subscriber(key, on_sample))
 
-    def channel(self, key: str, capacity: int, *, ring: bool,
-                max_bytes: int | None = None) -> Callable[[], bytes | Oversized | None]:
+    def channel(
+        self, key: str, capacity: int, *, ring: bool, max_bytes: int | None = None
+    ) -> Callable[[], bytes | Oversized | None]:
         """Buffer samples of `key` inside zenoh (no Python runs on zenoh's threads); returns a
         non-blocking poll giving the next payload, or None when nothing waits.
 
@@ -188,7 +189,8 @@ class Bus:
         ``Oversized(size)`` for it instead.
         """
         handler: zenoh.handlers.RingChannel[zenoh.Sample] | zenoh.handlers.FifoChannel[zenoh.Sample] = (
-            zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity))
+            zenoh.handlers.RingChannel(capacity) if ring else zenoh.handlers.FifoChannel(capacity)
+        )
         sub = self.session.declare_subscriber(key, handler)
         self._declared.append(sub)
         limit = max_bytes
@@ -244,7 +246,9 @@ class Bus:
     def put(self, key: str, payload: bytes, *, reliable: bool = True) -> None:
         """One-off publication (clients; the controller uses declared publishers)."""
         self.session.put(
-            key, payload, encoding=_JSON,
+            key,
+            payload,
+            encoding=_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP,
         )
 
@@ -269,8 +273,9 @@ def query_replies(bus: Bus, key: str, timeout: float) -> list[tuple[str | None, 
     keeps one reply per key, which can hide a second replier): ``(replier, ok, payload)`` each, the
     replier being the zenoh id of the session that answered (None if zenoh does not say)."""
     out: list[tuple[str | None, bool, bytes]] = []
-    for reply in bus.session.get(key, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
-                                 timeout=timeout):
+    for reply in bus.session.get(
+        key, target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout
+    ):
         try:
             rid = reply.replier_id  # unstable in zenoh-python 1.x
             replier = None if rid is None else str(rid.zid)

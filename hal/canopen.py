@@ -76,7 +76,7 @@ log = logging.getLogger("wristctl.hal.canopen")
 
 _NONE, _REQUEST, _MODE, _START, _RUNNING, _FINISH, _HALTING, _LEAVING = range(8)
 _HOMING_PHASES = (_REQUEST, _MODE, _START, _RUNNING, _FINISH)
-_RESET_GRACE_SYNCS = 5     # after a fault reset, a fault statusword this recent may predate it
+_RESET_GRACE_SYNCS = 5  # after a fault reset, a fault statusword this recent may predate it
 _ATTAINED_AFTER_SYNCS = 3  # a homing attained at once is believed after this many SYNCs
 _MAX_FRAMES_PER_DRAIN = 2000
 _NMT_OPERATIONAL = 5
@@ -109,22 +109,22 @@ class _Drive:
         self.nid = nid
         self.sw = 0
         self.state = c4.State.NOT_READY
-        self.pos = 0               # position actual (counts)
-        self.vel = 0               # velocity actual (counts/s)
+        self.pos = 0  # position actual (counts)
+        self.vel = 0  # velocity actual (counts/s)
         self.mode_display = 0
         self.error_code = 0
         self.tpdo1 = self.tpdo2 = False  # received at least once
-        self.tpdo_age = 0          # SYNCs since the last TPDO1
-        self.hb_age = 0            # SYNCs since the last heartbeat
-        self.present: dict[int, str] = {}          # EMCY codes not yet reported gone
+        self.tpdo_age = 0  # SYNCs since the last TPDO1
+        self.hb_age = 0  # SYNCs since the last heartbeat
+        self.present: dict[int, str] = {}  # EMCY codes not yet reported gone
         self.causes: dict[FaultCode, str] = {}
         self.fault = FaultCode.NONE
         self.homed = False
         self.phase = _NONE
         self.phase_sync = 0
-        self.target = 0            # counts
-        self.voff = 0              # counts/s
-        self.following = False     # the target is the controller's setpoint (else the measured position)
+        self.target = 0  # counts
+        self.voff = 0  # counts/s
+        self.following = False  # the target is the controller's setpoint (else the measured position)
         self.sent: tuple[int, int] | None = None
         self.reset_edge = False
         self.grace_until = 0
@@ -164,8 +164,11 @@ class CanOpenBackend(MotorBackend):
         try:
             self._bus = self._open_bus(cfg)
         except (can.CanError, OSError, ValueError, ImportError) as e:
-            hint = (f"; bring it up first: ip link set {cfg.channel} up type can bitrate {cfg.bitrate}"
-                    if cfg.interface == "socketcan" else "")
+            hint = (
+                f"; bring it up first: ip link set {cfg.channel} up type can bitrate {cfg.bitrate}"
+                if cfg.interface == "socketcan"
+                else ""
+            )
             raise HalError(f"canopen: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}{hint}") from e
         self.network = canopen.Network(self._bus)  # no thread of its own: the bus is read by us
         try:
@@ -210,22 +213,27 @@ class CanOpenBackend(MotorBackend):
                 var = node.sdo[index] if sub is None else node.sdo[index][sub]
                 var.raw = value
             except (canopen.SdoAbortedError, canopen.SdoCommunicationError, KeyError) as e:
-                raise HalError(f"{where}: cannot write 0x{index:04X}{'' if sub is None else f':{sub:02X}'} "
-                               f"= {value!r}: {e}") from e
+                raise HalError(
+                    f"{where}: cannot write 0x{index:04X}{'' if sub is None else f':{sub:02X}'} = {value!r}: {e}"
+                ) from e
 
         node.nmt.state = "PRE-OPERATIONAL"
         try:
             device = node.sdo[c4.DEVICE_TYPE].raw
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as e:
-            raise HalError(f"{where}: no answer to an SDO read of the device type 0x1000 ({e}); is the drive on "
-                           f"the bus, powered, at this node id and bit rate?") from e
+            raise HalError(
+                f"{where}: no answer to an SDO read of the device type 0x1000 ({e}); is the drive on "
+                f"the bus, powered, at this node id and bit rate?"
+            ) from e
         if device & 0xFFFF != 402:
             raise HalError(f"{where}: device type 0x{device:08X} is not a CiA 402 drive")
         if c4.SUPPORTED_MODES in node.object_dictionary:
             modes = node.sdo[c4.SUPPORTED_MODES].raw
             if not modes & c4.SUPPORTED_CSP or not modes & c4.SUPPORTED_HOMING:
-                raise HalError(f"{where}: supported drive modes 0x{modes:08X} lack cyclic synchronous position "
-                               "(bit 7) or homing (bit 5)")
+                raise HalError(
+                    f"{where}: supported drive modes 0x{modes:08X} lack cyclic synchronous position "
+                    "(bit 7) or homing (bit 5)"
+                )
         value, index = c4.interpolation_period(cfg.cycle_period_s)
         if c4.CYCLE_PERIOD in node.object_dictionary:
             sdo(c4.CYCLE_PERIOD, None, int(round(cfg.cycle_period_s * 1e6)))
@@ -311,8 +319,11 @@ class CanOpenBackend(MotorBackend):
                 return
             name = c4.error_name(code)
             d.present[code] = name
-            self._latch(d, c4.fault_code(code), f"axis {d.i + 1}: {name} (EMCY 0x{code:04X} from node {d.nid}, "
-                                                f"error register 0x{entry.register:02X})")
+            self._latch(
+                d,
+                c4.fault_code(code),
+                f"axis {d.i + 1}: {name} (EMCY 0x{code:04X} from node {d.nid}, error register 0x{entry.register:02X})",
+            )
 
         return on
 
@@ -320,8 +331,12 @@ class CanOpenBackend(MotorBackend):
         def on(state: int) -> None:
             d.hb_age = 0
             if state != _NMT_OPERATIONAL:
-                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: node {d.nid} reports NMT state "
-                                                   f"{_NMT_NAMES.get(state, state)} (a restart loses its set-up)")
+                self._latch(
+                    d,
+                    FaultCode.INTERNAL,
+                    f"axis {d.i + 1}: node {d.nid} reports NMT state "
+                    f"{_NMT_NAMES.get(state, state)} (a restart loses its set-up)",
+                )
 
         return on
 
@@ -387,8 +402,7 @@ class CanOpenBackend(MotorBackend):
                     cw |= c4.CW_HOMING_START
                 elif ph == _HALTING:
                     cw |= c4.CW_HOMING_START | c4.CW_HALT
-        elif st is c4.State.OPERATION_ENABLED or (st is c4.State.QUICK_STOP_ACTIVE
-                                                  and not d.sw & c4.SW_TARGET_REACHED):
+        elif st is c4.State.OPERATION_ENABLED or (st is c4.State.QUICK_STOP_ACTIVE and not d.sw & c4.SW_TARGET_REACHED):
             cw = c4.QUICK_STOP  # then, once stopped, disable voltage
         else:
             cw = c4.DISABLE_VOLTAGE
@@ -420,18 +434,28 @@ class CanOpenBackend(MotorBackend):
         enabled = self.lifecycle is Lifecycle.ENABLED
         for d in self._drives:
             if d.tpdo_age > self._stale:
-                self._latch(d, FaultCode.COMM_TIMEOUT, f"axis {d.i + 1}: no TPDO from node {d.nid} for "
-                                                       f"{d.tpdo_age} SYNCs: communication lost")
+                self._latch(
+                    d,
+                    FaultCode.COMM_TIMEOUT,
+                    f"axis {d.i + 1}: no TPDO from node {d.nid} for {d.tpdo_age} SYNCs: communication lost",
+                )
             if d.hb_age > self._hb_syncs:
-                self._latch(d, FaultCode.COMM_TIMEOUT, f"axis {d.i + 1}: heartbeat of node {d.nid} missed for "
-                            f"{d.hb_age * self.config.cycle_period_s * 1e3:.0f} ms (consumer time "
-                            f"{self.config.heartbeat_timeout_s * 1e3:.0f} ms): communication lost")
+                self._latch(
+                    d,
+                    FaultCode.COMM_TIMEOUT,
+                    f"axis {d.i + 1}: heartbeat of node {d.nid} missed for "
+                    f"{d.hb_age * self.config.cycle_period_s * 1e3:.0f} ms (consumer time "
+                    f"{self.config.heartbeat_timeout_s * 1e3:.0f} ms): communication lost",
+                )
             st = d.state
             if st in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE) and self._syncs >= d.grace_until:
                 code = d.error_code
-                text = (f"axis {d.i + 1}: drive fault, error code 0x{code:04X} {c4.error_name(code)} "
-                        f"(statusword 0x{d.sw:04X})" if code else
-                        f"axis {d.i + 1}: drive in fault without an error code (statusword 0x{d.sw:04X})")
+                text = (
+                    f"axis {d.i + 1}: drive fault, error code 0x{code:04X} {c4.error_name(code)} "
+                    f"(statusword 0x{d.sw:04X})"
+                    if code
+                    else f"axis {d.i + 1}: drive in fault without an error code (statusword 0x{d.sw:04X})"
+                )
                 self._latch(d, c4.fault_code(code) if code else FaultCode.INTERNAL, text)
             if not enabled:
                 d.was_enabled = False
@@ -439,11 +463,18 @@ class CanOpenBackend(MotorBackend):
             if st is c4.State.OPERATION_ENABLED:
                 d.was_enabled = True
             elif d.was_enabled and st not in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE):
-                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: the drive left operation enabled "
-                                                   f"(now {st.value}, statusword 0x{d.sw:04X})")
+                self._latch(
+                    d,
+                    FaultCode.INTERNAL,
+                    f"axis {d.i + 1}: the drive left operation enabled (now {st.value}, statusword 0x{d.sw:04X})",
+                )
             elif not d.was_enabled and self._syncs - self._enable_sync > self._enable_syncs:
-                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: the drive did not reach operation enabled "
-                            f"within {self.config.enable_timeout_s} s (it is {st.value}, statusword 0x{d.sw:04X})")
+                self._latch(
+                    d,
+                    FaultCode.INTERNAL,
+                    f"axis {d.i + 1}: the drive did not reach operation enabled "
+                    f"within {self.config.enable_timeout_s} s (it is {st.value}, statusword 0x{d.sw:04X})",
+                )
             self._homing(d)
 
     def _homing(self, d: _Drive) -> None:
@@ -463,8 +494,11 @@ class CanOpenBackend(MotorBackend):
         elif ph in (_START, _RUNNING) and homing_mode:
             if sw & c4.SW_OMS13:
                 d.phase = _LEAVING
-                self._latch(d, FaultCode.INTERNAL, f"axis {d.i + 1}: homing error (method "
-                                                   f"{self.config.homing_method}, statusword 0x{sw:04X})")
+                self._latch(
+                    d,
+                    FaultCode.INTERNAL,
+                    f"axis {d.i + 1}: homing error (method {self.config.homing_method}, statusword 0x{sw:04X})",
+                )
             elif ph == _START and not sw & c4.SW_OMS12:
                 d.phase = _RUNNING
             elif attained and (ph == _RUNNING or self._syncs - d.phase_sync >= _ATTAINED_AFTER_SYNCS):
@@ -505,8 +539,10 @@ class CanOpenBackend(MotorBackend):
     def _axis_text(self, d: _Drive) -> str | None:
         if not d.causes:
             return None
-        return "; ".join(text if code is FaultCode.FOLLOWING_ERROR or self._persists(d, code) else
-                         f"{text} (gone since)" for code, text in d.causes.items())
+        return "; ".join(
+            text if code is FaultCode.FOLLOWING_ERROR or self._persists(d, code) else f"{text} (gone since)"
+            for code, text in d.causes.items()
+        )
 
     def _fault_summary(self) -> str:
         return "; ".join(t for t in map(self._axis_text, self._drives) if t) or "no cause recorded"
@@ -518,8 +554,11 @@ class CanOpenBackend(MotorBackend):
         if self.lifecycle is Lifecycle.FAULT:
             present = self._present_causes()
             if present:
-                return Status(False, f"drive in FAULT and the cause persists ({'; '.join(present)}): "
-                                     "enable refused; reset once it is gone")
+                return Status(
+                    False,
+                    f"drive in FAULT and the cause persists ({'; '.join(present)}): "
+                    "enable refused; reset once it is gone",
+                )
             return Status(False, f"drive in FAULT ({self._fault_summary()}): reset first")
         if self.lifecycle is Lifecycle.ENABLED:
             return Status(True)
@@ -619,8 +658,9 @@ class CanOpenBackend(MotorBackend):
             p, lim = values[i], self.limits[i]
             if p > lim or p < -lim:
                 clamped[i] = True
-                notes.append(f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit "
-                             f"{math.copysign(lim, p)!r} mm")
+                notes.append(
+                    f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit {math.copysign(lim, p)!r} mm"
+                )
                 p = math.copysign(lim, p)
                 values[2 + i] = 0.0
             if d.state is c4.State.OPERATION_ENABLED and d.mode_display == c4.MODE_CSP and d.was_enabled:
@@ -638,16 +678,18 @@ class CanOpenBackend(MotorBackend):
         cpm = self.cpm
         axes = []
         for d in self._drives:
-            axes.append(AxisState(
-                position=d.pos / cpm,
-                velocity=d.vel / cpm,
-                enabled=d.state is c4.State.OPERATION_ENABLED and self.lifecycle is Lifecycle.ENABLED,
-                homed=d.homed,
-                homing=d.phase in _HOMING_PHASES,
-                at_limit=any(c4.fault_code(c) is FaultCode.LIMIT_SWITCH for c in d.present),
-                fault=d.fault,
-                fault_text=self._axis_text(d) if d.causes else None,
-            ))
+            axes.append(
+                AxisState(
+                    position=d.pos / cpm,
+                    velocity=d.vel / cpm,
+                    enabled=d.state is c4.State.OPERATION_ENABLED and self.lifecycle is Lifecycle.ENABLED,
+                    homed=d.homed,
+                    homing=d.phase in _HOMING_PHASES,
+                    at_limit=any(c4.fault_code(c) is FaultCode.LIMIT_SWITCH for c in d.present),
+                    fault=d.fault,
+                    fault_text=self._axis_text(d) if d.causes else None,
+                )
+            )
         return MotorState(self.t, self.lifecycle, (axes[0], axes[1]))
 
     def close(self) -> None:

@@ -18,8 +18,8 @@ from wristctl.hal.interface import FaultCode
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
 SYNC_COB_ID = 0x1005
-CYCLE_PERIOD = 0x1006            # communication cycle period (us)
-HEARTBEAT_PRODUCER = 0x1017      # producer heartbeat time (ms)
+CYCLE_PERIOD = 0x1006  # communication cycle period (us)
+HEARTBEAT_PRODUCER = 0x1017  # producer heartbeat time (ms)
 ERROR_CODE = 0x603F
 CONTROLWORD = 0x6040
 STATUSWORD = 0x6041
@@ -33,17 +33,17 @@ VELOCITY_ACTUAL = 0x606C
 TARGET_POSITION = 0x607A
 SOFTWARE_POSITION_LIMIT = 0x607D  # :01 min, :02 max (counts)
 HOMING_METHOD = 0x6098
-HOMING_SPEEDS = 0x6099           # :01 search for switch, :02 search for zero (counts/s)
-HOMING_ACCELERATION = 0x609A     # counts/s^2
+HOMING_SPEEDS = 0x6099  # :01 search for switch, :02 search for zero (counts/s)
+HOMING_ACCELERATION = 0x609A  # counts/s^2
 VELOCITY_OFFSET = 0x60B1
-INTERPOLATION_PERIOD = 0x60C2    # :01 value, :02 index (period = value * 10**index s)
+INTERPOLATION_PERIOD = 0x60C2  # :01 value, :02 index (period = value * 10**index s)
 DIGITAL_INPUTS = 0x60FD
 SUPPORTED_MODES = 0x6502
 
 SYNC_ID = 0x80
 MODE_HOMING = 6
 MODE_CSP = 8
-SUPPORTED_CSP, SUPPORTED_HOMING = 1 << 7, 1 << 5   # bits of 0x6502
+SUPPORTED_CSP, SUPPORTED_HOMING = 1 << 7, 1 << 5  # bits of 0x6502
 
 #: The PDO mapping hal.canopen configures: (pdo number, [(index, subindex, bits), ...], struct).
 #: RPDO1 controlword, target position, mode; RPDO2 velocity offset; TPDO1 statusword, position
@@ -60,10 +60,10 @@ TPDO2_STRUCT = struct.Struct("<iH")
 # ---------------------------------------------------------------- controlword
 CW_SWITCH_ON = 0x01
 CW_ENABLE_VOLTAGE = 0x02
-CW_QUICK_STOP = 0x04             # active low: 0 = quick stop
+CW_QUICK_STOP = 0x04  # active low: 0 = quick stop
 CW_ENABLE_OPERATION = 0x08
-CW_HOMING_START = 0x10           # homing mode: operation start (rising edge), 0 interrupts
-CW_FAULT_RESET = 0x80            # rising edge
+CW_HOMING_START = 0x10  # homing mode: operation start (rising edge), 0 interrupts
+CW_FAULT_RESET = 0x80  # rising edge
 CW_HALT = 0x100
 
 SHUTDOWN = 0x06
@@ -100,14 +100,14 @@ SW_SWITCHED_ON = 0x02
 SW_OPERATION_ENABLED = 0x04
 SW_FAULT = 0x08
 SW_VOLTAGE_ENABLED = 0x10
-SW_QUICK_STOP = 0x20             # active low: 0 = quick stop active
+SW_QUICK_STOP = 0x20  # active low: 0 = quick stop active
 SW_SWITCH_ON_DISABLED = 0x40
 SW_WARNING = 0x80
 SW_REMOTE = 0x200
 SW_TARGET_REACHED = 0x400
 SW_INTERNAL_LIMIT = 0x800
-SW_OMS12 = 0x1000                # CSP: drive follows the target; homing: homing attained
-SW_OMS13 = 0x2000                # CSP: following error; homing: homing error
+SW_OMS12 = 0x1000  # CSP: drive follows the target; homing: homing attained
+SW_OMS13 = 0x2000  # CSP: following error; homing: homing error
 
 
 class State(enum.Enum):
@@ -157,11 +157,11 @@ def state_of(sw: int) -> State:
 
 
 # ---------------------------------------------------------------- error codes (EMCY, 0x603F)
-ERR_FOLLOWING = 0x8611           # CiA 402: following error
-ERR_LIMIT_SWITCH = 0x8612        # CiA 402: reference limit (a limit switch)
-ERR_ENCODER = 0x7305             # CiA 402: incremental sensor 1 fault
-ERR_RPDO_TIMEOUT = 0x8250        # CiA 301: RPDO timeout (the drive's watchdog)
-ERR_HEARTBEAT = 0x8130           # CiA 301: life guard error or heartbeat error
+ERR_FOLLOWING = 0x8611  # CiA 402: following error
+ERR_LIMIT_SWITCH = 0x8612  # CiA 402: reference limit (a limit switch)
+ERR_ENCODER = 0x7305  # CiA 402: incremental sensor 1 fault
+ERR_RPDO_TIMEOUT = 0x8250  # CiA 301: RPDO timeout (the drive's watchdog)
+ERR_HEARTBEAT = 0x8130  # CiA 301: life guard error or heartbeat error
 
 #: code -> (what the fault text calls it, FaultCode)
 ERRORS: dict[int, tuple[str, FaultCode]] = {
@@ -184,10 +184,17 @@ ERRORS: dict[int, tuple[str, FaultCode]] = {
 }
 
 _CLASSES = [  # CiA 301 classes, for a code the table above does not name
-    (0x1000, 0xFF00, "generic error"), (0x2000, 0xF000, "current"), (0x3000, 0xF000, "voltage"),
-    (0x4000, 0xF000, "temperature"), (0x5000, 0xFF00, "device hardware"), (0x6000, 0xF000, "device software"),
-    (0x7000, 0xFF00, "additional modules"), (0x8000, 0xF000, "monitoring"), (0x9000, 0xFF00, "external error"),
-    (0xF000, 0xFF00, "additional functions"), (0xFF00, 0xFF00, "device specific"),
+    (0x1000, 0xFF00, "generic error"),
+    (0x2000, 0xF000, "current"),
+    (0x3000, 0xF000, "voltage"),
+    (0x4000, 0xF000, "temperature"),
+    (0x5000, 0xFF00, "device hardware"),
+    (0x6000, 0xF000, "device software"),
+    (0x7000, 0xFF00, "additional modules"),
+    (0x8000, 0xF000, "monitoring"),
+    (0x9000, 0xFF00, "external error"),
+    (0xF000, 0xFF00, "additional functions"),
+    (0xFF00, 0xFF00, "device specific"),
 ]
 
 

@@ -60,9 +60,14 @@ from wristctl.hal.physics import SEARCH, AxisModel
 
 log = logging.getLogger("wristctl.hal.emulator")
 
-_STRUCTS = {canopen.objectdictionary.INTEGER8: "b", canopen.objectdictionary.UNSIGNED8: "B",
-            canopen.objectdictionary.INTEGER16: "h", canopen.objectdictionary.UNSIGNED16: "H",
-            canopen.objectdictionary.INTEGER32: "i", canopen.objectdictionary.UNSIGNED32: "I"}
+_STRUCTS = {
+    canopen.objectdictionary.INTEGER8: "b",
+    canopen.objectdictionary.UNSIGNED8: "B",
+    canopen.objectdictionary.INTEGER16: "h",
+    canopen.objectdictionary.UNSIGNED16: "H",
+    canopen.objectdictionary.INTEGER32: "i",
+    canopen.objectdictionary.UNSIGNED32: "I",
+}
 _NMT_OPERATIONAL, _NMT_PRE_OPERATIONAL = 5, 127
 _HOMING_METHODS = (21, 35, 37)
 _EMCY_REGISTER = 0x01
@@ -78,10 +83,21 @@ class LightVirtualBus(virtual.VirtualBus):
         data = bytes(msg.data)
         for q in self.channel:
             if q is not self.queue or self.receive_own_messages:
-                q.put(can.Message(timestamp=stamp, arbitration_id=msg.arbitration_id, data=data,
-                                  is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
-                                  is_error_frame=msg.is_error_frame, dlc=msg.dlc, is_rx=q is not self.queue,
-                                  channel=self.channel_id), block=True, timeout=timeout)
+                q.put(
+                    can.Message(
+                        timestamp=stamp,
+                        arbitration_id=msg.arbitration_id,
+                        data=data,
+                        is_extended_id=msg.is_extended_id,
+                        is_remote_frame=msg.is_remote_frame,
+                        is_error_frame=msg.is_error_frame,
+                        dlc=msg.dlc,
+                        is_rx=q is not self.queue,
+                        channel=self.channel_id,
+                    ),
+                    block=True,
+                    timeout=timeout,
+                )
 
 
 class _Dispatch:
@@ -112,8 +128,7 @@ class _Codec:
 class EmulatedDrive:
     """One CiA 402 drive: a canopen LocalNode, its state machine, and one axis of hal.physics."""
 
-    def __init__(self, emu: DriveEmulator, index: int, node_id: int, od: Any, axis: AxisModel,
-                 switch: float) -> None:
+    def __init__(self, emu: DriveEmulator, index: int, node_id: int, od: Any, axis: AxisModel, switch: float) -> None:
         self.emu = emu
         self.i = index
         self.node = canopen.LocalNode(node_id, od)
@@ -132,8 +147,8 @@ class EmulatedDrive:
         self.mode = c4.MODE_CSP
         self.mode_display = c4.MODE_CSP
         self.error_code = 0
-        self.conditions: dict[int, str] = {}   # present level-sensitive causes: code -> what
-        self.injected: dict[int, bool] = {}   # injected error codes that are on
+        self.conditions: dict[int, str] = {}  # present level-sensitive causes: code -> what
+        self.injected: dict[int, bool] = {}  # injected error codes that are on
         self.homing_attained = False
         self.homing_error = False
         self.homing_started = False
@@ -159,10 +174,15 @@ class EmulatedDrive:
         self.dirty = True
 
     def _on_read(self, index: int, subindex: int, od: Any) -> int | None:
-        live: dict[int, Callable[[], int]] = {c4.STATUSWORD: self.statusword, c4.POSITION_ACTUAL: self.position_counts,
-                c4.VELOCITY_ACTUAL: self.velocity_counts, c4.ERROR_CODE: lambda: self.error_code,
-                c4.MODES_DISPLAY: lambda: self.mode_display, c4.DIGITAL_INPUTS: self.digital_inputs,
-                c4.ERROR_REGISTER: lambda: _EMCY_REGISTER if self.conditions else 0}
+        live: dict[int, Callable[[], int]] = {
+            c4.STATUSWORD: self.statusword,
+            c4.POSITION_ACTUAL: self.position_counts,
+            c4.VELOCITY_ACTUAL: self.velocity_counts,
+            c4.ERROR_CODE: lambda: self.error_code,
+            c4.MODES_DISPLAY: lambda: self.mode_display,
+            c4.DIGITAL_INPUTS: self.digital_inputs,
+            c4.ERROR_REGISTER: lambda: _EMCY_REGISTER if self.conditions else 0,
+        }
         f = live.get(index)
         return f() if f is not None else None
 
@@ -247,8 +267,12 @@ class EmulatedDrive:
     def statusword(self) -> int:
         a = self.axis
         sw = c4.STATE_BITS[self.state] | c4.SW_REMOTE
-        if self.state in (c4.State.OPERATION_ENABLED, c4.State.QUICK_STOP_ACTIVE, c4.State.SWITCHED_ON,
-                          c4.State.FAULT_REACTION_ACTIVE):
+        if self.state in (
+            c4.State.OPERATION_ENABLED,
+            c4.State.QUICK_STOP_ACTIVE,
+            c4.State.SWITCHED_ON,
+            c4.State.FAULT_REACTION_ACTIVE,
+        ):
             sw |= c4.SW_VOLTAGE_ENABLED
         if self.limit_active:
             sw |= c4.SW_INTERNAL_LIMIT
@@ -277,8 +301,11 @@ class EmulatedDrive:
 
     def digital_inputs(self) -> int:
         a = self.axis
-        return ((1 if self.limit_active and a.x < 0 else 0) | (2 if self.limit_active and a.x >= 0 else 0)
-                | (4 if a.x < 0.0 else 0))
+        return (
+            (1 if self.limit_active and a.x < 0 else 0)
+            | (2 if self.limit_active and a.x >= 0 else 0)
+            | (4 if a.x < 0.0 else 0)
+        )
 
     # ------------------------------------------------------------ one SYNC
     def sync(self, heard: bool) -> None:
@@ -344,8 +371,11 @@ class EmulatedDrive:
         if cmd is c4.Command.DISABLE_VOLTAGE:
             new = c4.State.SWITCH_ON_DISABLED
         elif cmd is c4.Command.QUICK_STOP:
-            new = c4.State.QUICK_STOP_ACTIVE if st is c4.State.OPERATION_ENABLED else (
-                st if st is c4.State.QUICK_STOP_ACTIVE else c4.State.SWITCH_ON_DISABLED)
+            new = (
+                c4.State.QUICK_STOP_ACTIVE
+                if st is c4.State.OPERATION_ENABLED
+                else (st if st is c4.State.QUICK_STOP_ACTIVE else c4.State.SWITCH_ON_DISABLED)
+            )
         elif cmd is c4.Command.SHUTDOWN:
             if st in (c4.State.SWITCH_ON_DISABLED, c4.State.SWITCHED_ON, c4.State.OPERATION_ENABLED):
                 new = c4.State.READY_TO_SWITCH_ON
@@ -446,15 +476,23 @@ class EmulatedDrive:
                 if self.rpdo_age[codec.cob_id] > codec.event_ms / 1000.0 + 1e-9:
                     self._fault(c4.ERR_RPDO_TIMEOUT)
                     return
-        if (self.mode_display == c4.MODE_CSP and not a.braking
-                and a.following(dt, p["fe_window"], p["fe_time"]) is not None):
+        if (
+            self.mode_display == c4.MODE_CSP
+            and not a.braking
+            and a.following(dt, p["fe_window"], p["fe_time"]) is not None
+        ):
             self._fault(c4.ERR_FOLLOWING)
 
     def _transmit(self) -> None:
-        values = {c4.STATUSWORD: self.statusword(), c4.POSITION_ACTUAL: self.position_counts(),
-                  c4.VELOCITY_ACTUAL: self.velocity_counts(), c4.ERROR_CODE: self.error_code,
-                  c4.MODES_DISPLAY: self.mode_display, c4.DIGITAL_INPUTS: self.digital_inputs(),
-                  c4.ERROR_REGISTER: _EMCY_REGISTER if self.conditions else 0}
+        values = {
+            c4.STATUSWORD: self.statusword(),
+            c4.POSITION_ACTUAL: self.position_counts(),
+            c4.VELOCITY_ACTUAL: self.velocity_counts(),
+            c4.ERROR_CODE: self.error_code,
+            c4.MODES_DISPLAY: self.mode_display,
+            c4.DIGITAL_INPUTS: self.digital_inputs(),
+            c4.ERROR_REGISTER: _EMCY_REGISTER if self.conditions else 0,
+        }
         for codec in self.tx:
             if not 1 <= codec.trans_type <= 240:
                 continue
@@ -485,8 +523,10 @@ class DriveEmulator:
         self.config = cfg
         self.cpm = cfg.counts_per_mm
         if abs(self.cpm * sim.pitch / sim.encoder_counts - 1.0) > 1e-9:
-            raise HalError(f"hal.toml: [canopen] counts {self.cpm!r} per mm differ from the emulated encoder's "
-                           f"[sim] encoder_counts / pitch = {sim.encoder_counts / sim.pitch!r}")
+            raise HalError(
+                f"hal.toml: [canopen] counts {self.cpm!r} per mm differ from the emulated encoder's "
+                f"[sim] encoder_counts / pitch = {sim.encoder_counts / sim.pitch!r}"
+            )
         self.rng = random.Random(sim.seed)
         self._substep = sim.substep_s
         self._lock = threading.RLock()
@@ -495,7 +535,7 @@ class DriveEmulator:
         try:
             if lockstep:
                 if cfg.interface != "virtual":
-                    raise HalError(f"lockstep emulation needs interface = \"virtual\", not {cfg.interface!r}")
+                    raise HalError(f'lockstep emulation needs interface = "virtual", not {cfg.interface!r}')
                 bus: can.BusABC = LightVirtualBus(channel=cfg.channel)
                 with virtual.channels_lock:  # receive by dispatching in the sender's thread
                     dispatch = _Dispatch(self._on_frame)

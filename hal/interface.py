@@ -39,9 +39,9 @@ class HalError(WristctlError, RuntimeError):
 class Lifecycle(enum.Enum):
     """State of a drive (both axes together)."""
 
-    DISABLED = "DISABLED"   #: configured, power off
-    ENABLED = "ENABLED"     #: power on, servoing
-    FAULT = "FAULT"         #: stopped by a fault; `reset` clears it to DISABLED
+    DISABLED = "DISABLED"  #: configured, power off
+    ENABLED = "ENABLED"  #: power on, servoing
+    FAULT = "FAULT"  #: stopped by a fault; `reset` clears it to DISABLED
 
 
 class FaultCode(enum.IntEnum):
@@ -199,7 +199,7 @@ class MotorBackend(ABC):
     def write(self, t: float, dt: float, command: MotorCommand) -> WriteStatus:
         """Send setpoints. Never raises: malformed or non-finite values are rejected, beyond the limits clamped."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027  (an optional hook: most backends have nothing to release)
         """Release the hardware (default: nothing to release)."""
 
 

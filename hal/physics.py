@@ -30,11 +30,21 @@ def hermite_basis(n: int) -> tuple[tuple[float, ...], ...]:
     """Hermite basis at the start of each of n sub-steps, and its derivative at their middles."""
     out = []
     for k in range(n):
-        f = k / n            # the position is compared where the sub-step starts ...
-        g = (k + 0.5) / n    # ... and the feed-forward taken at its middle, so an Euler step
+        f = k / n  # the position is compared where the sub-step starts ...
+        g = (k + 0.5) / n  # ... and the feed-forward taken at its middle, so an Euler step
         f2, f3, g2 = f * f, f * f * f, g * g  # follows the reference without a lag of h r''/(2 kp)
-        out.append((2 * f3 - 3 * f2 + 1, f3 - 2 * f2 + f, 3 * f2 - 2 * f3, f3 - f2,
-                    6 * g2 - 6 * g, 3 * g2 - 4 * g + 1, 6 * g - 6 * g2, 3 * g2 - 2 * g))
+        out.append(
+            (
+                2 * f3 - 3 * f2 + 1,
+                f3 - 2 * f2 + f,
+                3 * f2 - 2 * f3,
+                f3 - f2,
+                6 * g2 - 6 * g,
+                3 * g2 - 4 * g + 1,
+                6 * g - 6 * g2,
+                3 * g2 - 2 * g,
+            )
+        )
     return tuple(out)
 
 
@@ -52,9 +62,32 @@ class AxisModel:
     """
 
     __slots__ = (
-        "c", "kp", "stop", "quantum", "search_speed", "latch_speed", "brake_acc",
-        "x", "v", "load", "sp", "ff", "offset", "homed", "homing", "braking",
-        "fe_time", "stalled", "dropout", "noise", "trip", "reading", "sp0", "ff0", "sp_now", "ff_now",
+        "c",
+        "kp",
+        "stop",
+        "quantum",
+        "search_speed",
+        "latch_speed",
+        "brake_acc",
+        "x",
+        "v",
+        "load",
+        "sp",
+        "ff",
+        "offset",
+        "homed",
+        "homing",
+        "braking",
+        "fe_time",
+        "stalled",
+        "dropout",
+        "noise",
+        "trip",
+        "reading",
+        "sp0",
+        "ff0",
+        "sp_now",
+        "ff_now",
     )
 
     def __init__(self, c: SimDriveConfig, x0: float, stop: float) -> None:
@@ -62,28 +95,28 @@ class AxisModel:
         self.kp = 2.0 * math.pi * c.servo_bandwidth_hz
         self.stop = stop
         self.quantum = c.pitch / c.encoder_counts
-        self.search_speed = c.homing_speed        # homing: the search for the flag (mm/s) ...
-        self.latch_speed = 0.1 * c.homing_speed   # ... and the slow latch of its edge
-        self.brake_acc = c.max_acceleration       # braking of a halt (mm/s^2)
-        self.x = x0            # screw position (mm)
-        self.v = 0.0           # screw velocity (mm/s)
-        self.load = x0         # wire position after the backlash (mm)
-        self.offset = x0       # true position of the encoder's zero (mm)
-        self.sp = 0.0          # newest setpoint, encoder coordinates (mm)
-        self.ff = 0.0          # newest velocity feed-forward (mm/s)
-        self.sp0 = 0.0         # the setpoint the present period interpolates from
+        self.search_speed = c.homing_speed  # homing: the search for the flag (mm/s) ...
+        self.latch_speed = 0.1 * c.homing_speed  # ... and the slow latch of its edge
+        self.brake_acc = c.max_acceleration  # braking of a halt (mm/s^2)
+        self.x = x0  # screw position (mm)
+        self.v = 0.0  # screw velocity (mm/s)
+        self.load = x0  # wire position after the backlash (mm)
+        self.offset = x0  # true position of the encoder's zero (mm)
+        self.sp = 0.0  # newest setpoint, encoder coordinates (mm)
+        self.ff = 0.0  # newest velocity feed-forward (mm/s)
+        self.sp0 = 0.0  # the setpoint the present period interpolates from
         self.ff0 = 0.0
-        self.sp_now = 0.0      # the interpolated reference of the present sub-step
+        self.sp_now = 0.0  # the interpolated reference of the present sub-step
         self.ff_now = 0.0
         self.homed = False
-        self.homing = 0        # 0 or the homing phase
-        self.braking = False   # halted: braking to rest, then holding where it stopped
-        self.fe_time = 0.0     # how long the following error has been above threshold (s)
+        self.homing = 0  # 0 or the homing phase
+        self.braking = False  # halted: braking to rest, then holding where it stopped
+        self.fe_time = 0.0  # how long the following error has been above threshold (s)
         self.stalled = False
         self.dropout = False
-        self.noise = 0.0       # encoder noise, standard deviation in counts
-        self.trip = False      # an injected limit-switch signal
-        self.reading = 0.0     # last encoder reading (mm)
+        self.noise = 0.0  # encoder noise, standard deviation in counts
+        self.trip = False  # an injected limit-switch signal
+        self.reading = 0.0  # last encoder reading (mm)
 
     @property
     def position(self) -> float:

@@ -55,8 +55,9 @@ def backend_class(name: str) -> type[MotorBackend]:
         else:
             ep = _entry_points().get(name)
             if ep is None:
-                raise ConfigError(f"hal.toml: backend: {name!r} is not a registered backend "
-                                  f"({', '.join(backend_names())})")
+                raise ConfigError(
+                    f"hal.toml: backend: {name!r} is not a registered backend ({', '.join(backend_names())})"
+                )
             loaded = ep.load()
             if not (isinstance(loaded, type) and issubclass(loaded, MotorBackend)):
                 raise ConfigError(f"entry point {GROUP}:{name} = {ep.value!r} is not a MotorBackend class")
@@ -69,8 +70,14 @@ def backend_class(name: str) -> type[MotorBackend]:
     return cls
 
 
-def create_backend(hal: HalConfig, limits: JointLimits, name: str | None = None, *,
-                   emulate_drives: bool = False, lockstep: bool | None = None) -> MotorBackend:
+def create_backend(
+    hal: HalConfig,
+    limits: JointLimits,
+    name: str | None = None,
+    *,
+    emulate_drives: bool = False,
+    lockstep: bool | None = None,
+) -> MotorBackend:
     """Build the backend named by `name` (default: hal.toml's `backend`).
 
     `emulate_drives` also starts the backend's own drive emulator in this process (its class's

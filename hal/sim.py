@@ -74,9 +74,9 @@ class _Axis(AxisModel):
 
     def __init__(self, c: SimDriveConfig, x0: float, stop: float) -> None:
         super().__init__(c, x0, stop)
-        self.fault = FaultCode.NONE                  # the first cause latched since the last reset
-        self.causes: dict[FaultCode, str] = {}       # every cause latched since then, in order
-        self.switch = False    # limit switch state at the last check
+        self.fault = FaultCode.NONE  # the first cause latched since the last reset
+        self.causes: dict[FaultCode, str] = {}  # every cause latched since then, in order
+        self.switch = False  # limit switch state at the last check
 
 
 @register_backend("sim")
@@ -99,8 +99,9 @@ class SimBackend(MotorBackend):
         self._stop = tuple(m + c.hard_stop_margin for m in self.limits)
         for i, x in enumerate(c.initial_position):
             if not abs(x) <= self._stop[i]:
-                raise HalError(f"hal.toml: sim.initial_position[{i}] = {x!r} mm is beyond the hard stop at "
-                               f"+/-{self._stop[i]!r} mm")
+                raise HalError(
+                    f"hal.toml: sim.initial_position[{i}] = {x!r} mm is beyond the hard stop at +/-{self._stop[i]!r} mm"
+                )
         self._rng = random.Random(c.seed)
         self._axes = [_Axis(c, float(x), stop) for x, stop in zip(c.initial_position, self._stop, strict=True)]
         for a in self._axes:
@@ -124,8 +125,11 @@ class SimBackend(MotorBackend):
         if self.lifecycle is Lifecycle.FAULT:
             present = self._present_causes()
             if present:
-                return Status(False, f"drive in FAULT and the cause persists ({'; '.join(present)}): "
-                                     "enable refused; reset once it is gone")
+                return Status(
+                    False,
+                    f"drive in FAULT and the cause persists ({'; '.join(present)}): "
+                    "enable refused; reset once it is gone",
+                )
             return Status(False, f"drive in FAULT ({self._fault_summary()}): reset first")
         if self.lifecycle is Lifecycle.ENABLED:
             return Status(True)
@@ -150,8 +154,11 @@ class SimBackend(MotorBackend):
 
     def reset(self) -> Status:
         if self._comm_lost:
-            return Status(False, "drive communication lost: reset not delivered" +
-                          ("; fault kept" if self.lifecycle is Lifecycle.FAULT else ""))
+            return Status(
+                False,
+                "drive communication lost: reset not delivered"
+                + ("; fault kept" if self.lifecycle is Lifecycle.FAULT else ""),
+            )
         self._sense()
         if self.lifecycle is not Lifecycle.FAULT:
             return Status(True)
@@ -248,7 +255,9 @@ class SimBackend(MotorBackend):
             p, lim = values[i], self.limits[i]
             if p > lim or p < -lim:
                 clamped[i] = True
-                notes.append(f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit {math.copysign(lim, p)!r} mm")
+                notes.append(
+                    f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit {math.copysign(lim, p)!r} mm"
+                )
                 p = math.copysign(lim, p)
                 values[2 + i] = 0.0
             a.sp = p
@@ -282,8 +291,7 @@ class SimBackend(MotorBackend):
                 self._latch(a, FaultCode.ENCODER, f"axis {i + 1}: encoder signal lost")
                 a.homed = False
             if a.switch and FaultCode.LIMIT_SWITCH not in a.causes:
-                self._latch(a, FaultCode.LIMIT_SWITCH,
-                            f"axis {i + 1}: limit switch tripped at {a.x - a.offset:.4f} mm")
+                self._latch(a, FaultCode.LIMIT_SWITCH, f"axis {i + 1}: limit switch tripped at {a.x - a.offset:.4f} mm")
 
     def _check(self, dt: float) -> None:
         c = self.config
@@ -300,15 +308,19 @@ class SimBackend(MotorBackend):
                 err = a.following(dt, c.following_error, c.following_error_time_s)
                 if err is not None:
                     self._latch(
-                        a, FaultCode.FOLLOWING_ERROR,
+                        a,
+                        FaultCode.FOLLOWING_ERROR,
                         f"axis {i + 1}: following error {err:+.3f} mm beyond "
                         f"{c.following_error} mm for {a.fe_time * 1e3:.0f} ms",
                     )
         if self.lifecycle is Lifecycle.ENABLED and self._quiet > c.watchdog_timeout_s:
             for i, a in enumerate(self._axes):
-                self._latch(a, FaultCode.COMM_TIMEOUT,
-                            f"axis {i + 1}: no setpoint for {self._quiet * 1e3:.0f} ms "
-                            f"(drive watchdog {c.watchdog_timeout_s * 1e3:.0f} ms): holding")
+                self._latch(
+                    a,
+                    FaultCode.COMM_TIMEOUT,
+                    f"axis {i + 1}: no setpoint for {self._quiet * 1e3:.0f} ms "
+                    f"(drive watchdog {c.watchdog_timeout_s * 1e3:.0f} ms): holding",
+                )
         if self._stopping and all(abs(a.v) < 1e-12 for a in self._axes):
             self._stopping = False
 

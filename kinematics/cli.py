@@ -46,10 +46,17 @@ def add_parser(sub: Any) -> None:
 
     cmp_ = ks.add_parser("compare", help="both models over the paper's 18 grid points, or every model against the twin")
     cmp_.add_argument("--json", action="store_true")
-    cmp_.add_argument("--reference", choices=("twin",),
-                      help="compare the constant, inconstant, identified and fitted models against the Cosserat twin")
-    cmp_.add_argument("--identify-grid", default="7x6", metavar="ROWSxCOLUMNS",
-                      help="the identified model: v and k identified from the twin on this grid (with --reference)")
+    cmp_.add_argument(
+        "--reference",
+        choices=("twin",),
+        help="compare the constant, inconstant, identified and fitted models against the Cosserat twin",
+    )
+    cmp_.add_argument(
+        "--identify-grid",
+        default="7x6",
+        metavar="ROWSxCOLUMNS",
+        help="the identified model: v and k identified from the twin on this grid (with --reference)",
+    )
     cmp_.add_argument("--fitted", metavar="FILE.json", help="the fitted model's coefficients (default: wrist.toml's)")
     cmp_.add_argument("--grid", type=int, default=25, help="points per axis of the dense grid (with --reference)")
     cmp_.add_argument("--plot", metavar="FILE.png", help="error over the workspace (with --reference)")
@@ -59,27 +66,58 @@ def add_parser(sub: Any) -> None:
     fit.add_argument("--json", action="store_true")
     fit.set_defaults(func=cmd_fit)
 
-    idf = ks.add_parser("identify", help="fit the v and k tables (or the fitted model) from the twin's or measured tip poses")
-    idf.add_argument("--model", choices=("inconstant", "fitted"), default="inconstant",
-                     help="inconstant: v and k tables; fitted: the series over the whole square")
-    idf.add_argument("--from", dest="source", default="twin", metavar="twin|FILE.csv",
-                     help="the twin, or a CSV with dl1, dl2, theta_deg, x, y, z (and, for fitted, phi_deg) (a tracker's)")
+    idf = ks.add_parser(
+        "identify", help="fit the v and k tables (or the fitted model) from the twin's or measured tip poses"
+    )
+    idf.add_argument(
+        "--model",
+        choices=("inconstant", "fitted"),
+        default="inconstant",
+        help="inconstant: v and k tables; fitted: the series over the whole square",
+    )
+    idf.add_argument(
+        "--from",
+        dest="source",
+        default="twin",
+        metavar="twin|FILE.csv",
+        help="the twin, or a CSV with dl1, dl2, theta_deg, x, y, z (and, for fitted, phi_deg) (a tracker's)",
+    )
     idf.add_argument("--rows", type=int, default=3, help="inconstant: directions psi in [0, 45] deg (the paper: 3)")
-    idf.add_argument("--columns", type=int, default=6, help="inconstant: displacements dl_c in [0.5, 3] mm (the paper: 6)")
+    idf.add_argument(
+        "--columns", type=int, default=6, help="inconstant: displacements dl_c in [0.5, 3] mm (the paper: 6)"
+    )
     idf.add_argument("--nodes", type=int, default=20, help="fitted, from the twin: n x n Chebyshev nodes (default 20)")
-    idf.add_argument("--degree", type=int,
-                     help="fitted: Chebyshev degree in each of dl1, dl2 (default: 12 from the twin, chosen by cross-validation from a CSV)")
-    idf.add_argument("--noise-mm", type=float, default=0.0, help="fitted, from the twin: simulated tracker noise on each coordinate (mm)")
-    idf.add_argument("--noise-deg", type=float, default=0.0, help="fitted, from the twin: simulated tracker noise on the direction (deg)")
+    idf.add_argument(
+        "--degree",
+        type=int,
+        help="fitted: Chebyshev degree in each of dl1, dl2 (default: 12 from the twin, chosen by cross-validation from a CSV)",
+    )
+    idf.add_argument(
+        "--noise-mm",
+        type=float,
+        default=0.0,
+        help="fitted, from the twin: simulated tracker noise on each coordinate (mm)",
+    )
+    idf.add_argument(
+        "--noise-deg",
+        type=float,
+        default=0.0,
+        help="fitted, from the twin: simulated tracker noise on the direction (deg)",
+    )
     idf.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
-    idf.add_argument("--check-grid", type=int, default=49,
-                     help="fitted: the error against the twin on an N x N grid (0: skip)")
+    idf.add_argument(
+        "--check-grid", type=int, default=49, help="fitted: the error against the twin on an N x N grid (0: skip)"
+    )
     idf.add_argument("--out", help="file to write (default coefficients-identified.toml, or fitted-identified.json)")
     idf.set_defaults(func=cmd_identify)
 
     plan = ks.add_parser("plan", help="the motor positions at which to measure the tip for `identify --model fitted`")
-    plan.add_argument("--nodes", type=int, default=16, help="n x n Chebyshev nodes of the joint square (default 16: 256 samples)")
-    plan.add_argument("--out", default="plan.csv", help="CSV with dl1, dl2 (mm), in an order that moves little between samples")
+    plan.add_argument(
+        "--nodes", type=int, default=16, help="n x n Chebyshev nodes of the joint square (default 16: 256 samples)"
+    )
+    plan.add_argument(
+        "--out", default="plan.csv", help="CSV with dl1, dl2 (mm), in an order that moves little between samples"
+    )
     plan.set_defaults(func=cmd_plan)
 
     ws = ks.add_parser("workspace", help="theta_max(phi) of both models, and a plot")
@@ -163,26 +201,32 @@ def cmd_compare(args: argparse.Namespace) -> int:
     a, b = inc.forward_many(Q), cc.forward_many(Q)
     rows = []
     for i, q in enumerate(Q):
-        rows.append({
-            "q": q.tolist(),
-            "psi_deg": math.degrees(math.atan2(q[1], q[0])),
-            "theta_inconstant_deg": math.degrees(a.theta[i]),
-            "theta_constant_deg": math.degrees(b.theta[i]),
-            "p_inconstant_mm": a.position[i].tolist(),
-            "p_constant_mm": b.position[i].tolist(),
-            "distance_mm": float(np.linalg.norm(a.position[i] - b.position[i])),
-        })
+        rows.append(
+            {
+                "q": q.tolist(),
+                "psi_deg": math.degrees(math.atan2(q[1], q[0])),
+                "theta_inconstant_deg": math.degrees(a.theta[i]),
+                "theta_constant_deg": math.degrees(b.theta[i]),
+                "p_inconstant_mm": a.position[i].tolist(),
+                "p_constant_mm": b.position[i].tolist(),
+                "distance_mm": float(np.linalg.norm(a.position[i] - b.position[i])),
+            }
+        )
     if args.json:
         print(json.dumps(rows))
         return 0
-    print("Inconstant- vs constant-curvature model over the paper's grid (h = %.3g mm)" % inc.config.geometry.h)
-    print(f"{'psi':>5} {'dl1':>5} {'dl2':>6} | {'theta_ic':>8} {'theta_cc':>8} | "
-          f"{'p inconstant (mm)':>26} | {'p constant (mm)':>26} | {'dist':>6}")
+    print(f"Inconstant- vs constant-curvature model over the paper's grid (h = {inc.config.geometry.h:.3g} mm)")
+    print(
+        f"{'psi':>5} {'dl1':>5} {'dl2':>6} | {'theta_ic':>8} {'theta_cc':>8} | "
+        f"{'p inconstant (mm)':>26} | {'p constant (mm)':>26} | {'dist':>6}"
+    )
     for r in rows:
         pi_, pc = r["p_inconstant_mm"], r["p_constant_mm"]
-        print(f"{r['psi_deg']:5.1f} {r['q'][0]:5.2f} {r['q'][1]:6.3f} | {r['theta_inconstant_deg']:8.3f} "
-              f"{r['theta_constant_deg']:8.3f} | {pi_[0]:8.3f} {pi_[1]:8.3f} {pi_[2]:8.3f} | "
-              f"{pc[0]:8.3f} {pc[1]:8.3f} {pc[2]:8.3f} | {r['distance_mm']:6.3f}")
+        print(
+            f"{r['psi_deg']:5.1f} {r['q'][0]:5.2f} {r['q'][1]:6.3f} | {r['theta_inconstant_deg']:8.3f} "
+            f"{r['theta_constant_deg']:8.3f} | {pi_[0]:8.3f} {pi_[1]:8.3f} {pi_[2]:8.3f} | "
+            f"{pc[0]:8.3f} {pc[1]:8.3f} {pc[2]:8.3f} | {r['distance_mm']:6.3f}"
+        )
     print("theta in deg; dist = |p_inconstant - p_constant| in mm")
     return 0
 
@@ -206,8 +250,12 @@ def cmd_compare_twin(args: argparse.Namespace) -> int:
     rows, cols = grid(n_rows, n_cols, float(min(wrist.limits.dl_max)))
     tables = identify(samples_from_twin(twin, rows, cols), wrist, rows, cols)
     labels = ["constant", "inconstant", "identified", "fitted"]
-    models = [load_model(wrist, "constant"), load_model(wrist, "inconstant"),
-              load_model(dataclasses.replace(wrist, coefficients=tables), "inconstant"), load_model(wrist, "fitted")]
+    models = [
+        load_model(wrist, "constant"),
+        load_model(wrist, "inconstant"),
+        load_model(dataclasses.replace(wrist, coefficients=tables), "inconstant"),
+        load_model(wrist, "fitted"),
+    ]
     result = compare_with_twin(models, twin, grid=args.grid, labels=labels)
     result["identified_from"] = f"the twin on {n_rows} x {n_cols} (psi, dl_c)"
     if args.json:
@@ -215,19 +263,25 @@ def cmd_compare_twin(args: argparse.Namespace) -> int:
     else:
         l0 = wrist.geometry.l0
         print("Tip position error against the Cosserat twin, in the form of the paper's Table III (mm, and % of l0)")
-        print(f"identified: the inconstant model with v and k identified from the twin on {n_rows} x {n_cols}; "
-              "fitted: " + str(wrist.fitted_coefficients or "the shipped coefficients"))
+        print(
+            f"identified: the inconstant model with v and k identified from the twin on {n_rows} x {n_cols}; "
+            "fitted: " + str(wrist.fitted_coefficients or "the shipped coefficients")
+        )
         print(f"{'model':>10} {'dl2/dl1':>10} | " + " | ".join(f"{d:>14.1f}" for d in GRID_DL))
         for name in labels:
             for j, ratio in enumerate(("0", "1/sqrt(3)", "1")):
-                row = result["table"][j * len(GRID_DL):(j + 1) * len(GRID_DL)]
-                print(f"{name if j == 0 else '':>10} {ratio:>10} | "
-                      + " | ".join(f"{r[name + '_mm']:.4f} ({100 * r[name + '_mm'] / l0:4.1f}%)" for r in row))
+                row = result["table"][j * len(GRID_DL) : (j + 1) * len(GRID_DL)]
+                print(
+                    f"{name if j == 0 else '':>10} {ratio:>10} | "
+                    + " | ".join(f"{r[name + '_mm']:.4f} ({100 * r[name + '_mm'] / l0:4.1f}%)" for r in row)
+                )
         print(f"\nOver a {args.grid} x {args.grid} grid of the joint square:")
         print(f"{'model':>10} | {'max (mm)':>9} | {'RMS (mm)':>9} | {'theta max (deg)':>15} | {'theta RMS (deg)':>15}")
         for name in labels:
             s = result["summary"][name]
-            print(f"{name:>10} | {s['max_mm']:9.4f} | {s['rms_mm']:9.4f} | {s['theta_max_deg']:15.3f} | {s['theta_rms_deg']:15.3f}")
+            print(
+                f"{name:>10} | {s['max_mm']:9.4f} | {s['rms_mm']:9.4f} | {s['theta_max_deg']:15.3f} | {s['theta_rms_deg']:15.3f}"
+            )
     if args.plot:
         print(f"wrote {plot_errors(result, args.plot)}")
     return 0
@@ -238,7 +292,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
         return cmd_identify_fitted(args)
     import dataclasses
 
-    from wristctl.kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
+    from wristctl.kinematics.identification import (
+        grid,
+        identify,
+        model_errors,
+        samples_from_csv,
+        samples_from_twin,
+        write_coefficients,
+    )
     from wristctl.kinematics.twin import Twin
 
     wrist = load_config(args.config).wrist
@@ -250,13 +311,16 @@ def cmd_identify(args: argparse.Namespace) -> int:
         samples = samples_from_csv(args.source)
         what = args.source
     tables = identify(samples, wrist, rows, cols)
-    path = write_coefficients(tables, args.out or "coefficients-identified.toml", f"v and k identified from {what} by wristctl kin identify "
-                                                f"({args.rows} x {args.columns} grid)")
+    path = write_coefficients(
+        tables,
+        args.out or "coefficients-identified.toml",
+        f"v and k identified from {what} by wristctl kin identify ({args.rows} x {args.columns} grid)",
+    )
     paper = load_model(wrist, "inconstant")
     refit = load_model(dataclasses.replace(wrist, coefficients=tables), "inconstant")
     e0, e1 = model_errors(paper, samples), model_errors(refit, samples)
     print(f"identified v and k on a {args.rows} x {args.columns} grid from {what}; wrote {path}")
-    print(f"  point wrist.toml at it with: coefficients_file = \"{path}\" (in place of [coefficients])")
+    print(f'  point wrist.toml at it with: coefficients_file = "{path}" (in place of [coefficients])')
     print(f"  inconstant model with the paper's tables: max {e0['max_mm']:.3f} mm, RMS {e0['rms_mm']:.3f} mm")
     print(f"  inconstant model with the identified tables: max {e1['max_mm']:.3f} mm, RMS {e1['rms_mm']:.3f} mm")
     print("  v (rad/mm^2) by row:")
@@ -272,7 +336,16 @@ def cmd_identify_fitted(args: argparse.Namespace) -> int:
     import dataclasses
     from pathlib import Path
 
-    from wristctl.kinematics.fitted import FittedModel, errors_against, fit, grid_points, samples_from_csv, samples_from_twin, shares_points, twin_on_grid
+    from wristctl.kinematics.fitted import (
+        FittedModel,
+        errors_against,
+        fit,
+        grid_points,
+        samples_from_csv,
+        samples_from_twin,
+        shares_points,
+        twin_on_grid,
+    )
     from wristctl.kinematics.twin import Twin
 
     wrist = load_config(args.config).wrist
@@ -280,7 +353,9 @@ def cmd_identify_fitted(args: argparse.Namespace) -> int:
     if args.source == "twin":
         twin = Twin(wrist)
         samples = samples_from_twin(twin, args.nodes, args.noise_mm, args.noise_deg, args.seed)
-        degree = args.degree if args.degree is not None else (12 if args.noise_mm == 0 and args.noise_deg == 0 else None)
+        degree = (
+            args.degree if args.degree is not None else (12 if args.noise_mm == 0 and args.noise_deg == 0 else None)
+        )
     else:
         samples = samples_from_csv(args.source)
         degree = args.degree
@@ -288,19 +363,23 @@ def cmd_identify_fitted(args: argparse.Namespace) -> int:
     path = coeffs.write(args.out or "fitted-identified.json")
     i = coeffs.info
     print(f"fitted model from {samples.source} ({len(samples)} samples); wrote {path}")
-    print(f"  point wrist.toml at it with: fitted_coefficients_file = \"{path}\"")
+    print(f'  point wrist.toml at it with: fitted_coefficients_file = "{path}"')
     print(f"  degree {i['bending_degree']} (bending) and {i['position_degree']} (position) in each of dl1, dl2")
-    print(f"  at the samples: position max {i['fit_position_max_mm']:.4f} mm, RMS {i['fit_position_rms_mm']:.4f} mm; "
-          f"direction max {i['fit_direction_max_deg']:.4f} deg, RMS {i['fit_direction_rms_deg']:.4f} deg")
+    print(
+        f"  at the samples: position max {i['fit_position_max_mm']:.4f} mm, RMS {i['fit_position_rms_mm']:.4f} mm; "
+        f"direction max {i['fit_direction_max_deg']:.4f} deg, RMS {i['fit_direction_rms_deg']:.4f} deg"
+    )
     if args.check_grid:
         if twin is None:
             twin = Twin(wrist)
         Q = grid_points(args.check_grid, float(wrist.limits.dl_max[0]))
         model = FittedModel(dataclasses.replace(wrist, fitted_coefficients=Path(path).resolve()), coeffs, fast=False)
         e = errors_against(model, Q, *twin_on_grid(twin, Q))
-        print(f"  against the twin on a {args.check_grid} x {args.check_grid} grid ({shares_points(Q, samples.q)} points shared with the fit): "
-              f"position max {e['max_mm']:.4f} mm, RMS {e['rms_mm']:.4f} mm; bending angle max {e['theta_max_deg']:.4f} deg, "
-              f"RMS {e['theta_rms_deg']:.4f} deg")
+        print(
+            f"  against the twin on a {args.check_grid} x {args.check_grid} grid ({shares_points(Q, samples.q)} points shared with the fit): "
+            f"position max {e['max_mm']:.4f} mm, RMS {e['rms_mm']:.4f} mm; bending angle max {e['theta_max_deg']:.4f} deg, "
+            f"RMS {e['theta_rms_deg']:.4f} deg"
+        )
     return 0
 
 
@@ -317,9 +396,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
         w.writerow(["dl1", "dl2"])
         for q in Q:
             w.writerow([f"{q[0]:.6f}", f"{q[1]:.6f}"])
-    print(f"wrote {args.out}: {len(Q)} motor positions ({args.nodes} x {args.nodes} Chebyshev nodes of +/-{L} mm); "
-          "measure the tip at each (dl1, dl2, theta_deg, phi_deg, x, y, z) and run "
-          "`wristctl kin identify --model fitted --from FILE.csv`")
+    print(
+        f"wrote {args.out}: {len(Q)} motor positions ({args.nodes} x {args.nodes} Chebyshev nodes of +/-{L} mm); "
+        "measure the tip at each (dl1, dl2, theta_deg, phi_deg, x, y, z) and run "
+        "`wristctl kin identify --model fitted --from FILE.csv`"
+    )
     return 0
 
 
@@ -329,13 +410,15 @@ def row_fits(args: argparse.Namespace) -> dict[str, Any]:
     out: dict[str, Any] = {"rows": []}
     for j, psi in enumerate(tables.psi):
         dl = np.asarray(tables.dl_c)
-        out["rows"].append({
-            "psi_deg": math.degrees(psi),
-            "v": coeffs.v.rows[j].tolist(),
-            "k": coeffs.k.rows[j].tolist(),
-            "v_rms_residual": float(np.sqrt(np.mean((coeffs.v.row(j, dl) - np.asarray(tables.v[j])) ** 2))),
-            "k_rms_residual": float(np.sqrt(np.mean((coeffs.k.row(j, dl) - np.asarray(tables.k[j])) ** 2))),
-        })
+        out["rows"].append(
+            {
+                "psi_deg": math.degrees(psi),
+                "v": coeffs.v.rows[j].tolist(),
+                "k": coeffs.k.rows[j].tolist(),
+                "v_rms_residual": float(np.sqrt(np.mean((coeffs.v.row(j, dl) - np.asarray(tables.v[j])) ** 2))),
+                "k_rms_residual": float(np.sqrt(np.mean((coeffs.k.row(j, dl) - np.asarray(tables.k[j])) ** 2))),
+            }
+        )
     out["paper_eq9_v"] = list(PAPER_EQ9_V)
     out["paper_eq10_k"] = list(PAPER_EQ10_K)
     return out
@@ -349,7 +432,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     print("Least-squares row fits in dl_c (mm), highest power first")
     for r in fits["rows"]:
         print(f"psi = {r['psi_deg']:4.1f} deg")
-        print("  v = " + "  ".join(f"{c:+.5g}" for c in r["v"]) + f"   (rms residual {r['v_rms_residual']:.2e} rad/mm^2)")
+        print(
+            "  v = " + "  ".join(f"{c:+.5g}" for c in r["v"]) + f"   (rms residual {r['v_rms_residual']:.2e} rad/mm^2)"
+        )
         print("  k = " + "  ".join(f"{c:+.5g}" for c in r["k"]) + f"   (rms residual {r['k_rms_residual']:.2e})")
     print("paper eq. (9):  v = " + "  ".join(f"{c:+.5g}" for c in fits["paper_eq9_v"]))
     print("paper eq. (10): k = " + "  ".join(f"{c:+.5g}" for c in fits["paper_eq10_k"]))

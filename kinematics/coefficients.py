@@ -11,8 +11,9 @@ the same way on numbers (numpy) and on CasADi symbols.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
@@ -38,14 +39,14 @@ class DirectionalPolynomial:
     psi: np.ndarray
 
     @classmethod
-    def fit(cls, psi: np.ndarray, dl_c: np.ndarray, table: np.ndarray, degree: int) -> "DirectionalPolynomial":
+    def fit(cls, psi: np.ndarray, dl_c: np.ndarray, table: np.ndarray, degree: int) -> DirectionalPolynomial:
         """Fit each row of `table` (shape (len(psi), len(dl_c))) by a polynomial of `degree`."""
         rows = np.array([np.polyfit(dl_c, row, degree) for row in table])
         basis = np.cos(4.0 * np.outer(psi, np.arange(len(psi))))  # basis[j, i] = cos(4 i psi_j)
         harmonics = np.linalg.solve(basis, rows)
         return cls(harmonics=harmonics, rows=rows, psi=np.asarray(psi, dtype=float))
 
-    def derivative(self) -> "DirectionalPolynomial":
+    def derivative(self) -> DirectionalPolynomial:
         """d f / d dl_c, in the same form."""
         return DirectionalPolynomial(
             harmonics=np.array([np.polyder(p) for p in self.harmonics]),
@@ -86,7 +87,7 @@ class BendingCoefficients:
     blend_below: float
 
     @classmethod
-    def from_tables(cls, tables: CoefficientTables) -> "BendingCoefficients":
+    def from_tables(cls, tables: CoefficientTables) -> BendingCoefficients:
         psi = np.asarray(tables.psi)
         dl_c = np.asarray(tables.dl_c)
         return cls(

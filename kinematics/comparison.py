@@ -32,7 +32,11 @@ def compare_with_twin(models: list[Any], twin: Any, grid: int = 25, labels: list
     ref = [twin.solve(q).pose for q in Q]
     table = []
     for q, r in zip(Q, ref):
-        row: dict[str, Any] = {"q": q.tolist(), "twin_theta_deg": float(np.degrees(r.theta)), "twin_position_mm": r.position.tolist()}
+        row: dict[str, Any] = {
+            "q": q.tolist(),
+            "twin_theta_deg": float(np.degrees(r.theta)),
+            "twin_position_mm": r.position.tolist(),
+        }
         for name, m in zip(names, models):
             p = m.forward(q)
             row[f"{name}_mm"] = float(np.linalg.norm(p.position - r.position))
@@ -46,8 +50,12 @@ def compare_with_twin(models: list[Any], twin: Any, grid: int = 25, labels: list
         pa = m.forward_many(D)
         err = np.linalg.norm(np.asarray(pa.position) - P_ref, axis=1)
         dth = np.degrees(np.abs(np.asarray(pa.theta) - T_ref))
-        summary[name] = {"max_mm": float(err.max()), "rms_mm": float(np.sqrt(np.mean(err**2))),
-                         "theta_max_deg": float(dth.max()), "theta_rms_deg": float(np.sqrt(np.mean(dth**2)))}
+        summary[name] = {
+            "max_mm": float(err.max()),
+            "rms_mm": float(np.sqrt(np.mean(err**2))),
+            "theta_max_deg": float(dth.max()),
+            "theta_rms_deg": float(np.sqrt(np.mean(dth**2))),
+        }
         dense[name] = err.tolist()
     return {"table": table, "summary": summary, "dense": dense}
 

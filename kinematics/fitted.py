@@ -33,9 +33,9 @@ import csv
 import hashlib
 import json
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
@@ -158,7 +158,7 @@ class FittedCoefficients:
         return out
 
     @classmethod
-    def load(cls, path: Path | str) -> "FittedCoefficients":
+    def load(cls, path: Path | str) -> FittedCoefficients:
         """Read and validate a coefficient file; KinematicsError naming the file and the key."""
         p = Path(path)
         try:
@@ -168,7 +168,9 @@ class FittedCoefficients:
         except json.JSONDecodeError as e:
             raise KinematicsError(f"{p}: not JSON: {e}") from None
         if not isinstance(data, dict) or data.get("format") != FORMAT:
-            raise KinematicsError(f"{p}: format: expected {FORMAT!r}, got {data.get('format') if isinstance(data, dict) else data!r}")
+            raise KinematicsError(
+                f"{p}: format: expected {FORMAT!r}, got {data.get('format') if isinstance(data, dict) else data!r}"
+            )
 
         def number(key: str, d: dict[str, Any], where: str) -> float:
             v = d.get(key)
@@ -182,21 +184,35 @@ class FittedCoefficients:
                 raise KinematicsError(f"{p}: {key}: must be a non-empty list of [i, j, c]")
             out = []
             for n, r in enumerate(rows):
-                ok = (isinstance(r, list) and len(r) == 3 and all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 64 for x in r[:2])
-                      and isinstance(r[2], (int, float)) and not isinstance(r[2], bool) and math.isfinite(r[2]))
+                ok = (
+                    isinstance(r, list)
+                    and len(r) == 3
+                    and all(isinstance(x, int) and not isinstance(x, bool) and 0 <= x <= 64 for x in r[:2])
+                    and isinstance(r[2], (int, float))
+                    and not isinstance(r[2], bool)
+                    and math.isfinite(r[2])
+                )
                 if not ok:
-                    raise KinematicsError(f"{p}: {key}[{n}]: must be [i, j, c] with 0 <= i, j <= 64 and c finite, got {r!r}")
+                    raise KinematicsError(
+                        f"{p}: {key}[{n}]: must be [i, j, c] with 0 <= i, j <= 64 and c finite, got {r!r}"
+                    )
                 i, j = r[0], r[1]
                 good = (i % 2 == 1 and j % 2 == 0) if parity == "odd-even" else (i % 2 == 0 and j % 2 == 0)
                 if not good:
-                    raise KinematicsError(f"{p}: {key}[{n}]: T_{i} T_{j} breaks the wrist's symmetry (needs i {'odd' if parity == 'odd-even' else 'even'}, j even)")
+                    raise KinematicsError(
+                        f"{p}: {key}[{n}]: T_{i} T_{j} breaks the wrist's symmetry (needs i {'odd' if parity == 'odd-even' else 'even'}, j even)"
+                    )
                 out.append(r)
-            s = Series(np.array([r[0] for r in out]), np.array([r[1] for r in out]), np.array([float(r[2]) for r in out]))
+            s = Series(
+                np.array([r[0] for r in out]), np.array([r[1] for r in out]), np.array([float(r[2]) for r in out])
+            )
             if parity == "even-even":
                 terms = {(int(a), int(b)): float(c) for a, b, c in zip(s.i, s.j, s.c)}
                 for (a, b), c in terms.items():
                     if terms.get((b, a)) != c:
-                        raise KinematicsError(f"{p}: {key}: the term T_{a} T_{b} needs T_{b} T_{a} with the same coefficient (p_z is symmetric in dl1, dl2)")
+                        raise KinematicsError(
+                            f"{p}: {key}: the term T_{a} T_{b} needs T_{b} T_{a} with the same coefficient (p_z is symmetric in dl1, dl2)"
+                        )
             return s
 
         geo = data.get("geometry")
@@ -218,7 +234,9 @@ class FittedCoefficients:
         Q = np.asarray(Q, dtype=float)
         x1, x2 = Q[:, 0] / self.half_width, Q[:, 1] / self.half_width
         b = np.stack([self.bending.numpy(x1, x2), self.bending.numpy(x2, x1)], axis=1)
-        p = np.stack([self.position_xy.numpy(x1, x2), self.position_xy.numpy(x2, x1), self.position_z.numpy(x1, x2)], axis=1)
+        p = np.stack(
+            [self.position_xy.numpy(x1, x2), self.position_xy.numpy(x2, x1), self.position_z.numpy(x1, x2)], axis=1
+        )
         return b, p
 
 
@@ -235,9 +253,13 @@ def load_fitted(wrist: WristConfig) -> FittedCoefficients:
             )
     lim = wrist.limits.dl_max
     if abs(lim[0] - lim[1]) > 1e-12:
-        raise KinematicsError(f"the fitted model needs equal joint limits (a square, as the wrist's symmetry), got dl_max = {list(lim)}")
+        raise KinematicsError(
+            f"the fitted model needs equal joint limits (a square, as the wrist's symmetry), got dl_max = {list(lim)}"
+        )
     if lim[0] > coeffs.half_width + 1e-12:
-        raise KinematicsError(f"{path}: fitted on |dl| <= {coeffs.half_width!r} mm, but the joint limits are +/-{lim[0]!r} mm")
+        raise KinematicsError(
+            f"{path}: fitted on |dl| <= {coeffs.half_width!r} mm, but the joint limits are +/-{lim[0]!r} mm"
+        )
     return coeffs
 
 
@@ -287,7 +309,8 @@ def twin_on_grid(twin: Any, Q: np.ndarray, cache: bool = True) -> tuple[np.ndarr
     The result is kept in the cache folder (`native.cache_dir()`), keyed by the twin's source, its
     parameters, the geometry and the points.
     """
-    from wristctl.kinematics import native, twin as twin_module
+    from wristctl.kinematics import native
+    from wristctl.kinematics import twin as twin_module
 
     Q = np.asarray(Q, dtype=float)
     a, b = np.abs(Q[:, 0]), np.abs(Q[:, 1])
@@ -334,7 +357,9 @@ def twin_on_grid(twin: Any, Q: np.ndarray, cache: bool = True) -> tuple[np.ndarr
     return pos, dirs
 
 
-def samples_from_twin(twin: Any, nodes: int = 20, noise_mm: float = 0.0, noise_deg: float = 0.0, seed: int = 0) -> Samples:
+def samples_from_twin(
+    twin: Any, nodes: int = 20, noise_mm: float = 0.0, noise_deg: float = 0.0, seed: int = 0
+) -> Samples:
     """The twin on an n x n grid of Chebyshev nodes, optionally with a simulated tracker's noise.
 
     Noise: each position coordinate gets N(0, noise_mm); the direction is tilted by N(0, noise_deg)
@@ -427,7 +452,9 @@ def _fit_even(Q: np.ndarray, L: float, fz: np.ndarray, degree: int) -> tuple[Ser
         terms[(i, j)] = v
         terms[(j, i)] = v
     keys = sorted(terms)
-    return Series(np.array([k[0] for k in keys]), np.array([k[1] for k in keys]), np.array([terms[k] for k in keys])), loo
+    return Series(
+        np.array([k[0] for k in keys]), np.array([k[1] for k in keys]), np.array([terms[k] for k in keys])
+    ), loo
 
 
 def _unknowns(degree: int) -> int:
@@ -472,19 +499,29 @@ def fit(samples: Samples, wrist: WristConfig, degree: int | None = None) -> Fitt
     coeffs = FittedCoefficients(
         half_width=L,
         geometry={"l0": wrist.geometry.l0, "r": wrist.geometry.r, "wire_diameter": wrist.geometry.wire_diameter},
-        bending=best_b[1], position_xy=best_p[1], position_z=best_p[2],
+        bending=best_b[1],
+        position_xy=best_p[1],
+        position_z=best_p[2],
     )
     bb, pp = coeffs.evaluate(Q)
     dir_fit = _rodrigues_z(bb)
     pos_err = np.linalg.norm(pp + h * dir_fit - samples.position, axis=1)
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", dir_fit, samples.direction), -1.0, 1.0)))
     info = {
-        "source": samples.source, "samples": n, "bending_degree": best_b[2], "position_degree": best_p[3],
-        "fit_position_max_mm": float(pos_err.max()), "fit_position_rms_mm": float(np.sqrt(np.mean(pos_err**2))),
-        "fit_direction_max_deg": float(ang.max()), "fit_direction_rms_deg": float(np.sqrt(np.mean(ang**2))),
-        "loo_position_rms_mm": best_p[0], "loo_bending_rms_deg": math.degrees(best_b[0]),
+        "source": samples.source,
+        "samples": n,
+        "bending_degree": best_b[2],
+        "position_degree": best_p[3],
+        "fit_position_max_mm": float(pos_err.max()),
+        "fit_position_rms_mm": float(np.sqrt(np.mean(pos_err**2))),
+        "fit_direction_max_deg": float(ang.max()),
+        "fit_direction_rms_deg": float(np.sqrt(np.mean(ang**2))),
+        "loo_position_rms_mm": best_p[0],
+        "loo_bending_rms_deg": math.degrees(best_b[0]),
     }
-    return FittedCoefficients(coeffs.half_width, coeffs.geometry, coeffs.bending, coeffs.position_xy, coeffs.position_z, info)
+    return FittedCoefficients(
+        coeffs.half_width, coeffs.geometry, coeffs.bending, coeffs.position_xy, coeffs.position_z, info
+    )
 
 
 def _rodrigues_z(b: np.ndarray) -> np.ndarray:
@@ -502,12 +539,18 @@ def errors_against(model: Any, Q: np.ndarray, position: np.ndarray, direction: n
     theta_ref = np.arctan2(np.hypot(direction[:, 0], direction[:, 1]), direction[:, 2])
     dth = np.degrees(np.abs(np.asarray(pa.theta) - theta_ref))
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", np.asarray(pa.rotation)[:, :, 2], direction), -1.0, 1.0)))
-    return {"max_mm": float(pos.max()), "rms_mm": float(np.sqrt(np.mean(pos**2))),
-            "theta_max_deg": float(dth.max()), "theta_rms_deg": float(np.sqrt(np.mean(dth**2))),
-            "direction_max_deg": float(ang.max())}
+    return {
+        "max_mm": float(pos.max()),
+        "rms_mm": float(np.sqrt(np.mean(pos**2))),
+        "theta_max_deg": float(dth.max()),
+        "theta_rms_deg": float(np.sqrt(np.mean(dth**2))),
+        "direction_max_deg": float(ang.max()),
+    }
 
 
-def coefficient_errors(coeffs: FittedCoefficients, h: float, Q: np.ndarray, position: np.ndarray, direction: np.ndarray) -> dict[str, float]:
+def coefficient_errors(
+    coeffs: FittedCoefficients, h: float, Q: np.ndarray, position: np.ndarray, direction: np.ndarray
+) -> dict[str, float]:
     """As `errors_against`, from the coefficients in numpy (no model built): tool offset h (mm)."""
     b, p = coeffs.evaluate(Q)
     n = _rodrigues_z(b)
@@ -515,9 +558,13 @@ def coefficient_errors(coeffs: FittedCoefficients, h: float, Q: np.ndarray, posi
     theta_ref = np.arctan2(np.hypot(direction[:, 0], direction[:, 1]), direction[:, 2])
     dth = np.degrees(np.abs(np.hypot(b[:, 0], b[:, 1]) - theta_ref))
     ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", n, direction), -1.0, 1.0)))
-    return {"max_mm": float(pos.max()), "rms_mm": float(np.sqrt(np.mean(pos**2))),
-            "theta_max_deg": float(dth.max()), "theta_rms_deg": float(np.sqrt(np.mean(dth**2))),
-            "direction_max_deg": float(ang.max())}
+    return {
+        "max_mm": float(pos.max()),
+        "rms_mm": float(np.sqrt(np.mean(pos**2))),
+        "theta_max_deg": float(dth.max()),
+        "theta_rms_deg": float(np.sqrt(np.mean(dth**2))),
+        "direction_max_deg": float(ang.max()),
+    }
 
 
 # ------------------------------------------------------------------- model
@@ -617,7 +664,12 @@ class FittedModel(WristModel):
 
         qv, res = finish(u, s_k, saturated, target)
         self.ik_function = ca.Function(
-            "ik", [th_d, ph_d], [ca.vertcat(qv, saturated, res, goal)], ["theta", "phi"], ["solution"], _CSE,
+            "ik",
+            [th_d, ph_d],
+            [ca.vertcat(qv, saturated, res, goal)],
+            ["theta", "phi"],
+            ["solution"],
+            _CSE,
         )
         self.theta_max_function = ca.Function("theta_max", [ph_d], [theta_max])
 
@@ -655,6 +707,18 @@ def shares_points(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> int:
 
 
 __all__: Sequence[str] = [
-    "FittedCoefficients", "FittedModel", "Samples", "Series", "chebyshev_nodes", "coefficient_errors", "errors_against", "fit",
-    "grid_points", "load_fitted", "samples_from_csv", "samples_from_twin", "shares_points", "twin_on_grid",
+    "FittedCoefficients",
+    "FittedModel",
+    "Samples",
+    "Series",
+    "chebyshev_nodes",
+    "coefficient_errors",
+    "errors_against",
+    "fit",
+    "grid_points",
+    "load_fitted",
+    "samples_from_csv",
+    "samples_from_twin",
+    "shares_points",
+    "twin_on_grid",
 ]

@@ -37,8 +37,16 @@ def samples_from_twin(twin: Any, psi: np.ndarray, dl: np.ndarray) -> list[dict[s
         for d in dl:
             q = (d, d * math.tan(p))
             pose = twin.solve(q).pose
-            out.append({"dl1": q[0], "dl2": q[1], "theta": pose.theta, "x": pose.position[0],
-                        "y": pose.position[1], "z": pose.position[2]})
+            out.append(
+                {
+                    "dl1": q[0],
+                    "dl2": q[1],
+                    "theta": pose.theta,
+                    "x": pose.position[0],
+                    "y": pose.position[1],
+                    "z": pose.position[2],
+                }
+            )
     return out
 
 
@@ -96,7 +104,9 @@ def fit_sample(s: dict[str, float], wrist: WristConfig, centre: ca.Function) -> 
     return psi, d, v, math.exp((lo + hi) / 2)
 
 
-def identify(samples: list[dict[str, float]], wrist: WristConfig, rows: np.ndarray, columns: np.ndarray) -> CoefficientTables:
+def identify(
+    samples: list[dict[str, float]], wrist: WristConfig, rows: np.ndarray, columns: np.ndarray
+) -> CoefficientTables:
     """Tables of v and k on the grid (rows psi, columns dl_c) from samples taken on it."""
     centre = disk_centre_function(wrist.geometry)
     V = np.full((len(rows), len(columns)), np.nan)
@@ -111,8 +121,15 @@ def identify(samples: list[dict[str, float]], wrist: WristConfig, rows: np.ndarr
         i, j = np.argwhere(np.isnan(V))[0]
         raise KinematicsError(f"no sample at psi = {math.degrees(rows[i]):.2f} deg, dl_c = {columns[j]:.3f} mm")
     base = wrist.coefficients
-    return replace(base, psi=tuple(rows), dl_c=tuple(columns), v=tuple(map(tuple, V)), k=tuple(map(tuple, K)),
-                   v_degree=min(base.v_degree, len(columns) - 1), k_degree=min(base.k_degree, len(columns) - 1))
+    return replace(
+        base,
+        psi=tuple(rows),
+        dl_c=tuple(columns),
+        v=tuple(map(tuple, V)),
+        k=tuple(map(tuple, K)),
+        v_degree=min(base.v_degree, len(columns) - 1),
+        k_degree=min(base.k_degree, len(columns) - 1),
+    )
 
 
 def write_coefficients(tables: CoefficientTables, path: Path | str, note: str) -> Path:
@@ -122,10 +139,12 @@ def write_coefficients(tables: CoefficientTables, path: Path | str, note: str) -
     def mat(m: tuple[tuple[float, ...], ...]) -> str:
         return "[\n" + "".join("    [" + ", ".join(f"{x:.6g}" for x in row) + "],\n" for row in m) + "]"
 
-    text = (f"# {note}\n[coefficients]\ndl2_over_dl1 = [{ratios}]\n"
-            f"dl_c = [{', '.join(f'{d:.6g}' for d in tables.dl_c)}]\n"
-            f"v = {mat(tables.v)}\nk = {mat(tables.k)}\n"
-            f"v_degree = {tables.v_degree}\nk_degree = {tables.k_degree}\nblend_below = {tables.blend_below!r}\n")
+    text = (
+        f"# {note}\n[coefficients]\ndl2_over_dl1 = [{ratios}]\n"
+        f"dl_c = [{', '.join(f'{d:.6g}' for d in tables.dl_c)}]\n"
+        f"v = {mat(tables.v)}\nk = {mat(tables.k)}\n"
+        f"v_degree = {tables.v_degree}\nk_degree = {tables.k_degree}\nblend_below = {tables.blend_below!r}\n"
+    )
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

@@ -12,8 +12,8 @@ iteration unrolled into the graph). Both give the same numbers.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import casadi as ca
 import numpy as np
@@ -164,8 +164,13 @@ class WristModel:
         """The fast path: compile the graph's functions to native code (a subclass's graph too)."""
         self._native = None
         if fast:
-            fns = [self.fk_function, self.jacobian_function, self.ik_function,
-                   self.fk_function.map(CHUNK), self.ik_function.map(CHUNK)]
+            fns = [
+                self.fk_function,
+                self.jacobian_function,
+                self.ik_function,
+                self.fk_function.map(CHUNK),
+                self.ik_function.map(CHUNK),
+            ]
             compiled = native.compile_functions(fns, f"wristctl_{self.name}")
             if compiled is not None:
                 self._native = compiled
@@ -219,8 +224,12 @@ class WristModel:
         saturated = th_d > theta_max
         res = profile.theta(d_k, psi_d) - goal
         self.ik_function = ca.Function(
-            "ik", [th_d, ph_d], [ca.vertcat(d_k * u1, d_k * u2, saturated, res, goal)],
-            ["theta", "phi"], ["solution"], _CSE,
+            "ik",
+            [th_d, ph_d],
+            [ca.vertcat(d_k * u1, d_k * u2, saturated, res, goal)],
+            ["theta", "phi"],
+            ["solution"],
+            _CSE,
         )
         self.theta_max_function = ca.Function("theta_max", [ph_d], [theta_max])
 
@@ -234,7 +243,9 @@ class WristModel:
         m_d = ca.fmin(ca.fmax(solver(m_guess, ca.vertcat(m_psi, m_goal)), 0.0), m_dmax)
         m_res = law(m_d, ca.vertcat(m_psi, m_goal))
         self.ik_plain_function = ca.Function(
-            "ik_plain", [mth, mph], [ca.vertcat(m_d * m_u1, m_d * m_u2, m_sat, m_res, m_goal)],
+            "ik_plain",
+            [mth, mph],
+            [ca.vertcat(m_d * m_u1, m_d * m_u2, m_sat, m_res, m_goal)],
         )
 
     # --------------------------------------------------------- validation
@@ -251,9 +262,7 @@ class WristModel:
             if not math.isfinite(x):
                 raise KinematicsError(f"q[{i}] = {x!r} is not finite")
             if abs(x) > self.dl_max[i] + _LIMIT_TOL:
-                raise KinematicsError(
-                    f"q[{i}] = {x!r} mm is outside the joint limit +/-{float(self.dl_max[i])!r} mm"
-                )
+                raise KinematicsError(f"q[{i}] = {x!r} mm is outside the joint limit +/-{float(self.dl_max[i])!r} mm")
         return a
 
     def check_q_many(self, Q: np.ndarray) -> np.ndarray:
@@ -369,13 +378,16 @@ class WristModel:
         bad = ~(np.isfinite(t) & np.isfinite(p) & (t >= 0) & (t <= math.pi))
         if bad.any():
             i = int(np.argmax(bad))
-            raise KinematicsError(f"theta[{i}] = {float(t[i])!r}, phi[{i}] = {float(p[i])!r}: theta must be finite in [0, pi], phi finite")
+            raise KinematicsError(
+                f"theta[{i}] = {float(t[i])!r}, phi[{i}] = {float(p[i])!r}: theta must be finite in [0, pi], phi finite"
+            )
         tp = np.ascontiguousarray(np.stack([t, p], axis=1))
         out = self._bulk(tp, 5, self._ik_chunk if self._native else None, self.ik_plain_function, split=True)
         return IKArrays(q=out[:, 0:2], saturated=out[:, 2] > 0.5, residual=out[:, 3], theta_goal=out[:, 4])
 
-    def _bulk(self, a: np.ndarray, n_out: int, chunk_fn: native.NativeFunction | None, plain: ca.Function,
-              split: bool = False) -> np.ndarray:
+    def _bulk(
+        self, a: np.ndarray, n_out: int, chunk_fn: native.NativeFunction | None, plain: ca.Function, split: bool = False
+    ) -> np.ndarray:
         n = a.shape[0]
         if chunk_fn is None:
             f = plain.map(n) if n else None
@@ -389,9 +401,9 @@ class WristModel:
             cols = [np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1])]
         for s in range(0, full, CHUNK):
             if split:
-                chunk_fn.call_into([cols[0][s:s + CHUNK], cols[1][s:s + CHUNK]], [out[s:s + CHUNK]])
+                chunk_fn.call_into([cols[0][s : s + CHUNK], cols[1][s : s + CHUNK]], [out[s : s + CHUNK]])
             else:
-                chunk_fn.call_into([a[s:s + CHUNK]], [out[s:s + CHUNK]])
+                chunk_fn.call_into([a[s : s + CHUNK]], [out[s : s + CHUNK]])
         if full < n:
             rest = n - full
             if split:

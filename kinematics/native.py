@@ -117,7 +117,18 @@ def compile_functions(functions: list[ca.Function], tag: str) -> dict[str, Nativ
                 src.write_text(source)
                 out = Path(tmp) / "lib.so"
                 proc = subprocess.run(
-                    [cc, "-O2", "-shared", "-fPIC", "-ffp-contract=off", "-fno-math-errno", "-o", str(out), str(src), "-lm"],
+                    [
+                        cc,
+                        "-O2",
+                        "-shared",
+                        "-fPIC",
+                        "-ffp-contract=off",
+                        "-fno-math-errno",
+                        "-o",
+                        str(out),
+                        str(src),
+                        "-lm",
+                    ],
                     capture_output=True,
                     text=True,
                 )

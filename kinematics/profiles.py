@@ -9,8 +9,8 @@ inverse kinematics. Symbols follow MODEL.md.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import casadi as ca
 
@@ -64,10 +64,7 @@ def _hermite(t: SX, f0: SX | float, m0: SX | float, f1: SX | float, m1: SX | flo
     """Cubic Hermite on [0, width] with values f0, f1 and slopes m0, m1 at the ends; t in [0, 1]."""
     t2, t3 = t * t, t * t * t
     return (
-        (2 * t3 - 3 * t2 + 1) * f0
-        + (t3 - 2 * t2 + t) * width * m0
-        + (-2 * t3 + 3 * t2) * f1
-        + (t3 - t2) * width * m1
+        (2 * t3 - 3 * t2 + 1) * f0 + (t3 - 2 * t2 + t) * width * m0 + (-2 * t3 + 3 * t2) * f1 + (t3 - t2) * width * m1
     )
 
 

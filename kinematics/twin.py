@@ -129,7 +129,7 @@ class Twin:
         self.l0, self.r, self.h = g.l0, g.r, g.h
         self.dl_max = np.array(wrist.limits.dl_max, dtype=float)
         d = g.wire_diameter
-        I = math.pi * d**4 / 64.0
+        I = math.pi * d**4 / 64.0  # noqa: E741  (the second moment of area, as in the equations)
         self.EI = params.E * I
         G = params.E / (2 * (1 + params.poisson))
         self.GJ = G * 2 * I
@@ -193,8 +193,8 @@ class Twin:
         shapes = []
         for i in range(4):
             L = self.l0 - dl[i]
-            n0 = x[6 * i:6 * i + 3] * self.n_scale
-            m0 = x[6 * i + 3:6 * i + 6] * self.m_scale
+            n0 = x[6 * i : 6 * i + 3] * self.n_scale
+            m0 = x[6 * i + 3 : 6 * i + 6] * self.m_scale
             yk = ca.vertcat(MX(self.holes[i]), ca.reshape(MX.eye(3), 9, 1), n0, m0)
             h = L / N
             pts = [yk[0:3]]
@@ -217,8 +217,12 @@ class Twin:
         res.append(M_tot / self.m_scale)
         r = ca.vertcat(*res)
         J = ca.jacobian(r, x)
-        self.newton_function = ca.Function("twin_newton", [x, q, wext], [r, ca.densify(J), ca.vertcat(tool, ca.reshape(Rd, 9, 1))])
-        self.shape_function = ca.Function("twin_shape", [x, q], [ca.vertcat(*[ca.reshape(s, 3 * (N + 1), 1) for s in shapes])])
+        self.newton_function = ca.Function(
+            "twin_newton", [x, q, wext], [r, ca.densify(J), ca.vertcat(tool, ca.reshape(Rd, 9, 1))]
+        )
+        self.shape_function = ca.Function(
+            "twin_shape", [x, q], [ca.vertcat(*[ca.reshape(s, 3 * (N + 1), 1) for s in shapes])]
+        )
 
     def _eval(self, x: np.ndarray, q: np.ndarray, wext: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self._native is not None:
@@ -238,8 +242,9 @@ class Twin:
         return x
 
     # ---------------------------------------------------------------- solve
-    def newton(self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None,
-               budget: _Budget | None = None) -> tuple[np.ndarray, float, int]:
+    def newton(
+        self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None, budget: _Budget | None = None
+    ) -> tuple[np.ndarray, float, int]:
         """Newton's method with backtracking from x0; returns (x, |r|, iterations) (not checked).
         With a `budget`, every evaluation is charged to it (`_OverBudget` once it is spent)."""
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
@@ -277,8 +282,13 @@ class Twin:
         """Drop the warm start: the next solve starts from the straight pose."""
         self._last = None
 
-    def solve(self, q: Sequence[float] | np.ndarray, wext: Sequence[float] | np.ndarray | None = None,
-              x0: np.ndarray | None = None, time_budget_s: float | None = None) -> TwinSolution:
+    def solve(
+        self,
+        q: Sequence[float] | np.ndarray,
+        wext: Sequence[float] | np.ndarray | None = None,
+        x0: np.ndarray | None = None,
+        time_budget_s: float | None = None,
+    ) -> TwinSolution:
         """Solve at q (mm): warm from x0 (or the last solution nearby), else by continuation from the
         last solution or from the straight pose; bounded by `max_evals` evaluations and by
         `time_budget_s` seconds (this call's, else the parameters'), beyond which it raises
@@ -288,7 +298,9 @@ class Twin:
             raise KinematicsError(f"q must be 2 finite numbers (mm), got {q!r}")
         for i in range(2):
             if abs(qa[i]) > self.dl_max[i] + 1e-9:
-                raise KinematicsError(f"q[{i}] = {float(qa[i])!r} mm is outside the joint limit +/-{float(self.dl_max[i])!r} mm")
+                raise KinematicsError(
+                    f"q[{i}] = {float(qa[i])!r} mm is outside the joint limit +/-{float(self.dl_max[i])!r} mm"
+                )
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
         if w.shape != (6,) or not np.all(np.isfinite(w)):
             raise KinematicsError(f"wext must be 6 finite numbers (N, N mm), got {wext!r}")
@@ -300,7 +312,8 @@ class Twin:
             raise TwinSolveError(
                 f"twin: gave up at q = {qa.tolist()} after {budget.evals} evaluations in {budget.elapsed_ms():.0f} ms "
                 f"(bound: {self.params.max_evals} evaluations, {seconds} s; residual {budget.residual:.2e})",
-                budget.residual) from None
+                budget.residual,
+            ) from None
 
     def _solve(self, qa: np.ndarray, w: np.ndarray, x0: np.ndarray | None, budget: _Budget) -> TwinSolution:
         tol = self.params.tol
@@ -335,13 +348,16 @@ class Twin:
             x, norm, it = self.newton(qa * k / K, x, w * k / K, budget)
             total += it
             if norm > 1e-6 and k < K:
-                raise TwinSolveError(f"twin: continuation stalled at {k}/{K} of q = {qa.tolist()} (residual {norm:.2e})", norm)
+                raise TwinSolveError(
+                    f"twin: continuation stalled at {k}/{K} of q = {qa.tolist()} (residual {norm:.2e})", norm
+                )
         if norm >= tol:
             raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {tol:.0e})", norm)
         return self._done(qa, x, norm, total, w, budget.evals)
 
-    def _done(self, q: np.ndarray, x: np.ndarray, norm: float, iterations: int, w: np.ndarray,
-              evals: int) -> TwinSolution:
+    def _done(
+        self, q: np.ndarray, x: np.ndarray, norm: float, iterations: int, w: np.ndarray, evals: int
+    ) -> TwinSolution:
         _, _, pose = self._eval(x, q, w)
         R = pose[3:12].reshape(3, 3, order="F")
         d = R[:, 2]

@@ -48,7 +48,7 @@ def plot_workspace(models: list[WristModel], path: Path | str, n: int = 61) -> P
     polar = fig.add_subplot(1, 3, 3, projection="polar")
     for m in reversed(models):  # the first model is drawn last, on top
         p = sample_positions(m, n)
-        c = colours.get(m.name, None)
+        c = colours.get(m.name)
         top.scatter(p[:, 0], p[:, 1], s=2, alpha=0.4, color=c, label=f"{m.name} curvature")
         side.scatter(p[:, 0], p[:, 2], s=2, alpha=0.4, color=c, label=f"{m.name} curvature")
         phi, tmax = theta_max_curve(m)

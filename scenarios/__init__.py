@@ -8,5 +8,14 @@ from wristctl.scenarios.loader import ScenarioError, builtin_names, load_scenari
 from wristctl.scenarios.metrics import RunRecord, compute, summary_markdown
 from wristctl.scenarios.scenario import Operator, Scenario, Span
 
-__all__ = ["Operator", "RunRecord", "Scenario", "ScenarioError", "Span", "builtin_names", "compute",
-           "load_scenario", "summary_markdown"]
+__all__ = [
+    "Operator",
+    "RunRecord",
+    "Scenario",
+    "ScenarioError",
+    "Span",
+    "builtin_names",
+    "compute",
+    "load_scenario",
+    "summary_markdown",
+]

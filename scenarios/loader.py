@@ -78,28 +78,54 @@ def _segment(s: Section) -> Segment:
             common.setdefault("settle", min(0.4, duration))
         seg = KINDS[kind](duration=duration, theta=_theta(s), phi=_deg(s, "phi_deg"), **common)
     elif kind == "cone":
-        seg = KINDS[kind](duration=duration, theta=_theta(s), phi_from=_deg(s, "phi_from_deg"),
-                          phi_to=_deg(s, "phi_to_deg"), **common)
+        seg = KINDS[kind](
+            duration=duration, theta=_theta(s), phi_from=_deg(s, "phi_from_deg"), phi_to=_deg(s, "phi_to_deg"), **common
+        )
     elif kind == "arc":
         assert duration is not None  # every kind but dots has one
-        arc = Arc(duration=duration, theta=_theta(s), phi=_deg(s, "phi_deg"),
-                  theta_from=_opt(s, "theta_from_deg", _theta), phi_from=_opt(s, "phi_from_deg", _deg), **common)
+        arc = Arc(
+            duration=duration,
+            theta=_theta(s),
+            phi=_deg(s, "phi_deg"),
+            theta_from=_opt(s, "theta_from_deg", _theta),
+            phi_from=_opt(s, "phi_from_deg", _deg),
+            **common,
+        )
         seg = arc
         if (arc.theta_from is None) != (arc.phi_from is None):
             raise ScenarioError(f"{s.where('theta_from_deg')}: theta_from_deg and phi_from_deg go together")
     elif kind == "zigzag":
-        seg = KINDS[kind](duration=duration, theta_a=_theta(s, "theta_a_deg"), phi_a=_deg(s, "phi_a_deg"),
-                          theta_b=_theta(s, "theta_b_deg"), phi_b=_deg(s, "phi_b_deg"),
-                          strokes=s.integer("strokes", minimum=1), **common)
+        seg = KINDS[kind](
+            duration=duration,
+            theta_a=_theta(s, "theta_a_deg"),
+            phi_a=_deg(s, "phi_a_deg"),
+            theta_b=_theta(s, "theta_b_deg"),
+            phi_b=_deg(s, "phi_b_deg"),
+            strokes=s.integer("strokes", minimum=1),
+            **common,
+        )
     elif kind == "sinusoid":
-        seg = KINDS[kind](duration=duration, theta=_theta(s), phi=_deg(s, "phi_deg"),
-                          amplitude=_deg(s, "amplitude_deg", 0.0, 90.0), frequency=s.number("frequency_hz", positive=True),
-                          axis=s.string("axis", choices=("theta", "phi")), **common)
+        seg = KINDS[kind](
+            duration=duration,
+            theta=_theta(s),
+            phi=_deg(s, "phi_deg"),
+            amplitude=_deg(s, "amplitude_deg", 0.0, 90.0),
+            frequency=s.number("frequency_hz", positive=True),
+            axis=s.string("axis", choices=("theta", "phi")),
+            **common,
+        )
     else:  # dots
         count = s.integer("count", minimum=1)
         move, dwell = s.number("move_s", positive=True), s.number("dwell_s", nonnegative=True)
-        seg = KINDS[kind](duration=count * (move + dwell), theta=_theta(s), phi_from=_deg(s, "phi_from_deg"),
-                          count=count, move=move, dwell=dwell, **common)
+        seg = KINDS[kind](
+            duration=count * (move + dwell),
+            theta=_theta(s),
+            phi_from=_deg(s, "phi_from_deg"),
+            count=count,
+            move=move,
+            dwell=dwell,
+            **common,
+        )
     s.finish()
     return seg
 
@@ -119,11 +145,20 @@ def _parse(top: Section, path: Path) -> Scenario:
         if o.has("dropouts"):
             raw = o.raw("dropouts")
             if not isinstance(raw, list) or not all(isinstance(d, list) and len(d) == 2 for d in raw):
-                raise ScenarioError(f"{o.where('dropouts')}: must be a list of [start_s, duration_s] pairs, got {raw!r}")
+                raise ScenarioError(
+                    f"{o.where('dropouts')}: must be a list of [start_s, duration_s] pairs, got {raw!r}"
+                )
             for i, (a, w) in enumerate(raw):
-                if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (a, w)) \
-                        or a < 0 or w <= 0:
-                    raise ScenarioError(f"{o.where('dropouts')}[{i}]: [{a!r}, {w!r}] needs start >= 0 and duration > 0 (s)")
+                if (
+                    not all(
+                        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in (a, w)
+                    )
+                    or a < 0
+                    or w <= 0
+                ):
+                    raise ScenarioError(
+                        f"{o.where('dropouts')}[{i}]: [{a!r}, {w!r}] needs start >= 0 and duration > 0 (s)"
+                    )
                 drops.append((float(a), float(w)))
         op = Operator(
             rate_hz=o.number("rate_hz", positive=True, maximum=5000.0) if o.has("rate_hz") else op.rate_hz,
@@ -133,7 +168,9 @@ def _parse(top: Section, path: Path) -> Scenario:
             dropouts=tuple(drops),
             seed=o.integer("seed", minimum=0) if o.has("seed") else 0,
             delay_s=o.number("delay_s", nonnegative=True, maximum=1.0) if o.has("delay_s") else 0.0,
-            delay_jitter_s=o.number("delay_jitter_s", nonnegative=True, maximum=0.1) if o.has("delay_jitter_s") else 0.0,
+            delay_jitter_s=o.number("delay_jitter_s", nonnegative=True, maximum=0.1)
+            if o.has("delay_jitter_s")
+            else 0.0,
         )
         o.finish()
     raw_segments = top.raw("segment") if top.has("segment") else None

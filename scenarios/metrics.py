@@ -49,8 +49,11 @@ class RunRecord:
         """The scenario's own spans, plus the stream's unplanned gaps (a stalled sender) and their recovery."""
         planned = self.scenario.spans()
         period = 1.0 / self.scenario.operator.rate_hz
-        extra = [Span(a, a + w + 0.3, "stall") for a, w in self.stream_gaps(max(0.02, 3 * period))
-                 if not any(s.kind == "dropout" and s.start - 0.01 <= a <= s.end for s in planned)]
+        extra = [
+            Span(a, a + w + 0.3, "stall")
+            for a, w in self.stream_gaps(max(0.02, 3 * period))
+            if not any(s.kind == "dropout" and s.start - 0.01 <= a <= s.end for s in planned)
+        ]
         return planned + extra
 
     def of(self, name: str) -> list[dict[str, Any]]:
@@ -85,8 +88,14 @@ def tracking(rec: RunRecord, max_lag: float = 0.15) -> dict[str, float]:
     return best_lag_error(ct, cd, mt, md, max_lag)
 
 
-def best_lag_error(cmd_t: np.ndarray, cmd_dir: np.ndarray, meas_t: np.ndarray, meas_dir: np.ndarray,
-                   max_lag: float = 0.15, step: float = 0.001) -> dict[str, float]:
+def best_lag_error(
+    cmd_t: np.ndarray,
+    cmd_dir: np.ndarray,
+    meas_t: np.ndarray,
+    meas_dir: np.ndarray,
+    max_lag: float = 0.15,
+    step: float = 0.001,
+) -> dict[str, float]:
     """The tracking error at the best-fitting lag: the angle (deg) between each measured direction and the
     direction commanded `lag` earlier (the newest command at or before it), for the lag in [0, max_lag)
     that minimises the RMS. Times in s, directions as rows of unit vectors (commands sorted by time)."""
@@ -102,8 +111,13 @@ def best_lag_error(cmd_t: np.ndarray, cmd_dir: np.ndarray, meas_t: np.ndarray, m
         if best is None or rms < best[0]:
             best = (rms, float(err.max()), float(lag), float(np.percentile(err, 99)))
     assert best is not None
-    return {"rms_deg": best[0], "p99_deg": best[3], "max_deg": best[1], "lag_ms": best[2] * 1e3,
-            "samples": int(len(meas_t))}
+    return {
+        "rms_deg": best[0],
+        "p99_deg": best[3],
+        "max_deg": best[1],
+        "lag_ms": best[2] * 1e3,
+        "samples": int(len(meas_t)),
+    }
 
 
 def joint_peaks(rec: RunRecord) -> dict[str, Any]:
@@ -133,9 +147,11 @@ def joint_peaks(rec: RunRecord) -> dict[str, Any]:
         peak_jerk=jerk.max(axis=0).tolist(),
         peak_position=np.abs(q).max(axis=0).tolist() if len(q) else [0.0, 0.0],
         limit_violations=violations,
-        motion_limit_exceeded=bool((np.abs(v) > np.array(out["max_velocity"]) * (1 + 1e-9)).any()
-                                   or (np.abs(a) > np.array(out["max_acceleration"]) * (1 + 1e-9)).any()
-                                   or (jerk > np.array(out["max_jerk"]) * 1.05).any()),
+        motion_limit_exceeded=bool(
+            (np.abs(v) > np.array(out["max_velocity"]) * (1 + 1e-9)).any()
+            or (np.abs(a) > np.array(out["max_acceleration"]) * (1 + 1e-9)).any()
+            or (jerk > np.array(out["max_jerk"]) * 1.05).any()
+        ),
     )
     return out
 
@@ -145,12 +161,27 @@ def model_error(rec: RunRecord) -> dict[str, Any] | None:
     meas = [m for m in rec.of("measured_cp") if m.get("source") == "tracker" and "model_position" in m]
     if not meas:
         return None
-    pos = np.linalg.norm(np.array([m["position"] for m in meas]) - np.array([m["model_position"] for m in meas]), axis=1)
-    ang = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", np.array([m["direction"] for m in meas]),
-                                                 np.array([m["model_direction"] for m in meas])), -1, 1)))
-    return {"position_rms_mm": float(np.sqrt(np.mean(pos**2))), "position_max_mm": float(pos.max()),
-            "direction_rms_deg": float(np.sqrt(np.mean(ang**2))), "direction_max_deg": float(ang.max()),
-            "samples": len(meas)}
+    pos = np.linalg.norm(
+        np.array([m["position"] for m in meas]) - np.array([m["model_position"] for m in meas]), axis=1
+    )
+    ang = np.degrees(
+        np.arccos(
+            np.clip(
+                np.einsum(
+                    "ij,ij->i", np.array([m["direction"] for m in meas]), np.array([m["model_direction"] for m in meas])
+                ),
+                -1,
+                1,
+            )
+        )
+    )
+    return {
+        "position_rms_mm": float(np.sqrt(np.mean(pos**2))),
+        "position_max_mm": float(pos.max()),
+        "direction_rms_deg": float(np.sqrt(np.mean(ang**2))),
+        "direction_max_deg": float(ang.max()),
+        "samples": len(meas),
+    }
 
 
 def compute(rec: RunRecord) -> dict[str, Any]:
@@ -178,8 +209,10 @@ def compute(rec: RunRecord) -> dict[str, Any]:
         # the stop that follows the end of every stream is not counted: only gaps inside it
         "watchdog_events": sum("watchdog" in e["message"] and e["stamp"] <= end for e in errors),
         # gaps the stream really had: certain to trip the watchdog, or close enough to it that they may
-        "stream_gaps": {"over_timeout": len(rec.stream_gaps(timeout + 0.015)),
-                        "near_timeout": len(rec.stream_gaps(timeout - 0.015)) - len(rec.stream_gaps(timeout + 0.015))},
+        "stream_gaps": {
+            "over_timeout": len(rec.stream_gaps(timeout + 0.015)),
+            "near_timeout": len(rec.stream_gaps(timeout - 0.015)) - len(rec.stream_gaps(timeout + 0.015)),
+        },
         "stopped_after_stream": any("watchdog" in e["message"] and e["stamp"] > end for e in errors),
         "errors": len(errors),
         "error_messages": sorted({e["message"] for e in errors})[:20],
@@ -195,8 +228,14 @@ def summary_markdown(m: dict[str, Any]) -> str:
     rows = [
         ("tracking error RMS / p99 / max (deg)", f"{tr['rms_deg']:.3f} / {tr['p99_deg']:.3f} / {tr['max_deg']:.3f}"),
         ("lag (ms)", f"{tr['lag_ms']:.0f}"),
-        ("peak joint speed (mm/s)", f"{j['peak_velocity'][0]:.2f}, {j['peak_velocity'][1]:.2f} (limit {j['max_velocity'][0]:g})"),
-        ("peak acceleration (mm/s^2)", f"{j['peak_acceleration'][0]:.0f}, {j['peak_acceleration'][1]:.0f} (limit {j['max_acceleration'][0]:g})"),
+        (
+            "peak joint speed (mm/s)",
+            f"{j['peak_velocity'][0]:.2f}, {j['peak_velocity'][1]:.2f} (limit {j['max_velocity'][0]:g})",
+        ),
+        (
+            "peak acceleration (mm/s^2)",
+            f"{j['peak_acceleration'][0]:.0f}, {j['peak_acceleration'][1]:.0f} (limit {j['max_acceleration'][0]:g})",
+        ),
         ("peak jerk (mm/s^3)", f"{j['peak_jerk'][0]:.0f}, {j['peak_jerk'][1]:.0f} (limit {j['max_jerk'][0]:g})"),
         ("limit violations", str(j["limit_violations"])),
         ("time saturated (s)", f"{m['time_saturated_s']:.2f}"),
@@ -206,10 +245,18 @@ def summary_markdown(m: dict[str, Any]) -> str:
     ]
     me = m.get("model_error")
     if me:
-        rows.append(("model error against the tracker: position RMS / max (mm)",
-                     f"{me['position_rms_mm']:.3f} / {me['position_max_mm']:.3f}"))
-        rows.append(("model error against the tracker: direction RMS / max (deg)",
-                     f"{me['direction_rms_deg']:.2f} / {me['direction_max_deg']:.2f}"))
+        rows.append(
+            (
+                "model error against the tracker: position RMS / max (mm)",
+                f"{me['position_rms_mm']:.3f} / {me['position_max_mm']:.3f}",
+            )
+        )
+        rows.append(
+            (
+                "model error against the tracker: direction RMS / max (deg)",
+                f"{me['direction_rms_deg']:.2f} / {me['direction_max_deg']:.2f}",
+            )
+        )
     lines = [f"# {m['scenario']}", "", m["description"], "", "| metric | value |", "|---|---|"]
     lines += [f"| {a} | {b} |" for a, b in rows]
     return "\n".join(lines) + "\n"

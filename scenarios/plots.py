@@ -54,8 +54,14 @@ def plot_run(rec: RunRecord, out: Path) -> list[Path]:
         st = np.array([m["stamp"] for m in sp]) - rec.t0
         sat = np.array([m["saturated"] for m in sp])
         if sat.any():
-            a1.plot(st[sat], np.degrees([m["theta"] for m in np.array(sp)[sat]]), ".", ms=2, color="tab:red",
-                    label="goal after saturation")
+            a1.plot(
+                st[sat],
+                np.degrees([m["theta"] for m in np.array(sp)[sat]]),
+                ".",
+                ms=2,
+                color="tab:red",
+                label="goal after saturation",
+            )
     a2.plot(ct, _phi_deg(cmd[:, 1], cmd[:, 2]), color="tab:blue", lw=1.0, label="commanded")
     a2.plot(mt, _phi_deg(mth, mph), color="tab:orange", lw=1.2, ls="--", label="measured")
     for ax in (a1, a2):

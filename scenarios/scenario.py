@@ -140,7 +140,8 @@ class Scenario:
         op = self.operator
         rng = random.Random(f"{op.seed}/transport")
         extra: Callable[[], float] = (
-            (lambda: abs(rng.gauss(0.0, op.delay_jitter_s))) if op.delay_jitter_s > 0 else (lambda: 0.0))
+            (lambda: abs(rng.gauss(0.0, op.delay_jitter_s))) if op.delay_jitter_s > 0 else (lambda: 0.0)
+        )
         return [c[0] + op.delay_s + extra() for c in commands]
 
     def _tremor(self, d: np.ndarray, t: float, pa: float, pb: float) -> np.ndarray:

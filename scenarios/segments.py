@@ -158,5 +158,13 @@ class Dots(Segment):
         return slerp(prev, target, min_jerk((t - k * per) / self.move))
 
 
-KINDS = {"hold": Hold, "move": Move, "step": Step, "cone": Cone, "arc": Arc, "zigzag": ZigZag,
-         "sinusoid": Sinusoid, "dots": Dots}
+KINDS = {
+    "hold": Hold,
+    "move": Move,
+    "step": Step,
+    "cone": Cone,
+    "arc": Arc,
+    "zigzag": ZigZag,
+    "sinusoid": Sinusoid,
+    "dots": Dots,
+}

@@ -22,6 +22,8 @@ def copy_config(to: Path) -> Path:
 def cfgdir(tmp_path: Path) -> Path:
     """An editable copy of the embedded configuration folder."""
     return copy_config(tmp_path)
+
+
 from wristctl.kinematics import load_model
 
 

@@ -24,14 +24,19 @@ def spacemouse(path: Path, combined: bool) -> None:
     """Button 1 pressed at 0.2 s; the cap tilted (rx up to +210 counts, a little ry and rz) and back; released at 2.0 s.
     `combined`: translation and rotation in one 13-byte report 1 (SpaceMouse Wireless, Compact);
     else report 1 translation and report 2 rotation (SpaceNavigator, SpaceMouse Pro)."""
-    lines = [{"device": "3Dconnexion SpaceMouse (synthetic)", "vendor_id": 0x256F,
-              "report_layout": "combined" if combined else "separate"}]
+    lines = [
+        {
+            "device": "3Dconnexion SpaceMouse (synthetic)",
+            "vendor_id": 0x256F,
+            "report_layout": "combined" if combined else "separate",
+        }
+    ]
     t = 0.0
     lines.append({"t": 0.2, "report": bytes([3, 0x01, 0x00]).hex()})
     for k in range(0, 170):  # 100 Hz, 0.3 s .. 2.0 s
         t = 0.3 + 0.01 * k
         s = min(1.0, (t - 0.3) / 0.3) if t < 1.3 else max(0.0, 1.0 - (t - 1.3) / 0.3)
-        rx, ry, rz = round(210 * s), round(-12 * s), round(80 * s)   # rz: twisting the cap (roll): ignored
+        rx, ry, rz = round(210 * s), round(-12 * s), round(80 * s)  # rz: twisting the cap (roll): ignored
         tx, ty, tz = round(5 * s), 0, round(-3 * s)
         if combined:
             lines.append({"t": round(t, 4), "report": _sm(1, tx, ty, tz, rx, ry, rz)})
@@ -48,8 +53,14 @@ def gamepad(path: Path) -> None:
     EV_SYN, EV_KEY, EV_ABS = 0, 1, 3
     ABS_X, ABS_Y, ABS_RZ = 0, 1, 5
     BTN_SOUTH = 0x130
-    absinfo = {0: [-32768, 32767], 1: [-32768, 32767], 2: [0, 1023], 3: [-32768, 32767], 4: [-32768, 32767],
-               5: [0, 1023]}
+    absinfo = {
+        0: [-32768, 32767],
+        1: [-32768, 32767],
+        2: [0, 1023],
+        3: [-32768, 32767],
+        4: [-32768, 32767],
+        5: [0, 1023],
+    }
     lines: list[dict] = [{"device": "Microsoft X-Box 360 pad (synthetic)", "absinfo": absinfo}]
 
     def ev(t: float, etype: int, code: int, value: int) -> None:

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import pytest
 
+from tests.sim.conftest import WRISTCTL, Recorder, free_port
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
 from wristctl.controller.states import PUBLISHED_PAIRS
-from tests.sim.conftest import WRISTCTL, Recorder, free_port
 
 MOTION = load_config().controller.motion
 DL_MAX = load_config().wrist.limits.dl_max
@@ -34,10 +34,11 @@ class ControllerProcess:
         self.proc: subprocess.Popen | None = None
         self.log = log or Path(tempfile.gettempdir()) / f"wristctl-faults-{port}.log"
 
-    def start(self) -> "ControllerProcess":
+    def start(self) -> ControllerProcess:
         with open(self.log, "ab") as f:  # a file, never an unread pipe that could fill and block the process
-            self.proc = subprocess.Popen([WRISTCTL, "run", "--fault-injection", "--listen", self.endpoint],
-                                         stdout=f, stderr=f)
+            self.proc = subprocess.Popen(
+                [WRISTCTL, "run", "--fault-injection", "--listen", self.endpoint], stdout=f, stderr=f
+            )
         return self
 
     def kill(self) -> None:

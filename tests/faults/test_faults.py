@@ -10,10 +10,10 @@ import time
 
 import pytest
 
+from tests.faults.conftest import MOTION, operator_process
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
-from tests.faults.conftest import MOTION, operator_process
 
 T_BRAKE = MOTION.max_velocity[0] / MOTION.max_acceleration[0] + MOTION.max_acceleration[0] / MOTION.max_jerk[0]
 TIMEOUT = load_config().controller.command_timeout_s  # the watchdog's timeout, as the controller runs it
@@ -52,9 +52,11 @@ def test_operator_killed_mid_stream_trips_the_watchdog(controller, monitor):
     assert first_rest["stamp"] - wall_kill <= TIMEOUT + T_BRAKE + 0.02, first_rest["stamp"] - wall_kill
     assert err.value["stamp"] - wall_kill <= TIMEOUT + 0.02
     st = monitor.wait_for(P.OPERATING_STATE, after=rest.received, timeout=3.0).value
-    assert st["state"] == "ENABLED" and st["is_homed"] and not st["is_busy"]   # truthful: holding, still enabled
-    print(f"\n[safety] operator SIGKILL: watchdog error {1e3 * (err.value['stamp'] - wall_kill):.0f} ms, setpoint at rest "
-          f"{1e3 * (first_rest['stamp'] - wall_kill):.0f} ms after the kill (bound {1e3 * (TIMEOUT + T_BRAKE):.0f} ms)")
+    assert st["state"] == "ENABLED" and st["is_homed"] and not st["is_busy"]  # truthful: holding, still enabled
+    print(
+        f"\n[safety] operator SIGKILL: watchdog error {1e3 * (err.value['stamp'] - wall_kill):.0f} ms, setpoint at rest "
+        f"{1e3 * (first_rest['stamp'] - wall_kill):.0f} ms after the kill (bound {1e3 * (TIMEOUT + T_BRAKE):.0f} ms)"
+    )
     assert len([m for _, m in monitor.rec.of("error") if "watchdog" in m["message"]]) == 1
 
 
@@ -66,7 +68,9 @@ def test_controller_killed_and_restarted_comes_back_disabled_without_a_jump(cont
     controller.start()
     back = monitor.wait_for(P.OPERATING_STATE, timeout=30.0, after=t_kill)
     s = back.value
-    print(f"\n[safety] controller SIGKILL and restart: DISABLED published {back.received - t_kill:.1f} s after the kill")
+    print(
+        f"\n[safety] controller SIGKILL and restart: DISABLED published {back.received - t_kill:.1f} s after the kill"
+    )
     assert s["state"] == "DISABLED"
     # the simulated drive lost its reference with the process: it says it is not homed
     assert not s["is_homed"]
@@ -100,8 +104,9 @@ def test_link_drop_and_return_resumes_without_applying_anything_stale(controller
     for k in range(300):
         second.servo_cp(theta=0.2, phi=1.0, seq=10_000 + k)
         time.sleep(0.002)
-    m = monitor.wait_for(P.MEASURED_CP, lambda m: abs(m["theta"] - 0.2) < 0.01 and abs(m["phi"] - 1.0) < 0.02,
-                         timeout=5.0)
+    m = monitor.wait_for(
+        P.MEASURED_CP, lambda m: abs(m["theta"] - 0.2) < 0.01 and abs(m["phi"] - 1.0) < 0.02, timeout=5.0
+    )
     assert m.value["seq"] >= 10_000
     after = [msg for t, msg in monitor.rec.of("measured_js") if t > t_back]
     seqs = [msg["seq"] for msg in after if msg["seq"] is not None]
@@ -115,8 +120,9 @@ def test_link_drop_and_return_resumes_without_applying_anything_stale(controller
 def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller, monitor):
     _ready(monitor)
     t_end = time.time() + 6.0
-    hogs = [subprocess.Popen([sys.executable, "-c", f"import time\nwhile time.time() < {t_end}: pass"])
-            for _ in range(2)]
+    hogs = [
+        subprocess.Popen([sys.executable, "-c", f"import time\nwhile time.time() < {t_end}: pass"]) for _ in range(2)
+    ]
     try:
         op = operator_process(controller.endpoint, 5.0)
         assert op.stdout.readline().strip() == "STREAMING"
@@ -141,12 +147,15 @@ def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller
     assert s["state"] == "ENABLED" and s["fault"] is None
 
 
-@pytest.mark.parametrize("fault, axis, cause", [
-    ("stall", 1, "axis 2: following error"),
-    ("encoder_dropout", 0, "axis 1: encoder signal lost"),
-    ("limit_trip", 1, "axis 2: limit switch tripped"),
-    ("comm_loss", 0, "no setpoint for"),
-])
+@pytest.mark.parametrize(
+    "fault, axis, cause",
+    [
+        ("stall", 1, "axis 2: following error"),
+        ("encoder_dropout", 0, "axis 1: encoder signal lost"),
+        ("limit_trip", 1, "axis 2: limit switch tripped"),
+        ("comm_loss", 0, "no setpoint for"),
+    ],
+)
 def test_drive_fault_leads_to_fault_stops_the_motors_and_reset_recovers(controller, monitor, fault, axis, cause):
     _ready(monitor)
     monitor.move_jp([0.8, -0.6] if fault != "stall" else [0.0, 0.0])
@@ -157,9 +166,13 @@ def test_drive_fault_leads_to_fault_stops_the_motors_and_reset_recovers(controll
     f = monitor.wait_for(P.OPERATING_STATE, lambda s: s["state"] == "FAULT", timeout=5.0, after=t0)
     s = f.value
     assert cause in s["fault"], s["fault"]
-    still = monitor.wait_for(P.MEASURED_JS, lambda m: max(map(abs, m["velocity"])) < 1e-9, timeout=3.0, after=f.received)
-    print(f"\n[safety] {fault}: FAULT {1e3 * (f.received - t0):.0f} ms after injection ({s['fault']}); "
-          f"motors at rest {1e3 * (still.received - f.received):.0f} ms later")
+    still = monitor.wait_for(
+        P.MEASURED_JS, lambda m: max(map(abs, m["velocity"])) < 1e-9, timeout=3.0, after=f.received
+    )
+    print(
+        f"\n[safety] {fault}: FAULT {1e3 * (f.received - t0):.0f} ms after injection ({s['fault']}); "
+        f"motors at rest {1e3 * (still.received - f.received):.0f} ms later"
+    )
     start = len(monitor.errors)
     monitor.command("enable", wait=False)
     assert "reset first" in monitor.wait_errors(1, start=start)[0]["message"]

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from wristctl.controller import protocol as P
-from wristctl.controller.client import WristClient
 from tests.faults.conftest import ControllerProcess, check_invariants
 from tests.sim.conftest import Recorder, free_port
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
 
 pytestmark = pytest.mark.slow
 
@@ -76,8 +76,14 @@ def _payloads():
     deep = st.integers(1000, 3900).map(lambda n: b"[" * n + b"]" * n)
     # beyond max_payload_bytes (4096) but within zenoh's 8 KiB message limit: refused unread, and reported
     huge = st.integers(4_200, 7_000).map(lambda n: b'{"position": [' + b"1," * (n // 2 - 8) + b"1]}")
-    constants = st.sampled_from([b'{"direction": [NaN, 0, 1]}', b'{"theta": Infinity, "phi": 0}',
-                                 b'{"position": [-Infinity, 0]}', b'{"theta": 1e999, "phi": 0}'])
+    constants = st.sampled_from(
+        [
+            b'{"direction": [NaN, 0, 1]}',
+            b'{"theta": Infinity, "phi": 0}',
+            b'{"position": [-Infinity, 0]}',
+            b'{"theta": 1e999, "phi": 0}',
+        ]
+    )
     return st.one_of(raw, objects, deep, huge, constants)
 
 
@@ -134,8 +140,10 @@ def test_flood_at_20_khz(target):
         time.sleep(0.05)  # polling the recorded errors, with a deadline
     said = [e["message"] for e in list(c.errors) if e["key"] == key]
     overflowed = any("arrive faster than the loop parses them" in m for m in said)
-    print(f"flood: {sent} sent, {received} reached the controller, {_reported(c).get(key, 0) - rep0} reported, "
-          f"overflow said: {overflowed}, backlog ticks {after.get('servo_backlog_ticks')}")
+    print(
+        f"flood: {sent} sent, {received} reached the controller, {_reported(c).get(key, 0) - rep0} reported, "
+        f"overflow said: {overflowed}, backlog ticks {after.get('servo_backlog_ticks')}"
+    )
     assert _reported(c).get(key, 0) - rep0 >= received, "a rejection that reached the controller went unreported"
     assert received >= 0.9 * sent or overflowed, "samples lost in silence"
     during = [m["rate_hz"] for _, m in c.rec.of(P.STATS) if start_wall <= m["stamp"] <= end + 1.0]

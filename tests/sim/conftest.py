@@ -47,7 +47,7 @@ class Stream:
     def __init__(self, client: WristClient, rate_hz: float = 500.0) -> None:
         self.client = client
         self.period = 1.0 / rate_hz
-        self.sent: list[tuple[float, float, float, float]] = []   # (monotonic, theta, phi, wall-clock stamp)
+        self.sent: list[tuple[float, float, float, float]] = []  # (monotonic, theta, phi, wall-clock stamp)
 
     def run(self, seconds: float, fn) -> None:
         collecting = gc.isenabled()

@@ -30,8 +30,12 @@ def canopen_process(tmp_path):
     port = free_port()
     log = tmp_path / "wristctl-run.log"
     with open(log, "wb") as f:
-        p = subprocess.Popen([WRISTCTL, "run", "--backend", "canopen", "--emulate-drives",
-                              "--listen", f"tcp/127.0.0.1:{port}"], stdout=f, stderr=f, env=dict(os.environ))
+        p = subprocess.Popen(
+            [WRISTCTL, "run", "--backend", "canopen", "--emulate-drives", "--listen", f"tcp/127.0.0.1:{port}"],
+            stdout=f,
+            stderr=f,
+            env=dict(os.environ),
+        )
     p.log = log  # type: ignore[attr-defined]
     try:
         yield p, f"tcp/127.0.0.1:{port}"
@@ -102,14 +106,17 @@ def test_canopen_cone_tracking_watchdog_and_resume_on_simulated_time(canopen_on_
     best = None
     for lag in np.arange(0.0, 0.1, 0.001):
         k = np.searchsorted(s[:, 0], np.array([m["stamp"] for m in meas]) - lag) - 1
-        errs = [math.degrees(angle_between(m["direction"], sim_tests.direction(s[i, 1], s[i, 2])))
-                for m, i in zip(meas, k, strict=True)]
+        errs = [
+            math.degrees(angle_between(m["direction"], sim_tests.direction(s[i, 1], s[i, 2])))
+            for m, i in zip(meas, k, strict=True)
+        ]
         pct = np.percentile(errs, [50, 99])
         if best is None or pct[1] < best[2][1]:
             best = (lag, max(errs), pct)
     lag, worst, pcts = best
-    print(f"canopen cone tracking: best lag {lag * 1e3:.0f} ms, p50 {pcts[0]:.3f} p99 {pcts[1]:.3f} "
-          f"max {worst:.3f} deg")
+    print(
+        f"canopen cone tracking: best lag {lag * 1e3:.0f} ms, p50 {pcts[0]:.3f} p99 {pcts[1]:.3f} max {worst:.3f} deg"
+    )
     assert pcts[1] <= sim_tests.TRACKING_TOL_DEG and worst <= sim_tests.TRACKING_TOL_DEG, (lag, pcts, worst)
     assert lag <= 0.06
     ls.run_until(t_stop + 0.3)
@@ -122,8 +129,9 @@ def test_canopen_cone_tracking_watchdog_and_resume_on_simulated_time(canopen_on_
     held = of(P.SETPOINT_JS)[-1][1]["position"]
     t_resume = ls.now
     for k in range(250):
-        ls.send(P.SERVO_CP, {"theta": 0.3, "phi": 1.0, "seq": 10000 + k, "stamp": t_resume + k / 500},
-                at=t_resume + k / 500)
+        ls.send(
+            P.SERVO_CP, {"theta": 0.3, "phi": 1.0, "seq": 10000 + k, "stamp": t_resume + k / 500}, at=t_resume + k / 500
+        )
     ls.run_until(t_resume + 0.5)
     first = next(m for _, m in of(P.SETPOINT_JS, t_resume) if max(map(abs, m["velocity"])) > 0.0)
     assert max(abs(first["position"][i] - held[i]) for i in range(2)) <= sim_tests.VMAX * 0.01
@@ -178,8 +186,10 @@ def test_a_builtin_scenario_on_canopen_tracks_within_ten_percent_of_the_sim(tmp_
             b.close()
     assert made and type(made[0]).__name__ == "EmulatedCanOpenBackend"
     a, b = sim["tracking"], can["tracking"]
-    print(f"{name}: tracking rms {a['rms_deg']:.4f} / {b['rms_deg']:.4f} deg, p99 {a['p99_deg']:.4f} / "
-          f"{b['p99_deg']:.4f} deg, max {a['max_deg']:.4f} / {b['max_deg']:.4f} deg (sim / canopen)")
+    print(
+        f"{name}: tracking rms {a['rms_deg']:.4f} / {b['rms_deg']:.4f} deg, p99 {a['p99_deg']:.4f} / "
+        f"{b['p99_deg']:.4f} deg, max {a['max_deg']:.4f} / {b['max_deg']:.4f} deg (sim / canopen)"
+    )
     # within 10 %: RMS and worst sample either way; the 99th percentile no worse (it is taken at the lag that
     # fits the RMS best, on a 1 ms grid, and the drive's extra period of delay moves that lag: measured 12 % lower)
     assert b["samples"] >= 0.95 * a["samples"]

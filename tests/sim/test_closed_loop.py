@@ -9,11 +9,11 @@ import signal
 import numpy as np
 import pytest
 
+from tests.sim.conftest import Recorder, Stream, direction
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import angle_between
 from wristctl.controller.simtime import Lockstep
-from tests.sim.conftest import Recorder, Stream, direction
 
 _M = load_config().controller.motion
 VMAX, AMAX, JMAX = _M.max_velocity[0], _M.max_acceleration[0], _M.max_jerk[0]
@@ -92,8 +92,9 @@ def test_cone_tracking_watchdog_and_resume_on_simulated_time():
     # Resume: tracking restarts from where the wrist holds, without a jump.
     t_resume = ls.now
     for k in range(250):
-        ls.send(P.SERVO_CP, {"theta": 0.3, "phi": 1.0, "seq": 10000 + k, "stamp": t_resume + k / 500},
-                at=t_resume + k / 500)
+        ls.send(
+            P.SERVO_CP, {"theta": 0.3, "phi": 1.0, "seq": 10000 + k, "stamp": t_resume + k / 500}, at=t_resume + k / 500
+        )
     ls.run_until(t_resume + 0.5)
     first = next(m for _, m in of(P.SETPOINT_JS, t_resume) if max(map(abs, m["velocity"])) > 0.0)
     assert max(abs(first["position"][i] - held[i]) for i in range(2)) <= VMAX * 0.01

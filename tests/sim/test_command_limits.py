@@ -53,8 +53,12 @@ def _rss_mib() -> float:
 
 
 def _send(endpoint: str, keys: list[str], size: int, count: int) -> subprocess.Popen:
-    p = subprocess.Popen([sys.executable, "-c", SENDER, endpoint, ",".join(keys), str(size), str(count)],
-                         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [sys.executable, "-c", SENDER, endpoint, ",".join(keys), str(size), str(count)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     assert p.stdout.readline().strip() == "FLOODED"
     return p
 
@@ -88,15 +92,15 @@ def test_16_mib_payloads_are_refused_before_they_are_copied_and_the_link_stays_u
     service, endpoint = inproc
     rss0 = _rss_mib()
     keys = [P.key(service.prefix, n) for n in (P.STATE_COMMAND, P.SERVO_CP, P.MOVE_JP)]
-    p = _send(endpoint, keys, 16 * MiB, 8)   # 24 payloads of 16 MiB
+    p = _send(endpoint, keys, 16 * MiB, 8)  # 24 payloads of 16 MiB
     try:
         grown = _rss_mib() - rss0
         _enable(p)
-        _wait_state(service, "ENABLED")      # the same sender's next command arrives and acts
+        _wait_state(service, "ENABLED")  # the same sender's next command arrives and acts
     finally:
         _end(p)
     print(f"\n[limits] 24 payloads of 16 MiB: controller RSS {rss0:.0f} -> {rss0 + grown:.0f} MiB")
-    assert grown < 30, grown   # the reviewer saw +280 MB
+    assert grown < 30, grown  # the reviewer saw +280 MB
 
 
 def test_payloads_between_the_limits_are_reported_unread(inproc, client_of):
@@ -116,18 +120,20 @@ def test_flooded_channels_hold_at_most_their_memory_bound(inproc, monkeypatch):
     service, endpoint = inproc
     names = [P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP]
     take = service.inbox.take
-    monkeypatch.setattr(service.inbox, "take", lambda: [])   # the loop stops draining: the channels fill
+    monkeypatch.setattr(service.inbox, "take", lambda: [])  # the loop stops draining: the channels fill
     rss0 = _rss_mib()
-    size = max_message(service.c.max_payload_bytes) - 512     # the largest that zenoh lets through whole
+    size = max_message(service.c.max_payload_bytes) - 512  # the largest that zenoh lets through whole
     p = _send(endpoint, [P.key(service.prefix, n) for n in names], size, 2000)
     try:
         grown = _rss_mib() - rss0
         monkeypatch.setattr(service.inbox, "take", take)
         _enable(p)
-        _wait_state(service, "ENABLED")    # drained, then the same sender's valid command
+        _wait_state(service, "ENABLED")  # drained, then the same sender's valid command
     finally:
         _end(p)
-    print(f"\n[limits] 5 keys x 2000 payloads of {size} bytes into channels of "
-          f"{channel_capacity(service.c.max_payload_bytes, 5)}: controller RSS +{grown:.1f} MiB "
-          f"(bound {CHANNEL_MEMORY / MiB:.0f} MiB)")
+    print(
+        f"\n[limits] 5 keys x 2000 payloads of {size} bytes into channels of "
+        f"{channel_capacity(service.c.max_payload_bytes, 5)}: controller RSS +{grown:.1f} MiB "
+        f"(bound {CHANNEL_MEMORY / MiB:.0f} MiB)"
+    )
     assert grown <= CHANNEL_MEMORY / MiB + 4, grown

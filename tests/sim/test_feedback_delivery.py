@@ -98,8 +98,9 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
         obs.wait_connected(30.0)
         obs.enable()
         keys = ",".join(P.key("wrist", n) for n in P.FEEDBACK_KEYS)
-        stalled = subprocess.Popen([sys.executable, "-c", STALLING, endpoint, keys],
-                                   stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        stalled = subprocess.Popen(
+            [sys.executable, "-c", STALLING, endpoint, keys], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
         assert stalled.stdout.readline().strip() == "READY"
 
         # baseline: the gaps between measured_js arrivals at the healthy observer, this run, this machine
@@ -120,8 +121,9 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
         # a state change during the stall reaches the healthy observer (which one depends on the state:
         # on a machine this loaded, a starved loop may have tripped the drive's watchdog into FAULT)
         state = obs.latest(P.OPERATING_STATE).value["state"]
-        command, expect = {"ENABLED": ("pause", "PAUSED"),
-                           "FAULT": ("reset", "DISABLED")}.get(state, ("enable", "ENABLED"))
+        command, expect = {"ENABLED": ("pause", "PAUSED"), "FAULT": ("reset", "DISABLED")}.get(
+            state, ("enable", "ENABLED")
+        )
         t_pause = time.monotonic()
         obs.command(command, wait=False)
         seen = obs.wait_for(P.OPERATING_STATE, lambda m: m["state"] == expect, timeout=10.0, after=t_pause)
@@ -137,8 +139,9 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
         deadline = time.monotonic() + 10.0
         while True:
             rep = _reported([m for _, m in rec.of(P.ERROR, t_stop)])
-            missing = {k: n - rep.get(P.key("wrist", k), 0) for k, n in sent.items()
-                       if rep.get(P.key("wrist", k), 0) < n}
+            missing = {
+                k: n - rep.get(P.key("wrist", k), 0) for k, n in sent.items() if rep.get(P.key("wrist", k), 0) < n
+            }
             if not missing or time.monotonic() > deadline:
                 break
             time.sleep(0.05)  # polling the recorded errors, with a deadline
@@ -149,11 +152,13 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
                 stalled.kill()
             stalled.wait(timeout=10)
         obs.close()
-    print(f"\n[delivery] measured_js gaps at the observer: before the stop p50 {np.median(base) * 1e3:.1f} ms, "
-          f"p99 {np.percentile(base, 99) * 1e3:.1f} ms, max {base.max() * 1e3:.1f} ms ({len(base)}); during the stall "
-          f"p50 {np.median(during) * 1e3:.1f} ms, p99 {np.percentile(during, 99) * 1e3:.1f} ms, "
-          f"max {during.max() * 1e3:.1f} ms ({len(during)}); {command} -> {expect} seen after "
-          f"{pause_delay * 1e3:.0f} ms")
+    print(
+        f"\n[delivery] measured_js gaps at the observer: before the stop p50 {np.median(base) * 1e3:.1f} ms, "
+        f"p99 {np.percentile(base, 99) * 1e3:.1f} ms, max {base.max() * 1e3:.1f} ms ({len(base)}); during the stall "
+        f"p50 {np.median(during) * 1e3:.1f} ms, p99 {np.percentile(during, 99) * 1e3:.1f} ms, "
+        f"max {during.max() * 1e3:.1f} ms ({len(during)}); {command} -> {expect} seen after "
+        f"{pause_delay * 1e3:.0f} ms"
+    )
     assert not missing, f"rejections not reported to the observer: {missing}"
     # a stalled subscriber delays no one else by more than one feedback period beyond what this machine
     # already shows without it (20 ms allowance for a shared, loaded machine's scheduling)

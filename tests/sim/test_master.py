@@ -19,10 +19,10 @@ from tests.sim.conftest import WRISTCTL, Recorder
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.clutch import MasterMapping, q_from_rotvec, q_mul
-from wristctl.kinematics import angles_to_direction
-from wristctl.scenarios.metrics import best_lag_error
 from wristctl.controller.masters import master_session
 from wristctl.controller.simulated_master import HandPath
+from wristctl.kinematics import angles_to_direction
+from wristctl.scenarios.metrics import best_lag_error
 
 pytestmark = pytest.mark.slow
 
@@ -50,7 +50,7 @@ class MasterSide:
         self.status: list[tuple[float, dict]] = []
         self.goals: list[tuple[float, dict]] = []
         self.sent: list[tuple[float, np.ndarray]] = []
-        self.sent_wall: list[float] = []   # the stamp each sample carried
+        self.sent_wall: list[float] = []  # the stamp each sample carried
         self.bus.subscribe(f"{MASTER}/teleop_status", lambda _k, b: self._keep(self.status, b))
         self.bus.subscribe(f"{wrist_prefix}/servo_cp", lambda _k, b: self._keep(self.goals, b))
         self.orientation = lambda t: np.array([1.0, 0.0, 0.0, 0.0])
@@ -139,9 +139,24 @@ def rig(tmp_path_factory):
         client.home()
         master_ep = f"tcp/127.0.0.1:{free_port()}"
         master = MasterSide(endpoint, master_ep)
-        teleop = subprocess.Popen([WRISTCTL, "teleop", "master", "--from", MASTER, "--connect", endpoint,
-                                   "--master-connect", master_ep, "--scale", str(SCALE)],
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        teleop = subprocess.Popen(
+            [
+                WRISTCTL,
+                "teleop",
+                "master",
+                "--from",
+                MASTER,
+                "--connect",
+                endpoint,
+                "--master-connect",
+                master_ep,
+                "--scale",
+                str(SCALE),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         # engage until the teleoperation answers (its sessions are up), then release the clutch
         deadline = time.monotonic() + 30.0
         while True:
@@ -157,9 +172,11 @@ def rig(tmp_path_factory):
                     teleop.terminate()
                     said = teleop.communicate()[1][-2000:]
                     st = client.latest(P.OPERATING_STATE)
-                    raise AssertionError(f"the teleoperation never answered; it said: {said}; the controller: "
-                                         f"{st.value if st else None}, {client.recent_errors(5)}; its log: "
-                                         f"{ctl_log.read_text()[-2000:]}") from None
+                    raise AssertionError(
+                        f"the teleoperation never answered; it said: {said}; the controller: "
+                        f"{st.value if st else None}, {client.recent_errors(5)}; its log: "
+                        f"{ctl_log.read_text()[-2000:]}"
+                    ) from None
         t = time.monotonic()
         master.flag("clutch", False)
         master.wait_status(lambda m: m["state"] == "CLUTCHED", t)
@@ -214,9 +231,10 @@ def test_follows_the_master_scaled_holds_when_clutched_and_does_not_jump(rig):
     t_cl, _ = master.wait_status(lambda m: m["state"] == "CLUTCHED", t_out)
     q_hold = hand.orientation(t_cl - t_start)
     t_turn = time.monotonic()
-    master.orientation = lambda t: q_mul(q_from_rotvec([0.0, math.radians(min(30.0, 30.0 * (t - t_turn))), 0.0]),
-                                         q_hold)
-    ref = client.wait_for(P.MEASURED_CP, timeout=5.0, after=t_cl + 0.15)   # past the last goal's settling
+    master.orientation = lambda t: q_mul(
+        q_from_rotvec([0.0, math.radians(min(30.0, 30.0 * (t - t_turn))), 0.0]), q_hold
+    )
+    ref = client.wait_for(P.MEASURED_CP, timeout=5.0, after=t_cl + 0.15)  # past the last goal's settling
     done = t_turn + 1.3
     client.wait_for(P.MEASURED_CP, lambda m: time.monotonic() >= done, timeout=10.0)
     drift = max(deg(m["direction"], ref.value["direction"]) for _, m in rec.of(P.MEASURED_CP, ref.received))
@@ -236,8 +254,9 @@ def test_follows_the_master_scaled_holds_when_clutched_and_does_not_jump(rig):
     assert jump < 0.5 and meas_jump < 0.5
     # analysed last: a long computation here would starve this process's master stream
     rms, lag = tracking_rms(rec, master, engaged, t_eng + 0.3, deadline)
-    moved = max(deg(m["direction"], engaged["wrist_at_engage"])
-                for t, m in rec.of(P.MEASURED_CP, t_eng) if t <= deadline)
+    moved = max(
+        deg(m["direction"], engaged["wrist_at_engage"]) for t, m in rec.of(P.MEASURED_CP, t_eng) if t <= deadline
+    )
     print(f"tracking: {rms:.3f} deg RMS at lag {lag * 1e3:.0f} ms over 6 s (the wrist moved up to {moved:.1f} deg)")
     assert moved > 5.0 and rms < 1.0
 
@@ -258,8 +277,7 @@ def test_operator_leaving_stops_the_stream_with_one_message_and_the_wrist_holds(
     # the controller's watchdog brakes the wrist: one error, then the setpoint comes to rest
     errs = client.wait_errors(1, timeout=5.0, start=n_err)
     assert "watchdog" in errs[0]["message"]
-    rest = client.wait_for(P.SETPOINT_JS, lambda m: max(abs(v) for v in m["velocity"]) < 1e-6, timeout=5.0,
-                           after=t_w)
+    rest = client.wait_for(P.SETPOINT_JS, lambda m: max(abs(v) for v in m["velocity"]) < 1e-6, timeout=5.0, after=t_w)
     # from the tick that applied the last goal the teleoperation sent (its seq echoed in setpoint_js), the
     # wrist may travel on that goal until the watchdog trips (its timeout, plus a feedback period and
     # 10 ms for the tick's own timing), then the jerk-limited stop v^2/(2a) + a v / j, per motor, at the
@@ -276,9 +294,11 @@ def test_operator_leaving_stops_the_stream_with_one_message_and_the_wrist_holds(
         v = max(max(abs(m["velocity"][i]) for m in after), 1e-3)
         vmax.append(v)
         bound.append(v * (c.command_timeout_s + 1.0 / c.feedback_rate_hz + 0.01) + v * v / (2 * a) + a * v / j)
-    print(f"\npresence lost: status after {(t_w - t_off) * 1e3:.0f} ms; from the last goal's tick the setpoint "
-          f"travelled {travel[0]:.4f} / {travel[1]:.4f} mm at up to {vmax[0]:.3f} / {vmax[1]:.3f} mm/s "
-          f"(bound {bound[0]:.4f} / {bound[1]:.4f} mm)")
+    print(
+        f"\npresence lost: status after {(t_w - t_off) * 1e3:.0f} ms; from the last goal's tick the setpoint "
+        f"travelled {travel[0]:.4f} / {travel[1]:.4f} mm at up to {vmax[0]:.3f} / {vmax[1]:.3f} mm/s "
+        f"(bound {bound[0]:.4f} / {bound[1]:.4f} mm)"
+    )
     assert all(travel[i] <= bound[i] for i in range(2))
     # the wrist holds: nothing more streams; one status message said why
     n_goals = len(master.goals)
@@ -308,7 +328,7 @@ def test_tremor_at_10hz_is_filtered_with_little_lag_at_1hz(rig):
     client, rec, master = rig
     t = time.monotonic()
     master.flag("operator_present", False)  # the teleoperation stops streaming (if it was), so the wrist
-    with master.cond:                       # can be moved straight for this test
+    with master.cond:  # can be moved straight for this test
         following = master.status and master.status[-1][1]["state"] != "WAITING"
     if following:
         master.wait_status(lambda m: m["state"] == "WAITING", t)
@@ -333,19 +353,25 @@ def test_tremor_at_10hz_is_filtered_with_little_lag_at_1hz(rig):
     with master.cond:
         goals = [(t, g) for t, g in master.goals if t0 <= t <= t1]
     tilt = lambda g: math.degrees(g["theta"]) * math.cos(g["phi"])  # noqa: E731
-    by_stamp = np.array([(g["stamp"], tilt(g)) for _, g in goals])   # the master sample each goal came from
+    by_stamp = np.array([(g["stamp"], tilt(g)) for _, g in goals])  # the master sample each goal came from
     # on their stamps (when sampled, on this machine's one wall clock), not on arrival here: this process
     # shares the machine and receives in bursts
-    meas = np.array([(m["stamp"], math.degrees(m["theta"]) * math.cos(m["phi"])) for t, m in rec.of(P.MEASURED_CP, t0)
-                     if t <= t1])
+    meas = np.array(
+        [(m["stamp"], math.degrees(m["theta"]) * math.cos(m["phi"])) for t, m in rec.of(P.MEASURED_CP, t0) if t <= t1]
+    )
     assert deg(d0, [0, 0, 1]) < 0.5  # engaged near straight: the tilt about y is the signed theta
     st = client.latest(P.OPERATING_STATE).value
     assert st["state"] == "ENABLED", (st, [e["message"] for e in client.errors][-5:])
-    assert len(sent) > 500 and len(by_stamp) > 500, (len(sent), len(by_stamp),
-                                                     [m["message"] for _, m in master.status][-3:])
+    assert len(sent) > 500 and len(by_stamp) > 500, (
+        len(sent),
+        len(by_stamp),
+        [m["message"] for _, m in master.status][-3:],
+    )
     out = {}
-    for name, ref, series in (("servo_cp goal vs the master sample it came from", sent_w, by_stamp),
-                              ("wrist measured_cp vs the master", sent_w, meas)):
+    for name, ref, series in (
+        ("servo_cp goal vs the master sample it came from", sent_w, by_stamp),
+        ("wrist measured_cp vs the master", sent_w, meas),
+    ):
         origin = ref[0, 0]  # the same origin for both (wall-clock stamps would lose the phase's precision)
         ref = np.column_stack([ref[:, 0] - origin, ref[:, 1]])
         series = np.column_stack([series[:, 0] - origin, series[:, 1]])
@@ -360,14 +386,19 @@ def test_tremor_at_10hz_is_filtered_with_little_lag_at_1hz(rig):
 
 
 def _run_teleop(args: list[str], endpoint: str, client, after: float, seconds: float) -> dict:
-    p = subprocess.run([WRISTCTL, "teleop", *args, "--connect", endpoint, "--duration", str(seconds)],
-                       capture_output=True, text=True, timeout=seconds + 60)
+    p = subprocess.run(
+        [WRISTCTL, "teleop", *args, "--connect", endpoint, "--duration", str(seconds)],
+        capture_output=True,
+        text=True,
+        timeout=seconds + 60,
+    )
     assert p.returncode == 0, p.stderr[-2000:]
     return client.wait_for(P.MEASURED_CP, timeout=5.0, after=after).value
 
 
 def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_command_line(rig):
     from wristctl.controller import masters as M
+
     client, rec, master = rig
     t = time.monotonic()
     master.flag("operator_present", False)  # this module's own master steps aside
@@ -376,9 +407,25 @@ def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_co
     from wristctl.controller.launcher import free_port
 
     sim_ep = f"tcp/127.0.0.1:{free_port()}"
-    sim = subprocess.Popen([WRISTCTL, "teleop", "simulate-master", "--prefix", "sim", "--connect", endpoint,
-                            "--listen", sim_ep, "--always-engaged", "--duration", "14"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(
+        [
+            WRISTCTL,
+            "teleop",
+            "simulate-master",
+            "--prefix",
+            "sim",
+            "--connect",
+            endpoint,
+            "--listen",
+            sim_ep,
+            "--always-engaged",
+            "--duration",
+            "14",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         before = client.latest(P.MEASURED_CP).value
         _run_teleop(["master", "--from", "sim", "--master-connect", sim_ep], endpoint, client, t, 8.0)
@@ -402,6 +449,8 @@ def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_co
     t = time.monotonic()
     end = _run_teleop(["spacemouse", "--replay", str(DATA / "spacemouse-separate.jsonl")], endpoint, client, t, 4.0)
     expect = math.degrees(turned) * cfg.scale
-    print(f"spacemouse replay: theta {math.degrees(end['theta']):.2f} deg (expected {expect:.2f}), "
-          f"phi {math.degrees(end['phi']):.2f} deg")
+    print(
+        f"spacemouse replay: theta {math.degrees(end['theta']):.2f} deg (expected {expect:.2f}), "
+        f"phi {math.degrees(end['phi']):.2f} deg"
+    )
     assert abs(math.degrees(end["theta"]) - expect) < 1.0 and abs(end["phi"]) < math.radians(2.0)

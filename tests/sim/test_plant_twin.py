@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 
+from tests.sim.conftest import free_port
 from wristctl.controller.client import WristClient
 from wristctl.controller.run import RunOptions, build_service
 from wristctl.controller.scenario_runner import run_scenario
-from tests.sim.conftest import free_port
 
-SCENARIO = '''name = "twin-plant"
+SCENARIO = """name = "twin-plant"
 description = "a cone at theta 45 deg, with the twin as the plant"
 [operator]
 rate_hz = 200.0
@@ -24,7 +24,7 @@ theta_deg = 45.0
 phi_from_deg = 0.0
 phi_to_deg = 90.0
 duration_s = 2.0
-'''
+"""
 
 
 @pytest.mark.slow

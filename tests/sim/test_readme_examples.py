@@ -14,14 +14,17 @@ README = Path(__file__).resolve().parents[2] / "README.md"
 
 def _block(after_heading: str) -> str:
     text = README.read_text()
-    section = text[text.index(after_heading):]
+    section = text[text.index(after_heading) :]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
-@pytest.mark.parametrize("heading, expect", [
-    ("## The client library", "ms old"),
-    ("### From any other zenoh client", '"theta"'),
-])
+@pytest.mark.parametrize(
+    "heading, expect",
+    [
+        ("## The client library", "ms old"),
+        ("### From any other zenoh client", '"theta"'),
+    ],
+)
 def test_readme_example_runs(inproc, heading, expect):
     service, endpoint = inproc
     code = _block(heading).replace("tcp/127.0.0.1:7447", endpoint)

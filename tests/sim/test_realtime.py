@@ -72,8 +72,8 @@ def test_realtime_is_applied_when_permitted(tmp_path):
             st = c.wait_for(P.STATS, lambda m: "mode" in m, timeout=10.0).value
             assert st["mode"] == "realtime" and st["sched_fifo"] and st["rt_priority"] == 80 and st["memory_locked"]
             prios = _fifo_threads(proc.pid)
-            assert 80 in prios, prios                         # the loop
-            assert all(p <= 80 for p in prios), prios         # everything else below it
+            assert 80 in prios, prios  # the loop
+            assert all(p <= 80 for p in prios), prios  # everything else below it
             c.enable()
             c.home()
     finally:

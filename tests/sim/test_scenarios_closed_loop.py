@@ -71,8 +71,14 @@ def test_builtin_scenario_on_simulated_time_meets_its_bounds_exactly(sim_reports
     assert files == {"metrics.json", "summary.md", "tracking.png", "joints.png", "path.png", "recording.mcap"}
     rec = list(read_mcap(sim_reports / name / "recording.mcap"))
     topics = {t for _, t, _ in rec}
-    assert {"/wrist/servo_cp", "/wrist/measured_js", "/wrist/setpoint_js", "/wrist/measured_cp",
-            "/wrist/setpoint_cp", "/wrist/operating_state"} <= topics
+    assert {
+        "/wrist/servo_cp",
+        "/wrist/measured_js",
+        "/wrist/setpoint_js",
+        "/wrist/measured_cp",
+        "/wrist/setpoint_cp",
+        "/wrist/operating_state",
+    } <= topics
     sent = [msg for _, t, msg in rec if t == "/wrist/servo_cp"]
     assert len(sent) == m["commands_sent"]
     assert all(math.isfinite(x) for _, t, msg in rec if t == "/wrist/measured_js" for x in msg["position"])
@@ -138,9 +144,11 @@ def test_real_time_and_simulated_time_agree(shared, sim_reports, name):
     tol_rms = 0.1 + w_rms * (jitter + REAL_TIME_EXTRA_LAG_S)
     tol_p99 = 0.5 + w_p99 * (jitter + REAL_TIME_EXTRA_LAG_S)
     a, b = rt["tracking"], sim["tracking"]
-    print(f"{name}: timer jitter p99 {jitter * 1e3:.2f} ms; real time rms/p99/max/lag {a['rms_deg']:.3f}/"
-          f"{a['p99_deg']:.3f}/{a['max_deg']:.3f}/{a['lag_ms']:.0f}; simulated {b['rms_deg']:.3f}/{b['p99_deg']:.3f}/"
-          f"{b['max_deg']:.3f}/{b['lag_ms']:.0f}; tolerances rms {tol_rms:.3f} p99 {tol_p99:.3f}")
+    print(
+        f"{name}: timer jitter p99 {jitter * 1e3:.2f} ms; real time rms/p99/max/lag {a['rms_deg']:.3f}/"
+        f"{a['p99_deg']:.3f}/{a['max_deg']:.3f}/{a['lag_ms']:.0f}; simulated {b['rms_deg']:.3f}/{b['p99_deg']:.3f}/"
+        f"{b['max_deg']:.3f}/{b['lag_ms']:.0f}; tolerances rms {tol_rms:.3f} p99 {tol_p99:.3f}"
+    )
     assert rt["commands_sent"] == sim["commands_sent"]
     assert abs(a["rms_deg"] - b["rms_deg"]) <= tol_rms
     assert abs(a["p99_deg"] - b["p99_deg"]) <= tol_p99

@@ -33,16 +33,19 @@ def secured(secrets):
     cfg = load_config()
     ep = f"tls/127.0.0.1:{free_port()}"
     conf = secure_config(secrets, "controller", "listen", listen=[ep])
-    service = ControllerService(cfg, create_backend(cfg.hal, cfg.wrist.limits), load_model(cfg.wrist, "inconstant"),
-                                conf).start()
+    service = ControllerService(
+        cfg, create_backend(cfg.hal, cfg.wrist.limits), load_model(cfg.wrist, "inconstant"), conf
+    ).start()
     yield service, ep
     service.stop()
 
 
 def test_operator_commands_and_monitor_only_watches(secured, secrets):
     service, ep = secured
-    with WristClient(connect=[ep], secrets=str(secrets), principal="operator") as op, \
-            WristClient(connect=[ep], secrets=str(secrets), principal="monitor") as mon:
+    with (
+        WristClient(connect=[ep], secrets=str(secrets), principal="operator") as op,
+        WristClient(connect=[ep], secrets=str(secrets), principal="monitor") as mon,
+    ):
         op.wait_connected(15.0)
         mon.wait_connected(15.0)
         op.enable()
@@ -107,25 +110,31 @@ def test_controller_refuses_to_start_when_a_secret_is_missing(secrets, tmp_path)
     partial = tmp_path / "partial"
     shutil.copytree(secrets, partial)
     (partial / "controller.key").unlink()
-    out = subprocess.run([WRISTCTL, "run", "--secure", "--secrets", str(partial)], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [WRISTCTL, "run", "--secure", "--secrets", str(partial)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2
     assert f"private key {partial / 'controller.key'} is missing" in out.stderr
     (partial / "controller.key").write_text("not a key")  # present but unusable
     (partial / "controller.key").chmod(0o600)
     template = Path(__file__).resolve().parents[2] / "config" / "zenoh-secure.json5"
-    out = subprocess.run([WRISTCTL, "run", "--zenoh-config", str(template), "--secrets", str(partial)],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [WRISTCTL, "run", "--zenoh-config", str(template), "--secrets", str(partial)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 2
     assert f"private key {partial / 'controller.key'} is not a valid PEM key" in out.stderr
     shutil.copy(secrets / "controller.key", partial / "controller.key")
     (partial / "credentials.txt").unlink()
-    out = subprocess.run([WRISTCTL, "run", "--secure", "--secrets", str(partial)], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [WRISTCTL, "run", "--secure", "--secrets", str(partial)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2 and f"credentials file {partial / 'credentials.txt'} is missing" in out.stderr
 
 
-SCENARIO = '''name = "router-check"
+SCENARIO = """name = "router-check"
 description = "a short cone through the router"
 [operator]
 rate_hz = 200.0
@@ -140,7 +149,7 @@ theta_deg = 30.0
 phi_from_deg = 0.0
 phi_to_deg = 180.0
 duration_s = 2.0
-'''
+"""
 
 
 @pytest.mark.slow
@@ -149,19 +158,37 @@ def test_router_controller_and_client_as_three_processes(secrets, tmp_path):
     only to the router, in the secured profile."""
     ep = f"tls/127.0.0.1:{free_port()}"
     logs = open(tmp_path / "procs.log", "wb")
-    router = subprocess.Popen([WRISTCTL, "router", "--secure", "--secrets", str(secrets), "--listen", ep],
-                              stdout=logs, stderr=logs)
+    router = subprocess.Popen(
+        [WRISTCTL, "router", "--secure", "--secrets", str(secrets), "--listen", ep], stdout=logs, stderr=logs
+    )
     controller = None
     try:
         deadline = time.monotonic() + 20
-        controller = subprocess.Popen([WRISTCTL, "run", "--secure", "--secrets", str(secrets), "--connect", ep],
-                                      stdout=logs, stderr=logs)
+        controller = subprocess.Popen(
+            [WRISTCTL, "run", "--secure", "--secrets", str(secrets), "--connect", ep], stdout=logs, stderr=logs
+        )
         with WristClient(connect=[ep], secrets=str(secrets), principal="monitor") as mon:
             mon.wait_connected(max(1.0, deadline - time.monotonic()))
             (tmp_path / "s.toml").write_text(SCENARIO)
-            out = subprocess.run([WRISTCTL, "scenario", "run", str(tmp_path / "s.toml"), "--connect", ep,
-                                  "--secrets", str(secrets), "--no-start", "--no-progress", "--report",
-                                  str(tmp_path / "report")], capture_output=True, text=True, timeout=120)
+            out = subprocess.run(
+                [
+                    WRISTCTL,
+                    "scenario",
+                    "run",
+                    str(tmp_path / "s.toml"),
+                    "--connect",
+                    ep,
+                    "--secrets",
+                    str(secrets),
+                    "--no-start",
+                    "--no-progress",
+                    "--report",
+                    str(tmp_path / "report"),
+                ],
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
             assert out.returncode == 0, out.stdout + out.stderr
             m = mon.wait_for(P.MEASURED_CP, timeout=5.0).value
             assert m["theta"] > math.radians(20)  # the wrist followed (the monitor watched it through the router)
@@ -179,15 +206,18 @@ def test_router_controller_and_client_as_three_processes(secrets, tmp_path):
 
 # ---------------------------------------------------------------- secrets are private (finding 14)
 
+
 def _mode(path: Path) -> int:
     import stat
 
     return stat.S_IMODE(path.stat().st_mode)
 
 
-SECRET_FILES = ("ca.key", "credentials.txt") + tuple(f"{who}.{ext}" for who in ("controller", "operator", "monitor",
-                                                                                  "router", "operator-left")
-                                                     for ext in ("key", "password"))
+SECRET_FILES = ("ca.key", "credentials.txt") + tuple(
+    f"{who}.{ext}"
+    for who in ("controller", "operator", "monitor", "router", "operator-left")
+    for ext in ("key", "password")
+)
 
 
 @pytest.fixture()
@@ -225,8 +255,12 @@ def test_init_makes_the_folder_and_every_secret_private_from_the_start(tmp_path,
 
 def test_secure_init_command_line(tmp_path, permissive_umask):
     d = tmp_path / "cli-secrets"
-    out = subprocess.run([WRISTCTL, "secure", "init", str(d), "--operator", "left", "--operator", "right"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [WRISTCTL, "secure", "init", str(d), "--operator", "left", "--operator", "right"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     assert "operator-left" in out.stdout and "operator-right" in out.stdout
     assert _mode(d) == 0o700
@@ -234,8 +268,12 @@ def test_secure_init_command_line(tmp_path, permissive_umask):
         assert _mode(d / f"{who}.key") == 0o600 and _mode(d / f"{who}.password") == 0o600, who
     users = [line.split(":")[0] for line in (d / "credentials.txt").read_text().splitlines()]
     assert users == ["controller", "operator", "monitor", "router", "operator-left", "operator-right"]
-    bad = subprocess.run([WRISTCTL, "secure", "init", str(tmp_path / "x"), "--operator", "le/ft"],
-                         capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [WRISTCTL, "secure", "init", str(tmp_path / "x"), "--operator", "le/ft"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and "'le/ft' cannot name an operator's wrist" in bad.stderr
 
 
@@ -245,16 +283,21 @@ def test_secrets_that_others_may_read_are_refused(secrets, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(secrets, copy)
     os.chmod(copy / "controller.key", 0o644)
-    out = subprocess.run([WRISTCTL, "run", "--secure", "--secrets", str(copy)], capture_output=True, text=True,
-                         timeout=60)
+    out = subprocess.run(
+        [WRISTCTL, "run", "--secure", "--secrets", str(copy)], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 2
-    assert (f"private key {copy / 'controller.key'} is accessible by group or others (mode 0644); "
-            f"run `chmod 600 {copy / 'controller.key'}`") in out.stderr
+    assert (
+        f"private key {copy / 'controller.key'} is accessible by group or others (mode 0644); "
+        f"run `chmod 600 {copy / 'controller.key'}`"
+    ) in out.stderr
     os.chmod(copy / "controller.key", 0o600)
-    for name, what, principal, role in (("controller.password", "password file", "controller", "listen"),
-                                        ("credentials.txt", "credentials file", "router", "router"),
-                                        ("operator.key", "private key", "operator", "client"),
-                                        ("monitor.password", "password file", "monitor", "client")):
+    for name, what, principal, role in (
+        ("controller.password", "password file", "controller", "listen"),
+        ("credentials.txt", "credentials file", "router", "router"),
+        ("operator.key", "private key", "operator", "client"),
+        ("monitor.password", "password file", "monitor", "client"),
+    ):
         os.chmod(copy / name, 0o640)
         with pytest.raises(ConfigError, match=rf"{what} {copy / name} is accessible by group or others \(mode 0640\)"):
             secure_config(copy, principal, role, connect=["tls/127.0.0.1:1"])
@@ -295,11 +338,18 @@ def test_insecure_permissions_can_be_allowed_explicitly(secrets, tmp_path, caplo
         secure_config(copy, "router", "router", allow_insecure_permissions=True)
     assert f"private key {copy / 'router.key'} is accessible by group or others (mode 0644)" in caplog.text
     ep = f"tls/127.0.0.1:{free_port()}"
-    refused = subprocess.run([WRISTCTL, "router", "--secure", "--secrets", str(copy), "--listen", ep],
-                             capture_output=True, text=True, timeout=60)
+    refused = subprocess.run(
+        [WRISTCTL, "router", "--secure", "--secrets", str(copy), "--listen", ep],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert refused.returncode == 2 and "--allow-insecure-permissions" in refused.stderr
-    router = subprocess.Popen([WRISTCTL, "router", "--secure", "--secrets", str(copy), "--listen", ep,
-                               "--allow-insecure-permissions"], stderr=subprocess.PIPE, text=True)
+    router = subprocess.Popen(
+        [WRISTCTL, "router", "--secure", "--secrets", str(copy), "--listen", ep, "--allow-insecure-permissions"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         seen = _lines_until(router, "router up", timeout=30.0)
         assert any("router.key" in s and "used anyway" in s for s in seen), seen

@@ -29,8 +29,16 @@ from wristctl.controller.security import init_secrets, secure_config
 from wristctl.controller.transport import Bus, query_replies, session_config
 
 RATE = "250"  # Hz: six controller processes over the module on a shared two-core machine
-FORGED = {"stamp": 0.0, "state": "FAULT", "is_homed": False, "is_busy": False, "fault": "forged",
-          "position": [3.0, -3.0], "message": "forged", "dl_max": 30.0}
+FORGED = {
+    "stamp": 0.0,
+    "state": "FAULT",
+    "is_homed": False,
+    "is_busy": False,
+    "fault": "forged",
+    "position": [3.0, -3.0],
+    "message": "forged",
+    "dl_max": 30.0,
+}
 
 
 class Seen:
@@ -59,8 +67,11 @@ class Seen:
 
     def forged(self) -> list[tuple[float, str, dict]]:
         with self.cond:
-            return [m for m in self.messages if m[2].get("fault") == "forged" or m[2].get("message") == "forged"
-                    or m[2].get("forged")]
+            return [
+                m
+                for m in self.messages
+                if m[2].get("fault") == "forged" or m[2].get("message") == "forged" or m[2].get("forged")
+            ]
 
 
 @pytest.fixture(scope="module")
@@ -73,8 +84,9 @@ class Wrists:
         self.topology, self.endpoints, self.secrets = topology, endpoints, secrets
 
     def client(self, wrist: str, principal: str | None, **kw) -> WristClient:
-        return WristClient(connect=[self.endpoints[wrist]], prefix=wrist, secrets=str(self.secrets),
-                           principal=principal, **kw)
+        return WristClient(
+            connect=[self.endpoints[wrist]], prefix=wrist, secrets=str(self.secrets), principal=principal, **kw
+        )
 
     def session(self, wrist: str, principal: str) -> zenoh.Session:
         return zenoh.open(secure_config(self.secrets, principal, "client", connect=[self.endpoints[wrist]]))
@@ -129,20 +141,35 @@ def wrists(request, secrets, tmp_path_factory):
 def _barrier(session: zenoh.Session, wrist: str) -> None:
     """A query from `session` answered by the controller: whatever `session` sent before it, on the
     data priority, has been handled by the node that enforces the rules."""
-    replies = [r for r in session.get(f"{wrist}/config", target=zenoh.QueryTarget.ALL,
-                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=10.0) if r.ok is not None]
+    replies = [
+        r
+        for r in session.get(
+            f"{wrist}/config", target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=10.0
+        )
+        if r.ok is not None
+    ]
     assert any(b'"backend"' in r.ok.payload.to_bytes() for r in replies), "the controller did not answer the barrier"
 
 
 def _forge_feedback(session: zenoh.Session, wrist: str) -> None:
     for name in P.FEEDBACK_KEYS:
-        session.put(f"{wrist}/{name}", json.dumps(FORGED | {"stamp": time.time()}), encoding="application/json",
-                    priority=zenoh.Priority.DATA, congestion_control=zenoh.CongestionControl.BLOCK)
+        session.put(
+            f"{wrist}/{name}",
+            json.dumps(FORGED | {"stamp": time.time()}),
+            encoding="application/json",
+            priority=zenoh.Priority.DATA,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
 
 
-@pytest.mark.parametrize("forger, victims", [("monitor", ("operator-left", "operator")),
-                                             ("operator-left", ("monitor", "operator")),
-                                             ("operator", ("monitor", "operator-left"))])
+@pytest.mark.parametrize(
+    "forger, victims",
+    [
+        ("monitor", ("operator-left", "operator")),
+        ("operator-left", ("monitor", "operator")),
+        ("operator", ("monitor", "operator-left")),
+    ],
+)
 def test_only_the_controller_publishes_feedback(wrists, forger, victims):
     """A monitor's or an operator's put on each feedback key never reaches another principal, who
     meanwhile receives the controller's own feedback on that path."""
@@ -176,6 +203,7 @@ def test_only_the_controller_answers_config(wrists):
             with lock:
                 asked[who] = asked.get(who, 0) + 1
             return json.dumps(FORGED).encode()
+
         return answer
 
     forgers = {}
@@ -206,10 +234,12 @@ def test_an_operator_commands_only_its_own_wrist(wrists):
     """operator-left's (and the plain operator's) state commands on the right wrist have no effect;
     operator-right's do, and operator-left drives the left wrist."""
     seen = Seen()
-    with wrists.client("right", "monitor", on_message=seen) as mon, \
-            wrists.client("right", "operator-left") as left_on_right, \
-            wrists.client("right", "operator") as plain_on_right, \
-            wrists.client("right", "operator-right") as right:
+    with (
+        wrists.client("right", "monitor", on_message=seen) as mon,
+        wrists.client("right", "operator-left") as left_on_right,
+        wrists.client("right", "operator") as plain_on_right,
+        wrists.client("right", "operator-right") as right,
+    ):
         for c in (mon, left_on_right, plain_on_right, right):
             c.wait_connected(15.0)
         assert mon.wait_for(P.OPERATING_STATE).value["state"] == "DISABLED"
@@ -219,8 +249,9 @@ def test_an_operator_commands_only_its_own_wrist(wrists):
             c.config(5.0)  # its enable, if passed on at all, is in the right controller's queue before this
         # the control, behind them in the same queue: a pause is rejected only if the wrist is still DISABLED
         right.command("pause", wait=False)
-        _, _, err = seen.wait("the pause's rejection",
-                              lambda r, n, m: r > t0 and n == P.ERROR and "pause rejected" in m["message"])
+        _, _, err = seen.wait(
+            "the pause's rejection", lambda r, n, m: r > t0 and n == P.ERROR and "pause rejected" in m["message"]
+        )
         assert "state is DISABLED" in err["message"]
         assert [m for r, n, m in seen.messages if r > t0 and n == P.OPERATING_STATE and m["state"] != "DISABLED"] == []
         assert right.enable()["state"] == "ENABLED"  # operator-right does command the right wrist

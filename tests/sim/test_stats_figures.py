@@ -46,7 +46,7 @@ def test_a_servo_cp_stamped_1e303_does_not_drop_stats(inproc, client_of):
         time.sleep(0.005)  # pacing, not synchronisation
     m = c.wait_for(P.STATS, lambda m: m["stamp"] > t0 + 2.0, timeout=5.0).value
     assert _finite(m), m
-    assert m["command_latency_p99_us"] < 1e6   # the absurd samples are left out of the figure
+    assert m["command_latency_p99_us"] < 1e6  # the absurd samples are left out of the figure
 
 
 def test_non_finite_samples_never_drop_the_stats_message(inproc, client_of):

@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from wristctl.controller import protocol as P
 from tests.sim.conftest import WRISTCTL
+from wristctl.controller import protocol as P
 
 pytestmark = pytest.mark.skipif(shutil.which("tmux") is None, reason="tmux is not installed (.ci/run installs it)")
 
@@ -39,8 +39,21 @@ def test_keyboard_console_enables_homes_and_tilts_the_wrist(inproc, client_of):
     _, endpoint = inproc
     monitor = client_of(endpoint)
     session = f"wristctl-teleop-{int(time.time() * 1000) % 100000}"
-    subprocess.run(["tmux", "new-session", "-d", "-s", session, "-x", "130", "-y", "30",
-                    f"{WRISTCTL} teleop keyboard --connect {endpoint}"], check=True)
+    subprocess.run(
+        [
+            "tmux",
+            "new-session",
+            "-d",
+            "-s",
+            session,
+            "-x",
+            "130",
+            "-y",
+            "30",
+            f"{WRISTCTL} teleop keyboard --connect {endpoint}",
+        ],
+        check=True,
+    )
     try:
         _wait_screen(session, "state: DISABLED")
         _keys(session, "e")
@@ -55,8 +68,9 @@ def test_keyboard_console_enables_homes_and_tilts_the_wrist(inproc, client_of):
         assert abs(math.degrees(m.value["phi"])) < 1.0  # up tilts towards +x
         for _ in range(5):
             _keys(session, "Right")
-        m = monitor.wait_for(P.MEASURED_CP, lambda m: abs(math.degrees(m["phi"]) - math.degrees(math.atan2(10, 20))) < 0.5,
-                             timeout=10.0)
+        m = monitor.wait_for(
+            P.MEASURED_CP, lambda m: abs(math.degrees(m["phi"]) - math.degrees(math.atan2(10, 20))) < 0.5, timeout=10.0
+        )
         screen = _wait_screen(session, "measured:  theta   22.4 deg")
         assert "dl1 +" in screen and "dl2 +" in screen
         _keys(session, "d")

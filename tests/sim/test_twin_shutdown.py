@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from wristctl.controller.client import WristClient
 from tests.sim.conftest import WRISTCTL, Recorder, Stream, free_port
+from wristctl.controller.client import WristClient
 
 EXIT_DEADLINE_S = 15.0
 

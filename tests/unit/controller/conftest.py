@@ -14,7 +14,7 @@ from wristctl.hal import create_backend
 from wristctl.kinematics import load_model
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _model(name: str):
     return load_model(load_config().wrist, name)
 
@@ -27,10 +27,11 @@ class Harness:
         self.out: list[tuple[float, str, dict]] = []
         self.now = 0.0
         self.dt = dt
-        self.core = ControllerCore(self.cfg, self.backend, self.model, self._publish, wall=lambda: self.now,
-                                   clock=lambda: self.now)
+        self.core = ControllerCore(
+            self.cfg, self.backend, self.model, self._publish, wall=lambda: self.now, clock=lambda: self.now
+        )
         self.pending: list[Incoming] = []
-        self.samples: list[tuple[float, object]] = []   # (t, Setpoint) of every tick
+        self.samples: list[tuple[float, object]] = []  # (t, Setpoint) of every tick
 
     def _publish(self, name: str, msg: dict) -> None:
         json.dumps(msg, allow_nan=False)  # what the wire would refuse, the harness refuses too
@@ -66,7 +67,7 @@ class Harness:
     def latest(self, name: str) -> dict:
         return next(m for _, n, m in reversed(self.out) if n == name)
 
-    def ready(self) -> "Harness":
+    def ready(self) -> Harness:
         self.send(P.STATE_COMMAND, {"command": "enable"})
         self.step()
         self.send(P.STATE_COMMAND, {"command": "home"})

@@ -223,6 +223,7 @@ def test_the_keyboard_as_a_master_reproduces_its_tilt_exactly():
 
 # ------------------------------------------------------------------------ tremor filters
 
+
 def _through_mapping(kind: str, f_hz: float, amp_deg: float, seconds: float = 4.5, **filt):
     cfg = teleop_cfg(kind)
     if filt:
@@ -270,12 +271,16 @@ def test_bandstop_step_starts_at_rest_and_settles():
 
 # ------------------------------------------------------------------------ configuration
 
-@pytest.mark.parametrize("old, new, match", [
-    ('kind = "bandstop"', 'kind = "butter"', r"teleop.filter.kind: 'butter' is not one of"),
-    ("scale = 0.5 ", "scale = 1.5 ", r"teleop.scale: must be <= 1.0|teleop.scale: 1.5"),
-    ("deadband = 0.08", "deadband = 0.08\nsmoothing = 1", r"teleop.smoothing: unknown key"),
-    ("stopband_hz = [7.5, 12.5]", "stopband_hz = [12.5, 7.5]", r"teleop.filter.stopband_hz: must be strictly"),
-])
+
+@pytest.mark.parametrize(
+    "old, new, match",
+    [
+        ('kind = "bandstop"', 'kind = "butter"', r"teleop.filter.kind: 'butter' is not one of"),
+        ("scale = 0.5 ", "scale = 1.5 ", r"teleop.scale: must be <= 1.0|teleop.scale: 1.5"),
+        ("deadband = 0.08", "deadband = 0.08\nsmoothing = 1", r"teleop.smoothing: unknown key"),
+        ("stopband_hz = [7.5, 12.5]", "stopband_hz = [12.5, 7.5]", r"teleop.filter.stopband_hz: must be strictly"),
+    ],
+)
 def test_teleop_table_is_strict(tmp_path, old, new, match):
     from wristctl.config import DEFAULT_DIR
 
@@ -291,6 +296,7 @@ def test_teleop_table_is_strict(tmp_path, old, new, match):
 
 
 # ------------------------------------------------------------------------ rate devices, from recordings
+
 
 class Pushes:
     """Stands in for the runner: keeps what the device reader pushes."""
@@ -356,6 +362,7 @@ def test_gamepad_clutch_needs_presence_and_drops_with_it():
 
 
 # ------------------------------------------------------------------------ the simulated master
+
 
 def test_simulated_hand_is_seeded_smooth_and_trembles_near_10hz():
     a, b = HandPath(seed=3), HandPath(seed=3)

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.unit.controller.conftest import Harness
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
-from tests.unit.controller.conftest import Harness
 
 
 def test_initial_state_is_disabled_and_published(h):
@@ -31,7 +31,12 @@ def test_enable_home_and_every_transition_published(h):
     assert h.states()[-1]["is_busy"] and not h.states()[-1]["is_homed"]
     h.run(2.0)
     seen = [(s["state"], s["is_homed"], s["is_busy"]) for s in h.states()]
-    assert seen[:4] == [("DISABLED", False, False), ("ENABLED", False, False), ("ENABLED", False, True), ("ENABLED", True, False)]
+    assert seen[:4] == [
+        ("DISABLED", False, False),
+        ("ENABLED", False, False),
+        ("ENABLED", False, True),
+        ("ENABLED", True, False),
+    ]
     h.send(P.STATE_COMMAND, {"command": "pause"})
     h.step()
     h.send(P.STATE_COMMAND, {"command": "resume"})
@@ -41,13 +46,16 @@ def test_enable_home_and_every_transition_published(h):
     assert [s["state"] for s in h.states()][-3:] == ["PAUSED", "ENABLED", "DISABLED"]
 
 
-@pytest.mark.parametrize("cmd, state_setup, expected", [
-    ("home", [], "home rejected: state is DISABLED"),
-    ("pause", [], "pause rejected: state is DISABLED"),
-    ("resume", ["enable"], "resume rejected: state is ENABLED"),
-    ("reset", ["enable"], "reset ignored: state is ENABLED, not FAULT"),
-    ("enable", ["enable"], "enable ignored: already ENABLED"),
-])
+@pytest.mark.parametrize(
+    "cmd, state_setup, expected",
+    [
+        ("home", [], "home rejected: state is DISABLED"),
+        ("pause", [], "pause rejected: state is DISABLED"),
+        ("resume", ["enable"], "resume rejected: state is ENABLED"),
+        ("reset", ["enable"], "reset ignored: state is ENABLED, not FAULT"),
+        ("enable", ["enable"], "enable ignored: already ENABLED"),
+    ],
+)
 def test_state_commands_in_the_wrong_state_are_rejected(h, cmd, state_setup, expected):
     for c in state_setup:
         h.send(P.STATE_COMMAND, {"command": c})
@@ -136,7 +144,9 @@ def test_servo_jp_out_of_range_is_clamped_and_reported_once_per_span(ready):
         h.send(P.SERVO_JP, {"position": [3.5, -4.0]})
         h.step(2)
     errs = h.errors(n)
-    assert len(errs) == 1 and "position[0] = 3.5 mm clamped to 3.0 mm; position[1] = -4.0 mm clamped to -3.0 mm" in errs[0]
+    assert (
+        len(errs) == 1 and "position[0] = 3.5 mm clamped to 3.0 mm; position[1] = -4.0 mm clamped to -3.0 mm" in errs[0]
+    )
     h.run(1.0)
     sp = h.core.setpoint.position
     assert abs(sp[0]) <= 3.0 and abs(sp[1]) <= 3.0
@@ -191,8 +201,9 @@ def test_late_ticks_keep_the_motion_continuous(ready):
 _M = load_config().controller.motion
 
 
-def _check_motion_limits(samples, limits=(3.0, 3.0), vmax=_M.max_velocity[0], amax=_M.max_acceleration[0],
-                         jmax=_M.max_jerk[0]):
+def _check_motion_limits(
+    samples, limits=(3.0, 3.0), vmax=_M.max_velocity[0], amax=_M.max_acceleration[0], jmax=_M.max_jerk[0]
+):
     for t, sp in samples:
         for i in range(2):
             assert abs(sp.position[i]) <= limits[i] + 1e-9
@@ -233,24 +244,27 @@ def test_limit_guard_refuses_plans_that_would_overshoot(ready):
     assert h.backend.truth().screw[0] - h.backend.truth().encoder_zero[0] <= 3.0 + 0.01
 
 
-@pytest.mark.parametrize("name, payload, expected", [
-    (P.SERVO_CP, b"{nope", "malformed JSON"),
-    (P.SERVO_CP, b"[1, 2]", "must be a JSON object"),
-    (P.SERVO_CP, b"\xff\xfe", "not UTF-8"),
-    (P.SERVO_CP, b'{"direction": [0, 0, 0]}', "has no usable norm"),
-    (P.SERVO_CP, b'{"direction": [1, NaN, 0]}', "NaN is not a finite number"),
-    (P.SERVO_CP, b'{"direction": [1, 1e999, 0]}', "is not finite"),
-    (P.SERVO_CP, b'{"theta": 0.5, "phi": "x"}', "field 'phi' must be a number"),
-    (P.SERVO_CP, b'{"theta": 0.5, "phi": 0, "speed": 3}', "unknown field 'speed'"),
-    (P.SERVO_CP, b'{"theta": 0.5, "phi": 0, "direction": [0, 0, 1]}', "exactly one of"),
-    (P.SERVO_CP, b'{"theta": -0.5, "phi": 0}', "outside [0, pi]"),
-    (P.SERVO_JP, b'{"position": [1.0]}', "must be a list of 2 numbers"),
-    (P.SERVO_JP, b'{"position": [true, 1.0]}', "position[0] must be a number"),
-    (P.SERVO_JP, b'{"position": [0.1, 0.1], "seq": 1.5}', "'seq' must be an integer"),
-    (P.STATE_COMMAND, b'{"command": "fly"}', "is not one of enable"),
-    (P.STATE_COMMAND, b'{}', "field 'command' is missing"),
-    (P.MOVE_JP, b'[' * 5000 + b']' * 5000, "nests too deeply"),
-])
+@pytest.mark.parametrize(
+    "name, payload, expected",
+    [
+        (P.SERVO_CP, b"{nope", "malformed JSON"),
+        (P.SERVO_CP, b"[1, 2]", "must be a JSON object"),
+        (P.SERVO_CP, b"\xff\xfe", "not UTF-8"),
+        (P.SERVO_CP, b'{"direction": [0, 0, 0]}', "has no usable norm"),
+        (P.SERVO_CP, b'{"direction": [1, NaN, 0]}', "NaN is not a finite number"),
+        (P.SERVO_CP, b'{"direction": [1, 1e999, 0]}', "is not finite"),
+        (P.SERVO_CP, b'{"theta": 0.5, "phi": "x"}', "field 'phi' must be a number"),
+        (P.SERVO_CP, b'{"theta": 0.5, "phi": 0, "speed": 3}', "unknown field 'speed'"),
+        (P.SERVO_CP, b'{"theta": 0.5, "phi": 0, "direction": [0, 0, 1]}', "exactly one of"),
+        (P.SERVO_CP, b'{"theta": -0.5, "phi": 0}', "outside [0, pi]"),
+        (P.SERVO_JP, b'{"position": [1.0]}', "must be a list of 2 numbers"),
+        (P.SERVO_JP, b'{"position": [true, 1.0]}', "position[0] must be a number"),
+        (P.SERVO_JP, b'{"position": [0.1, 0.1], "seq": 1.5}', "'seq' must be an integer"),
+        (P.STATE_COMMAND, b'{"command": "fly"}', "is not one of enable"),
+        (P.STATE_COMMAND, b"{}", "field 'command' is missing"),
+        (P.MOVE_JP, b"[" * 5000 + b"]" * 5000, "nests too deeply"),
+    ],
+)
 def test_bad_input_is_rejected_naming_the_field_and_nothing_moves(ready, name, payload, expected):
     h = ready
     n = len(h.out)
@@ -266,8 +280,12 @@ def test_bad_input_is_rejected_naming_the_field_and_nothing_moves(ready, name, p
 def _qmul(a, b):
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2]
+    return [
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ]
 
 
 @pytest.mark.parametrize("roll", [0.0, 0.9, -2.5])

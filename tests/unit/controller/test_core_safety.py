@@ -44,14 +44,15 @@ def test_a_fault_cleared_in_the_same_tick_is_still_published_with_its_cause_and_
     errs = [e for e in h.errors(n) if "boom" in e]
     assert len(errs) == 1 and errs[0].startswith("FAULT: ")
     assert h.latest(P.ERROR)["key"] == "wrist/operating_state" or any(
-        m["key"] == "wrist/operating_state" for _, name, m in h.out[n:] if name == P.ERROR)
+        m["key"] == "wrist/operating_state" for _, name, m in h.out[n:] if name == P.ERROR
+    )
 
 
 def test_a_drive_fault_and_its_reset_in_one_tick_are_both_published(ready):
     h = ready
     n = len(h.out)
     h.backend.inject_limit_trip(0)
-    h.step()            # the drive faults in this tick
+    h.step()  # the drive faults in this tick
     h.backend.inject_limit_trip(0, False)
     h.send(P.STATE_COMMAND, {"command": "reset"})
     h.step()
@@ -91,7 +92,7 @@ def test_pause_halts_homing_within_the_braking_distance_and_resume_needs_a_new_h
     h.run(1.0)
     x1 = h.backend.truth().screw
     sim = CFG.hal.sim
-    braking = sim.homing_speed ** 2 / (2 * sim.max_acceleration) + 0.01
+    braking = sim.homing_speed**2 / (2 * sim.max_acceleration) + 0.01
     assert max(abs(x1[i] - x0[i]) for i in range(2)) <= braking
     assert max(abs(v) for v in h.core.measured.velocity) < 1e-3
     h.run(0.5)
@@ -120,10 +121,13 @@ def _jerk_ok(samples, tol=1e-6):
             assert jerk <= MOTION.max_jerk[i] * (1 + tol) + 1e-6, f"jerk {jerk:.3g} at t={t1:.3f}"
 
 
-@pytest.mark.parametrize("command", [
-    {"name": P.MOVE_JP, "payload": {"position": [2.5, -2.5]}},
-    {"name": P.SERVO_JP, "payload": {"position": [2.5, -2.5]}},
-])
+@pytest.mark.parametrize(
+    "command",
+    [
+        {"name": P.MOVE_JP, "payload": {"position": [2.5, -2.5]}},
+        {"name": P.SERVO_JP, "payload": {"position": [2.5, -2.5]}},
+    ],
+)
 def test_disable_during_motion_brakes_within_the_motion_limits_then_removes_power(ready, command):
     h = ready
     k0 = len(h.samples)
@@ -160,9 +164,17 @@ def test_errors_name_the_key_under_the_service_prefix():
     out = []
     backend = create_backend(CFG.hal, CFG.wrist.limits)
     from tests.unit.controller.conftest import _model
+
     now = [0.0]
-    core = ControllerCore(CFG, backend, _model(CFG.controller.model), lambda n, m: out.append((n, m)),
-                          wall=lambda: now[0], clock=lambda: now[0], prefix="rv")
+    core = ControllerCore(
+        CFG,
+        backend,
+        _model(CFG.controller.model),
+        lambda n, m: out.append((n, m)),
+        wall=lambda: now[0],
+        clock=lambda: now[0],
+        prefix="rv",
+    )
     now[0] = 0.001
     core.tick(now[0], 0.001, [Incoming(P.SERVO_CP, P.parse(P.SERVO_CP, b'{"theta": 0.1, "phi": 0}'), now[0])])
     keys = [m["key"] for n, m in out if n == P.ERROR]
@@ -265,7 +277,7 @@ def test_the_setpoint_follows_a_homing_so_pausing_or_disabling_it_makes_no_jump(
     h.send(P.STATE_COMMAND, {"command": then})
     h.run(0.5)
     vmax = MOTION.max_velocity[0]
-    for (t0, a), (t1, b) in zip(h.samples[k0 - 200:], h.samples[k0 - 199:]):
+    for (t0, a), (t1, b) in zip(h.samples[k0 - 200 :], h.samples[k0 - 199 :]):
         for i in range(2):
             assert abs(b.position[i] - a.position[i]) <= vmax * (t1 - t0) + 1e-9, (t1, a, b)
     if then == "disable":

@@ -17,10 +17,15 @@ def test_admits_up_to_the_limit_per_key_and_counts_the_rest():
     assert [lim.admit("wrist/move_jp") for _ in range(2)] == [True, True]  # keys are limited separately
     assert lim.tick(0.5, 100.5) == []  # the window has not ended
     out = lim.tick(1.0, 101.0)
-    assert out == [{"stamp": 101.0, "key": "wrist/servo_cp",
-                    "message": "2 more error(s) on wrist/servo_cp held back " + ErrorLimiter.WHY}]
+    assert out == [
+        {
+            "stamp": 101.0,
+            "key": "wrist/servo_cp",
+            "message": "2 more error(s) on wrist/servo_cp held back " + ErrorLimiter.WHY,
+        }
+    ]
     assert lim.admit("wrist/servo_cp")  # a new window
-    assert lim.tick(2.5, 102.5) == []   # nothing held in it: no summary
+    assert lim.tick(2.5, 102.5) == []  # nothing held in it: no summary
 
 
 def test_the_admitted_and_summarised_counts_add_up_to_what_was_offered():

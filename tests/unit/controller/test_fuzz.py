@@ -59,15 +59,29 @@ EXAMPLES = int(os.environ.get("WRISTCTL_FUZZ_EXAMPLES", DEFAULT_EXAMPLES))
 MIN_MESSAGES = 100_000
 
 #: CRTK transitions of PROTOCOL.md a published state sequence may show (a state repeated is also allowed).
-TRANSITIONS = {("DISABLED", "ENABLED"), ("ENABLED", "PAUSED"), ("PAUSED", "ENABLED"), ("ENABLED", "DISABLED"),
-               ("PAUSED", "DISABLED"), ("FAULT", "DISABLED"), ("ENABLED", "FAULT"), ("PAUSED", "FAULT"),
-               ("DISABLED", "FAULT")}
+TRANSITIONS = {
+    ("DISABLED", "ENABLED"),
+    ("ENABLED", "PAUSED"),
+    ("PAUSED", "ENABLED"),
+    ("ENABLED", "DISABLED"),
+    ("PAUSED", "DISABLED"),
+    ("FAULT", "DISABLED"),
+    ("ENABLED", "FAULT"),
+    ("PAUSED", "FAULT"),
+    ("DISABLED", "FAULT"),
+}
 POWERED = ("ENABLED", "PAUSED")
 
 KEYS = (P.STATE_COMMAND, P.SERVO_CP, P.SERVO_JP, P.MOVE_CP, P.MOVE_JP, P.SIM_INJECT)
 #: Key weights of generated messages (state commands often, so the state machine keeps moving).
-KEY_WEIGHTS = (P.STATE_COMMAND,) * 4 + (P.SERVO_CP,) * 4 + (P.SERVO_JP,) * 3 + (P.MOVE_CP,) * 2 \
-    + (P.MOVE_JP,) * 2 + (P.SIM_INJECT,)
+KEY_WEIGHTS = (
+    (P.STATE_COMMAND,) * 4
+    + (P.SERVO_CP,) * 4
+    + (P.SERVO_JP,) * 3
+    + (P.MOVE_CP,) * 2
+    + (P.MOVE_JP,) * 2
+    + (P.SIM_INJECT,)
+)
 SERVO_RING = 1024  # as controller.service
 
 
@@ -130,37 +144,122 @@ def _num(x: float) -> str:
 HUGE_INT = "9" * 420
 HUGE_INTS = (HUGE_INT, "-" + HUGE_INT, "9" * 4000, "1" + "0" * 309, "123456789012345678901234567890")
 #: JSON literals of every type and extreme, for arbitrary values.
-ATOMS = ("0", "1", "-1", "0.5", "true", "false", "null", '""', '"x"', "1e308", "-0.0", "5e-324", "1e-320",
-         "1e999", "-1e999", "NaN", "Infinity", "-Infinity", "9223372036854775807", "9223372036854775808",
-         "-9223372036854775809", "1e15", "1e6", "1.7976931348623157e308", '"enable"', '"stall"', '"\\ud800"',
-         "[]", "{}", "1E400", "0e0", "3.141592653589793") + HUGE_INTS
-FIELDS = ("command", "direction", "theta", "phi", "orientation", "position", "seq", "stamp", "fault", "axis",
-          "on", "counts", "x", "", "Theta")
-ALLOWED = {P.STATE_COMMAND: ("command",),
-           P.SERVO_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
-           P.MOVE_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
-           P.SERVO_JP: ("position", "seq", "stamp"), P.MOVE_JP: ("position", "seq", "stamp"),
-           P.SIM_INJECT: ("fault", "axis", "on", "counts")}
+ATOMS = (
+    "0",
+    "1",
+    "-1",
+    "0.5",
+    "true",
+    "false",
+    "null",
+    '""',
+    '"x"',
+    "1e308",
+    "-0.0",
+    "5e-324",
+    "1e-320",
+    "1e999",
+    "-1e999",
+    "NaN",
+    "Infinity",
+    "-Infinity",
+    "9223372036854775807",
+    "9223372036854775808",
+    "-9223372036854775809",
+    "1e15",
+    "1e6",
+    "1.7976931348623157e308",
+    '"enable"',
+    '"stall"',
+    '"\\ud800"',
+    "[]",
+    "{}",
+    "1E400",
+    "0e0",
+    "3.141592653589793",
+) + HUGE_INTS
+FIELDS = (
+    "command",
+    "direction",
+    "theta",
+    "phi",
+    "orientation",
+    "position",
+    "seq",
+    "stamp",
+    "fault",
+    "axis",
+    "on",
+    "counts",
+    "x",
+    "",
+    "Theta",
+)
+ALLOWED = {
+    P.STATE_COMMAND: ("command",),
+    P.SERVO_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
+    P.MOVE_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
+    P.SERVO_JP: ("position", "seq", "stamp"),
+    P.MOVE_JP: ("position", "seq", "stamp"),
+    P.SIM_INJECT: ("fault", "axis", "on", "counts"),
+}
 #: Values each field must refuse (wrong type, bool or float for an integer, out of range, beyond a float).
 INVALID = {
     "command": ('"Enable"', '""', "1", "null", '["enable"]', "true", HUGE_INT, '"home "'),
     "theta": ("-0.1", "3.15", '"0.5"', "true", "null", "[0.5]", "1e999", "NaN", HUGE_INT, "{}"),
     "phi": ("1e15", "-1e7", "1000000.0001", '"0"', "false", "NaN", "Infinity", "9" * 3000, "[]"),
-    "direction": ("[0,0,0]", "[1,2]", "[1,2,3,4]", '"x"', "[true,0,1]", "[1e999,0,1]", "[NaN,0,1]",
-                  f"[{HUGE_INT},0,1]", "[-0.0,0,0]", "[[1],0,1]", "null", "{}"),
+    "direction": (
+        "[0,0,0]",
+        "[1,2]",
+        "[1,2,3,4]",
+        '"x"',
+        "[true,0,1]",
+        "[1e999,0,1]",
+        "[NaN,0,1]",
+        f"[{HUGE_INT},0,1]",
+        "[-0.0,0,0]",
+        "[[1],0,1]",
+        "null",
+        "{}",
+    ),
     "orientation": ("[0,0,0,0]", "[1,0,0]", "[1e999,0,0,0]", f"[1,{HUGE_INT},0,0]", "[false,0,0,1]", "1"),
-    "position": ("[1]", "[1,2,3]", "[true,0]", '["1",0]', f"[{HUGE_INT},0]", "[1e999,0]", "null", "[[0],0]",
-                 "[0,-Infinity]", "{}"),
-    "seq": ("1.5", "true", '"1"', "9223372036854775808", "-9223372036854775808", "9" * 3000, "[1]", "1e3",
-            "1.0"),
+    "position": (
+        "[1]",
+        "[1,2,3]",
+        "[true,0]",
+        '["1",0]',
+        f"[{HUGE_INT},0]",
+        "[1e999,0]",
+        "null",
+        "[[0],0]",
+        "[0,-Infinity]",
+        "{}",
+    ),
+    "seq": ("1.5", "true", '"1"', "9223372036854775808", "-9223372036854775808", "9" * 3000, "[1]", "1e3", "1.0"),
     "stamp": ('"0"', "true", "1e999", "1e13", "-1e13", HUGE_INT, "NaN", "[0]"),
     "fault": ('""', '"Stall"', "1", "null", '["stall"]', "true"),
     "axis": ("1.0", "0.0", "true", "false", "2", "-1", '"1"', "null", "1e0", HUGE_INT, "[0]"),
     "on": ("1", "0", '"true"', "null", "[]"),
     "counts": ("-1", "1e999", "1e7", '"3"', "true", HUGE_INT, "NaN"),
 }
-KINDS = ("valid", "valid", "extreme", "invalid", "invalid", "mutate", "mutate", "json", "bytes", "deep",
-         "hugestr", "hugenum", "duplicate", "oversized", "junk", "raise")
+KINDS = (
+    "valid",
+    "valid",
+    "extreme",
+    "invalid",
+    "invalid",
+    "mutate",
+    "mutate",
+    "json",
+    "bytes",
+    "deep",
+    "hugestr",
+    "hugenum",
+    "duplicate",
+    "oversized",
+    "junk",
+    "raise",
+)
 
 
 def _valid_fields(src, key: str, extreme: bool = False) -> list[tuple[str, str]]:
@@ -168,8 +267,12 @@ def _valid_fields(src, key: str, extreme: bool = False) -> list[tuple[str, str]]
     if key == P.STATE_COMMAND:
         return [("command", json.dumps(src.pick(("enable", "home", "pause", "resume", "disable", "reset"))))]
     if key == P.SIM_INJECT:
-        return [("fault", json.dumps(src.pick(P.INJECTABLE))), ("axis", src.pick(("0", "1"))),
-                ("on", src.pick(("true", "false"))), ("counts", _num(src.real(0.0, 50.0)))]
+        return [
+            ("fault", json.dumps(src.pick(P.INJECTABLE))),
+            ("axis", src.pick(("0", "1"))),
+            ("on", src.pick(("true", "false"))),
+            ("counts", _num(src.real(0.0, 50.0))),
+        ]
     out: list[tuple[str, str]]
     if key in (P.SERVO_JP, P.MOVE_JP):
         if extreme:
@@ -181,26 +284,61 @@ def _valid_fields(src, key: str, extreme: bool = False) -> list[tuple[str, str]]
         form = src.below(3)
         if extreme:
             if form == 0:
-                out = [("theta", src.pick(("3.141592653589793", "0", "-0.0", "1.5707963267948966"))),
-                       ("phi", src.pick(("1e6", "-1e6", "999999.9999", "0", "-3.141592653589793")))]
+                out = [
+                    ("theta", src.pick(("3.141592653589793", "0", "-0.0", "1.5707963267948966"))),
+                    ("phi", src.pick(("1e6", "-1e6", "999999.9999", "0", "-3.141592653589793"))),
+                ]
             elif form == 1:
-                out = [("direction", src.pick(("[1e300,0,1e300]", "[5e-324,0,5e-324]", "[1.7976931348623157e308,"
-                                               "1.7976931348623157e308,1.7976931348623157e308]", "[0,0,-1]",
-                                               "[1e-320,-1e-320,0]", f"[{HUGE_INTS[4]},0,1]")))]
+                out = [
+                    (
+                        "direction",
+                        src.pick(
+                            (
+                                "[1e300,0,1e300]",
+                                "[5e-324,0,5e-324]",
+                                "[1.7976931348623157e308,1.7976931348623157e308,1.7976931348623157e308]",
+                                "[0,0,-1]",
+                                "[1e-320,-1e-320,0]",
+                                f"[{HUGE_INTS[4]},0,1]",
+                            )
+                        ),
+                    )
+                ]
             else:
-                out = [("orientation", src.pick(("[1e300,0,1e300,0]", "[5e-324,5e-324,0,0]", "[0,1,0,0]",
-                                                 "[-1,0,0,0]", "[1.7976931348623157e308,1e308,0,1e308]")))]
+                out = [
+                    (
+                        "orientation",
+                        src.pick(
+                            (
+                                "[1e300,0,1e300,0]",
+                                "[5e-324,5e-324,0,0]",
+                                "[0,1,0,0]",
+                                "[-1,0,0,0]",
+                                "[1.7976931348623157e308,1e308,0,1e308]",
+                            )
+                        ),
+                    )
+                ]
         elif form == 0:
             out = [("theta", _num(src.real(0.0, 1.4))), ("phi", _num(src.real(-7.0, 7.0)))]
         elif form == 1:
             out = [("direction", f"[{_num(src.real(-1, 1))},{_num(src.real(-1, 1))},{_num(src.real(0.1, 1))}]")]
         else:
             t, p = src.real(0.0, 1.4) / 2, src.real(-3.2, 3.2)
-            out = [("orientation", f"[{_num(math.cos(t))},{_num(-math.sin(p) * math.sin(t))},"
-                                   f"{_num(math.cos(p) * math.sin(t))},{_num(src.real(-0.2, 0.2))}]")]
+            out = [
+                (
+                    "orientation",
+                    f"[{_num(math.cos(t))},{_num(-math.sin(p) * math.sin(t))},"
+                    f"{_num(math.cos(p) * math.sin(t))},{_num(src.real(-0.2, 0.2))}]",
+                )
+            ]
     if src.chance(0.5):
-        out.append(("seq", src.pick(("9223372036854775807", "-9223372036854775807", "0"))
-                    if extreme else str(src.below(10**6))))
+        out.append(
+            (
+                "seq",
+                src.pick(("9223372036854775807", "-9223372036854775807", "0")) if extreme else str(src.below(10**6)),
+            )
+        )
     if src.chance(0.3):
         out.append(("stamp", src.pick(("1e12", "-1e12", "0", "1e9")) if extreme else _num(src.real(0.0, 10.0))))
     return out
@@ -270,12 +408,27 @@ def _payload(src, key: str):
         s = "a" * src.pick((100, 1000, 3000, 5000))
         return _obj([(src.pick(ALLOWED[key]), json.dumps(s))] if src.chance(0.5) else [(s, "1")])
     if kind == "hugenum":
-        v = src.pick(("9" * 420, "9" * 3500, "-" + "9" * 4080, "1e" + "9" * 30, "0." + "0" * 3000 + "1",
-                      "1" + "0" * 400 + ".0", "9" * 5000))
+        v = src.pick(
+            (
+                "9" * 420,
+                "9" * 3500,
+                "-" + "9" * 4080,
+                "1e" + "9" * 30,
+                "0." + "0" * 3000 + "1",
+                "1" + "0" * 400 + ".0",
+                "9" * 5000,
+            )
+        )
         fields = _valid_fields(src, key)
         i = src.below(len(fields))
-        fields[i] = (fields[i][0], v if fields[i][0] not in ("direction", "position", "orientation")
-                     else f"[{v},0,1]" if fields[i][0] == "direction" else f"[{v},0]")
+        fields[i] = (
+            fields[i][0],
+            v
+            if fields[i][0] not in ("direction", "position", "orientation")
+            else f"[{v},0,1]"
+            if fields[i][0] == "direction"
+            else f"[{v},0]",
+        )
         return _obj(fields)
     if kind == "duplicate":
         fields = _valid_fields(src, key)
@@ -297,14 +450,14 @@ def _injection(src) -> bytes:
 @dataclass(frozen=True)
 class Batch:
     explicit: tuple[tuple[str, object], ...]  # drawn by hypothesis
-    bulk: int                                 # further messages from the seeded generator
-    ticks: int                                # ticks stepped after the batch is queued
+    bulk: int  # further messages from the seeded generator
+    ticks: int  # ticks stepped after the batch is queued
     dt: float
 
 
 @dataclass(frozen=True)
 class Program:
-    start: str   # "ready" (enabled and homed) or "fresh" (DISABLED)
+    start: str  # "ready" (enabled and homed) or "fresh" (DISABLED)
     faults: bool
     seed: int
     batches: tuple[Batch, ...]
@@ -321,17 +474,23 @@ def _explicit(draw, faults: bool):
 
 @st.composite
 def _batch(draw, faults: bool):
-    return Batch(explicit=tuple(draw(st.lists(_explicit(faults), max_size=4))),
-                 bulk=draw(st.integers(0, 12)) * 100, ticks=draw(st.integers(1, 20)),
-                 dt=draw(st.sampled_from((0.001, 0.001, 0.001, 0.0025, 0.02))))
+    return Batch(
+        explicit=tuple(draw(st.lists(_explicit(faults), max_size=4))),
+        bulk=draw(st.integers(0, 12)) * 100,
+        ticks=draw(st.integers(1, 20)),
+        dt=draw(st.sampled_from((0.001, 0.001, 0.001, 0.0025, 0.02))),
+    )
 
 
 @st.composite
 def programs(draw):
     faults = draw(st.booleans())
-    return Program(start=draw(st.sampled_from(("ready", "fresh"))), faults=faults,
-                   seed=draw(st.integers(0, 2**32 - 1)),
-                   batches=tuple(draw(st.lists(_batch(faults), min_size=1, max_size=6))))
+    return Program(
+        start=draw(st.sampled_from(("ready", "fresh"))),
+        faults=faults,
+        seed=draw(st.integers(0, 2**32 - 1)),
+        batches=tuple(draw(st.lists(_batch(faults), min_size=1, max_size=6))),
+    )
 
 
 # ---------------------------------------------------------------------------------- the runner
@@ -375,8 +534,13 @@ class Run:
         if program.start == "ready":
             self.h.ready()
         self.sources = {k: _Source(ring=k in SERVO) for k in KEYS}
-        self.inbox = Inbox(self.sources, CFG.controller.max_payload_bytes, per_take=64,
-                           budget_s=CFG.controller.parse_budget_s, clock=_FakeClock(2e-6))
+        self.inbox = Inbox(
+            self.sources,
+            CFG.controller.max_payload_bytes,
+            per_take=64,
+            budget_s=CFG.controller.parse_budget_s,
+            clock=_FakeClock(2e-6),
+        )
         self.injected = False
         self.last_state: str | None = None
         self.prev: tuple[bool, object] | None = None  # (powered, setpoint) after the previous tick
@@ -405,8 +569,9 @@ class Run:
     def tick(self, dt: float) -> None:
         h = self.h
         incs = self.inbox.take()
-        rejected = collections.Counter((P.key(PREFIX, i.name), str(i.command)) for i in incs
-                                       if isinstance(i.command, P.ProtocolError))
+        rejected = collections.Counter(
+            (P.key(PREFIX, i.name), str(i.command)) for i in incs if isinstance(i.command, P.ProtocolError)
+        )
         for i in incs:
             c = i.command
             if isinstance(c, P.InjectFault) and c.on and (c.fault != "encoder_noise" or c.counts > 0):
@@ -434,15 +599,17 @@ class Run:
             s = m["state"]
             self.log.append((self.h.now, P.OPERATING_STATE, m))
             if self.last_state is not None and s != self.last_state:
-                assert (self.last_state, s) in TRANSITIONS, \
+                assert (self.last_state, s) in TRANSITIONS, (
                     f"unpublished state change between {self.last_state} and {s}\n{self._tail()}"
+                )
             self.last_state = s
             if s == "FAULT":
                 assert self.injected, f"FAULT without an injected drive fault: {m['fault']}\n{self._tail()}"
         last = self.h.latest(P.OPERATING_STATE)
         now = (str(core.state), core.homed, core.busy, core.fault)
-        assert (last["state"], last["is_homed"], last["is_busy"], last["fault"]) == now, \
+        assert (last["state"], last["is_homed"], last["is_busy"], last["fault"]) == now, (
             f"state {now} not published (last published {last})\n{self._tail()}"
+        )
 
     def _check_setpoint(self, dt: float) -> None:
         sp = self.h.core.setpoint
@@ -450,14 +617,16 @@ class Run:
         for i in range(2):
             assert abs(sp.position[i]) <= LIMITS[i] + 1e-9, f"setpoint {sp} beyond the joint limits\n{self._tail()}"
             assert abs(sp.velocity[i]) <= MOTION.max_velocity[i] * (1 + 1e-9), f"velocity {sp}\n{self._tail()}"
-            assert abs(sp.acceleration[i]) <= MOTION.max_acceleration[i] * (1 + 1e-9), \
+            assert abs(sp.acceleration[i]) <= MOTION.max_acceleration[i] * (1 + 1e-9), (
                 f"acceleration {sp}\n{self._tail()}"
+            )
         if self.jerk and powered and self.prev is not None and self.prev[0]:
             a = self.prev[1]
             for i in range(2):
                 jerk = abs(sp.acceleration[i] - a.acceleration[i])
-                assert jerk <= MOTION.max_jerk[i] * dt * (1 + 1e-6) + 1e-9, \
+                assert jerk <= MOTION.max_jerk[i] * dt * (1 + 1e-6) + 1e-9, (
                     f"jerk {jerk / dt:.6g} mm/s^3 on axis {i + 1} from {a} to {sp}\n{self._tail()}"
+                )
         self.prev = (powered, sp)
 
     def _tail(self) -> str:
@@ -472,12 +641,19 @@ def _cmd(key: str, obj: dict) -> tuple[str, bytes]:
 #: Found by this fuzz (shrunk by hand from hypothesis's program): `home` is accepted while a servo stream
 #: moves the setpoint; the setpoint goes on accelerating while the drive homes, then jumps to rest at the
 #: measured position when homing ends (700 mm/s^2 to 0 in 1 ms: 7e5 mm/s^3, limit 1e5).
-HOME_WHILE_STREAMING = Program(start="ready", faults=False, seed=0, batches=(
-    Batch(explicit=(_cmd(P.SERVO_JP, {"position": [1.0, 0.0]}),), bulk=0, ticks=5, dt=0.001),
-    Batch(explicit=(_cmd(P.STATE_COMMAND, {"command": "home"}),), bulk=0, ticks=20, dt=0.001)))
+HOME_WHILE_STREAMING = Program(
+    start="ready",
+    faults=False,
+    seed=0,
+    batches=(
+        Batch(explicit=(_cmd(P.SERVO_JP, {"position": [1.0, 0.0]}),), bulk=0, ticks=5, dt=0.001),
+        Batch(explicit=(_cmd(P.STATE_COMMAND, {"command": "home"}),), bulk=0, ticks=20, dt=0.001),
+    ),
+)
 
-_SETTINGS = dict(deadline=None, derandomize=True, database=None, print_blob=True,
-                 suppress_health_check=list(HealthCheck))
+_SETTINGS = dict(
+    deadline=None, derandomize=True, database=None, print_blob=True, suppress_health_check=list(HealthCheck)
+)
 
 
 @settings(max_examples=EXAMPLES, phases=(Phase.explicit, Phase.generate, Phase.shrink), **_SETTINGS)
@@ -493,8 +669,10 @@ def test_fuzz_the_command_path():
     t0 = time.perf_counter()
     _fuzz()
     STATS["seconds"] = time.perf_counter() - t0
-    print(f"\nfuzz: {STATS['messages']} messages, {STATS['ticks']} ticks, {STATS['injected']} programs with "
-          f"injected faults, {STATS['seconds']:.1f} s")
+    print(
+        f"\nfuzz: {STATS['messages']} messages, {STATS['ticks']} ticks, {STATS['injected']} programs with "
+        f"injected faults, {STATS['seconds']:.1f} s"
+    )
     assert STATS["messages"] >= MIN_MESSAGES * EXAMPLES / DEFAULT_EXAMPLES, STATS
 
 

@@ -81,8 +81,13 @@ def test_the_budget_is_shared_so_a_flood_on_one_key_cannot_starve_the_others():
     flood = Fifo([_state("pause")] * 1000, clock, cost=u)
     moves = Fifo([_jp(k) for k in range(10)], clock, cost=u)
     servo = Fifo([_jp(k) for k in range(10)], clock, cost=u)
-    inbox = Inbox({P.STATE_COMMAND: flood, P.MOVE_JP: moves, P.SERVO_JP: servo}, max_bytes=4096, per_take=64,
-                  budget_s=6 * u, clock=clock)
+    inbox = Inbox(
+        {P.STATE_COMMAND: flood, P.MOVE_JP: moves, P.SERVO_JP: servo},
+        max_bytes=4096,
+        per_take=64,
+        budget_s=6 * u,
+        clock=clock,
+    )
     items = inbox.take()
     names = [i.name for i in items]
     # a budget of 6 sample costs over three keys: the flood may use it up to 2, moves up to 4, the servo stream
@@ -103,8 +108,10 @@ def test_the_budget_is_shared_so_a_flood_on_one_key_cannot_starve_the_others():
 
 def test_each_key_gets_its_first_sample_even_when_the_budget_is_spent():
     clock = Clock()
-    srcs = {name: Fifo([_state("home") if name == P.STATE_COMMAND else _jp(1)] * 3, clock, cost=1.0)
-            for name in (P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP)}
+    srcs = {
+        name: Fifo([_state("home") if name == P.STATE_COMMAND else _jp(1)] * 3, clock, cost=1.0)
+        for name in (P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP)
+    }
     inbox = Inbox(srcs, max_bytes=4096, per_take=64, budget_s=0.00025, clock=clock)
     items = [i for i in inbox.take() if not isinstance(i.command, P.ProtocolError)]
     assert [i.name for i in items] == [P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP]
@@ -176,12 +183,15 @@ def test_a_poll_that_raises_is_reported_on_its_key_and_the_others_go_on(exc):
     assert broken.calls == 2  # but again in the next
 
 
-@pytest.mark.parametrize("junk, needle", [
-    ("text", "payload must be bytes, got str"),
-    (42, "payload must be bytes, got int"),
-    (["x"], "payload must be bytes, got list"),
-    (P.Oversized, "payload must be bytes, got type"),
-])
+@pytest.mark.parametrize(
+    "junk, needle",
+    [
+        ("text", "payload must be bytes, got str"),
+        (42, "payload must be bytes, got int"),
+        (["x"], "payload must be bytes, got list"),
+        (P.Oversized, "payload must be bytes, got type"),
+    ],
+)
 def test_a_poll_that_returns_junk_is_reported_on_its_key(junk, needle):
     inbox = _inbox({P.MOVE_CP: Fifo([junk, b'{"theta": 0.1, "phi": 0}'])})
     items = inbox.take()
@@ -191,8 +201,10 @@ def test_a_poll_that_returns_junk_is_reported_on_its_key(junk, needle):
 
 def test_take_survives_a_parser_that_raises(monkeypatch):
     """parse is total; should it ever raise something else, the Inbox still reports instead of raising."""
+
     def bad_parse(name, payload, max_bytes):
         raise OverflowError("boom")
+
     monkeypatch.setattr(P, "parse", bad_parse)
     items = _inbox({P.SERVO_CP: Fifo([b"{}"])}).take()
     assert len(items) == 1 and "internal error while parsing (OverflowError)" in str(items[0].command)
@@ -205,15 +217,26 @@ def test_the_embedded_configuration_bounds_payloads_and_parse_time():
     assert c.parse_budget_s == 0.00025 and c.parse_budget_s < 1.0 / c.rate_hz
 
 
-@pytest.mark.parametrize("old, new, match", [
-    (r"^parse_budget_s = .*$", "parse_budget_s = 0.0", r"controller.toml: parse_budget_s: must be positive"),
-    (r"^parse_budget_s = .*$", "parse_budget_s = 0.001", r"parse_budget_s: 0.001 s is not shorter than the loop "
-                                                         r"period 0.001 s"),
-    (r"^parse_budget_s = .*$", 'parse_budget_s = "fast"', r"parse_budget_s: must be a number"),
-    (r"^parse_budget_s = .*$", "", r"parse_budget_s: missing key"),
-    (r"^max_payload_bytes = .*$", "max_payload_bytes = 1048576", r"max_payload_bytes: 1048576 is above the maximum"),
-    (r"^max_payload_bytes = .*$", "max_payload_bytes = 4096.0", r"max_payload_bytes: must be an integer"),
-])
+@pytest.mark.parametrize(
+    "old, new, match",
+    [
+        (r"^parse_budget_s = .*$", "parse_budget_s = 0.0", r"controller.toml: parse_budget_s: must be positive"),
+        (
+            r"^parse_budget_s = .*$",
+            "parse_budget_s = 0.001",
+            r"parse_budget_s: 0.001 s is not shorter than the loop "
+            r"period 0.001 s",
+        ),
+        (r"^parse_budget_s = .*$", 'parse_budget_s = "fast"', r"parse_budget_s: must be a number"),
+        (r"^parse_budget_s = .*$", "", r"parse_budget_s: missing key"),
+        (
+            r"^max_payload_bytes = .*$",
+            "max_payload_bytes = 1048576",
+            r"max_payload_bytes: 1048576 is above the maximum",
+        ),
+        (r"^max_payload_bytes = .*$", "max_payload_bytes = 4096.0", r"max_payload_bytes: must be an integer"),
+    ],
+)
 def test_bad_budget_and_payload_bound_are_refused_naming_the_key(cfgdir, old, new, match):
     path = cfgdir / "controller.toml"
     text = path.read_text()

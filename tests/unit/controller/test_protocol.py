@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 
-NINES = "9" * 420           # an integer literal beyond a float (1e420)
-DIGITS = "9" * 5000          # beyond Python's int-digit limit (4300)
+NINES = "9" * 420  # an integer literal beyond a float (1e420)
+DIGITS = "9" * 5000  # beyond Python's int-digit limit (4300)
 
 
 def _rejects(name: str, payload: bytes | str, *needles: str, max_bytes: int = P.MAX_PAYLOAD_BYTES) -> str:
@@ -34,38 +34,51 @@ def _rejects(name: str, payload: bytes | str, *needles: str, max_bytes: int = P.
 
 
 # ------------------------------------------------------------------ item 1: numbers beyond a float
-@pytest.mark.parametrize("name, payload, field", [
-    (P.SERVO_JP, f'{{"position": [{NINES}, 0]}}', "position[0]"),
-    (P.MOVE_JP, f'{{"position": [0, -{NINES}]}}', "position[1]"),
-    (P.MOVE_CP, f'{{"theta": {NINES}, "phi": 0}}', "'theta'"),
-    (P.SERVO_CP, f'{{"theta": 0.5, "phi": {NINES}}}', "'phi'"),
-    (P.SERVO_CP, f'{{"direction": [0, {NINES}, 1]}}', "direction[1]"),
-    (P.SERVO_CP, f'{{"orientation": [{NINES}, 0, 0, 0]}}', "orientation[0]"),
-    (P.SERVO_CP, f'{{"direction": [0, 0, 1], "stamp": {NINES}}}', "'stamp'"),
-    (P.SIM_INJECT, f'{{"fault": "encoder_noise", "counts": {NINES}}}', "'counts'"),
-    (P.SERVO_JP, '{"position": [1e999, 0]}', "position[0]"),
-    (P.SERVO_CP, '{"theta": 1E400, "phi": 0}', "'theta'"),
-])
+@pytest.mark.parametrize(
+    "name, payload, field",
+    [
+        (P.SERVO_JP, f'{{"position": [{NINES}, 0]}}', "position[0]"),
+        (P.MOVE_JP, f'{{"position": [0, -{NINES}]}}', "position[1]"),
+        (P.MOVE_CP, f'{{"theta": {NINES}, "phi": 0}}', "'theta'"),
+        (P.SERVO_CP, f'{{"theta": 0.5, "phi": {NINES}}}', "'phi'"),
+        (P.SERVO_CP, f'{{"direction": [0, {NINES}, 1]}}', "direction[1]"),
+        (P.SERVO_CP, f'{{"orientation": [{NINES}, 0, 0, 0]}}', "orientation[0]"),
+        (P.SERVO_CP, f'{{"direction": [0, 0, 1], "stamp": {NINES}}}', "'stamp'"),
+        (P.SIM_INJECT, f'{{"fault": "encoder_noise", "counts": {NINES}}}', "'counts'"),
+        (P.SERVO_JP, '{"position": [1e999, 0]}', "position[0]"),
+        (P.SERVO_CP, '{"theta": 1E400, "phi": 0}', "'theta'"),
+    ],
+)
 def test_numbers_beyond_a_float_are_rejected_naming_the_field(name, payload, field):
     _rejects(name, payload, f"field {field}")
 
 
-@pytest.mark.parametrize("name, payload, field", [
-    (P.SERVO_CP, f'{{"direction": [0, 0, 1], "seq": {DIGITS}}}', "'seq'"),
-    (P.SERVO_JP, f'{{"position": [0, 0], "seq": -{DIGITS}}}', "'seq'"),
-    (P.STATE_COMMAND, f'{{"command": {DIGITS}}}', "'command'"),
-    (P.SERVO_JP, f'{{"position": [{DIGITS}, 0]}}', "position[0]"),
-    (P.SIM_INJECT, f'{{"fault": "stall", "axis": {DIGITS}}}', "'axis'"),
-    (P.SERVO_CP, f'{{"x": {DIGITS}}}', "'x'"),
-])
+@pytest.mark.parametrize(
+    "name, payload, field",
+    [
+        (P.SERVO_CP, f'{{"direction": [0, 0, 1], "seq": {DIGITS}}}', "'seq'"),
+        (P.SERVO_JP, f'{{"position": [0, 0], "seq": -{DIGITS}}}', "'seq'"),
+        (P.STATE_COMMAND, f'{{"command": {DIGITS}}}', "'command'"),
+        (P.SERVO_JP, f'{{"position": [{DIGITS}, 0]}}', "position[0]"),
+        (P.SIM_INJECT, f'{{"fault": "stall", "axis": {DIGITS}}}', "'axis'"),
+        (P.SERVO_CP, f'{{"x": {DIGITS}}}', "'x'"),
+    ],
+)
 def test_integers_of_thousands_of_digits_are_rejected_naming_the_field(name, payload, field):
     assert field in _rejects(name, payload)
 
 
-@pytest.mark.parametrize("seq, ok", [
-    (2**63 - 1, True), (-(2**63 - 1), True), (0, True),
-    (2**63, False), (-(2**63), False), (10**19, False),
-])
+@pytest.mark.parametrize(
+    "seq, ok",
+    [
+        (2**63 - 1, True),
+        (-(2**63 - 1), True),
+        (0, True),
+        (2**63, False),
+        (-(2**63), False),
+        (10**19, False),
+    ],
+)
 def test_seq_is_a_signed_64_bit_integer(seq, ok):
     payload = json.dumps({"position": [0.0, 0.0], "seq": seq})
     if ok:
@@ -84,8 +97,9 @@ def test_large_integers_that_fit_a_float_are_read_as_numbers():
     assert g.position == (1.2345678901234568e29, 0.0)  # clamped later by the core, like any large position
 
 
-@pytest.mark.parametrize("stamp, ok", [(1.7e9, True), (0.0, True), (-1e12, True), (1e12, True),
-                                       (1.0000001e12, False), (-1e300, False)])
+@pytest.mark.parametrize(
+    "stamp, ok", [(1.7e9, True), (0.0, True), (-1e12, True), (1e12, True), (1.0000001e12, False), (-1e300, False)]
+)
 def test_stamp_is_bounded(stamp, ok):
     payload = json.dumps({"theta": 0.1, "phi": 0.0, "stamp": stamp})
     if ok:
@@ -101,12 +115,15 @@ def test_duplicate_fields_are_rejected_naming_the_field():
     _rejects(P.SIM_INJECT, '{"fault": "stall", "on": true, "on": false}', "field 'on' appears more than once")
 
 
-@pytest.mark.parametrize("payload", [
-    b"[" * 100_000 + b"]" * 100_000,            # beyond the recursion limit
-    b"[" * 900 + b"]" * 900,                    # within it, but a deep structure to print
-    b'{"position": ' + b"[" * 40 + b"0" + b"]" * 40 + b"}",
-    b'{"a": ' * 40 + b"1" + b"}" * 40,
-])
+@pytest.mark.parametrize(
+    "payload",
+    [
+        b"[" * 100_000 + b"]" * 100_000,  # beyond the recursion limit
+        b"[" * 900 + b"]" * 900,  # within it, but a deep structure to print
+        b'{"position": ' + b"[" * 40 + b"0" + b"]" * 40 + b"}",
+        b'{"a": ' * 40 + b"1" + b"}" * 40,
+    ],
+)
 def test_deep_nesting_is_rejected_before_decoding(payload):
     _rejects(P.SERVO_JP, payload, "nests too deeply", max_bytes=len(payload))
 
@@ -121,27 +138,33 @@ def test_huge_strings_are_rejected_with_a_short_message():
         assert len(text) < 400, len(text)
 
 
-@pytest.mark.parametrize("payload, needle", [
-    (b"[1, 2]", "must be a JSON object, got list"),
-    (b'"enable"', "must be a JSON object, got str"),
-    (b"null", "must be a JSON object, got NoneType"),
-    (DIGITS.encode(), "must be a JSON object, got int"),
-    (b"", "malformed JSON"),
-    (b"\xff", "not UTF-8"),
-    (b'{"theta": NaN, "phi": 0}', "NaN is not a finite number"),
-])
+@pytest.mark.parametrize(
+    "payload, needle",
+    [
+        (b"[1, 2]", "must be a JSON object, got list"),
+        (b'"enable"', "must be a JSON object, got str"),
+        (b"null", "must be a JSON object, got NoneType"),
+        (DIGITS.encode(), "must be a JSON object, got int"),
+        (b"", "malformed JSON"),
+        (b"\xff", "not UTF-8"),
+        (b'{"theta": NaN, "phi": 0}', "NaN is not a finite number"),
+    ],
+)
 def test_payloads_that_are_no_object_are_rejected(payload, needle):
     _rejects(P.SERVO_CP, payload, needle)
 
 
-@pytest.mark.parametrize("name, payload, needle", [
-    (P.SERVO_CP, "text", "payload must be bytes, got str"),
-    (P.SERVO_CP, None, "payload must be bytes, got NoneType"),
-    (P.SERVO_CP, 42, "payload must be bytes, got int"),
-    ("servo_cq", b"{}", "unknown command key 'servo_cq'"),
-    (None, b"{}", "unknown command key None"),
-    (["servo_cp"], b"{}", "unknown command key"),
-])
+@pytest.mark.parametrize(
+    "name, payload, needle",
+    [
+        (P.SERVO_CP, "text", "payload must be bytes, got str"),
+        (P.SERVO_CP, None, "payload must be bytes, got NoneType"),
+        (P.SERVO_CP, 42, "payload must be bytes, got int"),
+        ("servo_cq", b"{}", "unknown command key 'servo_cq'"),
+        (None, b"{}", "unknown command key None"),
+        (["servo_cp"], b"{}", "unknown command key"),
+    ],
+)
 def test_parse_refuses_what_is_not_a_payload_of_a_command_key(name, payload, needle):
     with pytest.raises(P.ProtocolError, match="rejected") as e:
         P.parse(name, payload)  # type: ignore[arg-type]
@@ -153,18 +176,21 @@ def test_bytearray_and_memoryview_are_payloads():
     assert P.parse(P.STATE_COMMAND, memoryview(b'{"command": "home"}')) == P.StateCommand("home")
 
 
-@pytest.mark.parametrize("name, payload, needle", [
-    (P.STATE_COMMAND, '{"command": true}', "field 'command' = True is not one of"),
-    (P.STATE_COMMAND, '{"command": ["enable"]}', "field 'command' = ['enable'] is not one of"),
-    (P.SERVO_CP, '{"theta": true, "phi": 0}', "field 'theta' must be a number"),
-    (P.SERVO_CP, '{"theta": "0.5", "phi": 0}', "field 'theta' must be a number"),
-    (P.SERVO_CP, '{"direction": [0, false, 1]}', "field direction[1] must be a number"),
-    (P.SERVO_CP, '{"direction": {"x": 1}}', "field 'direction' must be a list of 3 numbers"),
-    (P.SERVO_CP, '{"orientation": [1, 0, 0, "0"]}', "field orientation[3] must be a number"),
-    (P.SERVO_JP, '{"position": [0, [0]]}', "field position[1] must be a number"),
-    (P.SERVO_JP, '{"position": [0, 0], "stamp": true}', "field 'stamp' must be a number"),
-    (P.SERVO_JP, '{"position": [0, 0], "seq": false}', "field 'seq' must be an integer"),
-])
+@pytest.mark.parametrize(
+    "name, payload, needle",
+    [
+        (P.STATE_COMMAND, '{"command": true}', "field 'command' = True is not one of"),
+        (P.STATE_COMMAND, '{"command": ["enable"]}', "field 'command' = ['enable'] is not one of"),
+        (P.SERVO_CP, '{"theta": true, "phi": 0}', "field 'theta' must be a number"),
+        (P.SERVO_CP, '{"theta": "0.5", "phi": 0}', "field 'theta' must be a number"),
+        (P.SERVO_CP, '{"direction": [0, false, 1]}', "field direction[1] must be a number"),
+        (P.SERVO_CP, '{"direction": {"x": 1}}', "field 'direction' must be a list of 3 numbers"),
+        (P.SERVO_CP, '{"orientation": [1, 0, 0, "0"]}', "field orientation[3] must be a number"),
+        (P.SERVO_JP, '{"position": [0, [0]]}', "field position[1] must be a number"),
+        (P.SERVO_JP, '{"position": [0, 0], "stamp": true}', "field 'stamp' must be a number"),
+        (P.SERVO_JP, '{"position": [0, 0], "seq": false}', "field 'seq' must be an integer"),
+    ],
+)
 def test_wrong_types_are_rejected_naming_the_field(name, payload, needle):
     _rejects(name, payload, needle)
 
@@ -174,10 +200,40 @@ _JSON = st.recursive(
     lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=10), inner, max_size=5),
     max_leaves=10,
 )
-_LITERALS = st.sampled_from([NINES, "-" + NINES, DIGITS, "1e999", "NaN", "-Infinity", "5e-324", "2e308", '"\\ud800"',
-                             "9223372036854775808", "[" * 50 + "]" * 50, '{"a":1,"a":2}', "-0"])
-_FIELDS = st.sampled_from(["command", "direction", "theta", "phi", "orientation", "position", "seq", "stamp",
-                           "fault", "axis", "on", "counts", "x"])
+_LITERALS = st.sampled_from(
+    [
+        NINES,
+        "-" + NINES,
+        DIGITS,
+        "1e999",
+        "NaN",
+        "-Infinity",
+        "5e-324",
+        "2e308",
+        '"\\ud800"',
+        "9223372036854775808",
+        "[" * 50 + "]" * 50,
+        '{"a":1,"a":2}',
+        "-0",
+    ]
+)
+_FIELDS = st.sampled_from(
+    [
+        "command",
+        "direction",
+        "theta",
+        "phi",
+        "orientation",
+        "position",
+        "seq",
+        "stamp",
+        "fault",
+        "axis",
+        "on",
+        "counts",
+        "x",
+    ]
+)
 
 
 def _fieldwise():
@@ -185,12 +241,15 @@ def _fieldwise():
     scalar = st.one_of(_LITERALS, _JSON.map(json.dumps))
     value = st.one_of(scalar, st.lists(scalar, max_size=4).map(lambda v: f"[{','.join(v)}]"))
     return st.lists(st.tuples(_FIELDS, value), max_size=5).map(
-        lambda kv: ("{" + ",".join(f'"{k}":{v}' for k, v in kv) + "}").encode())
+        lambda kv: ("{" + ",".join(f'"{k}":{v}' for k, v in kv) + "}").encode()
+    )
 
 
 @settings(max_examples=400, deadline=None, derandomize=True, database=None, suppress_health_check=list(HealthCheck))
-@given(name=st.sampled_from(P.COMMAND_KEYS + (P.SIM_INJECT,)),
-       payload=st.one_of(st.binary(max_size=300), _JSON.map(lambda v: json.dumps(v).encode()), _fieldwise()))
+@given(
+    name=st.sampled_from(P.COMMAND_KEYS + (P.SIM_INJECT,)),
+    payload=st.one_of(st.binary(max_size=300), _JSON.map(lambda v: json.dumps(v).encode()), _fieldwise()),
+)
 def test_parse_is_total(name, payload):
     """Whatever the payload, parse returns a command or raises ProtocolError (never anything else)."""
     try:
@@ -220,8 +279,9 @@ def test_oversized_marker_and_long_payloads_are_rejected_unread():
 def test_default_payload_bound_is_generous_for_any_valid_command():
     cfg = load_config().controller
     assert cfg.max_payload_bytes == 4096
-    longest = json.dumps({"orientation": [-1.2345678901234567e-100] * 4, "seq": -(2**63 - 1),
-                          "stamp": -9.876543210987654e11})
+    longest = json.dumps(
+        {"orientation": [-1.2345678901234567e-100] * 4, "seq": -(2**63 - 1), "stamp": -9.876543210987654e11}
+    )
     assert len(longest) < 300
     assert isinstance(P.parse(P.SERVO_CP, longest.encode(), cfg.max_payload_bytes), P.CartesianGoal)
 
@@ -247,14 +307,17 @@ def test_phi_bound_keeps_the_model_exact(inconstant):
     assert max(abs(a.q - b.q)) < 1e-9
 
 
-@pytest.mark.parametrize("direction, theta, phi", [
-    ([1e300, 0, 1e300], math.pi / 4, 0.0),
-    ([0, 1.7976931348623157e308, 1.7976931348623157e308], math.pi / 4, math.pi / 2),
-    ([1.7976931348623157e308] * 3, math.atan(math.sqrt(2)), math.pi / 4),
-    ([5e-324, 0, 5e-324], math.pi / 4, 0.0),
-    ([1e-320, -1e-320, 0], math.pi / 2, -math.pi / 4),
-    ([-1e300, 0, 0], math.pi / 2, math.pi),
-])
+@pytest.mark.parametrize(
+    "direction, theta, phi",
+    [
+        ([1e300, 0, 1e300], math.pi / 4, 0.0),
+        ([0, 1.7976931348623157e308, 1.7976931348623157e308], math.pi / 4, math.pi / 2),
+        ([1.7976931348623157e308] * 3, math.atan(math.sqrt(2)), math.pi / 4),
+        ([5e-324, 0, 5e-324], math.pi / 4, 0.0),
+        ([1e-320, -1e-320, 0], math.pi / 2, -math.pi / 4),
+        ([-1e300, 0, 0], math.pi / 2, math.pi),
+    ],
+)
 def test_directions_of_extreme_magnitude_give_the_right_angles(direction, theta, phi):
     g = P.parse(P.SERVO_CP, json.dumps({"direction": direction}).encode())
     assert g.theta == pytest.approx(theta, abs=1e-12) and g.phi == pytest.approx(phi, abs=1e-12)
@@ -281,20 +344,24 @@ def test_inject_axis_must_be_the_integer_0_or_1(axis):
 
 def test_inject_accepts_its_valid_forms():
     assert P.parse(P.SIM_INJECT, b'{"fault": "stall", "axis": 1}') == P.InjectFault("stall", 1, True, 0.0)
-    assert P.parse(P.SIM_INJECT, b'{"fault": "encoder_noise", "axis": 0, "on": false, "counts": 3}') == \
-        P.InjectFault("encoder_noise", 0, False, 3.0)
+    assert P.parse(P.SIM_INJECT, b'{"fault": "encoder_noise", "axis": 0, "on": false, "counts": 3}') == P.InjectFault(
+        "encoder_noise", 0, False, 3.0
+    )
     assert type(P.parse(P.SIM_INJECT, b'{"fault": "stall", "axis": 1}').axis) is int
 
 
-@pytest.mark.parametrize("payload, needle", [
-    ('{"fault": "stall", "on": 1}', "field 'on'"),
-    ('{"fault": "stall", "on": "true"}', "field 'on'"),
-    ('{"fault": "encoder_noise", "counts": true}', "field 'counts' must be a number"),
-    ('{"fault": "encoder_noise", "counts": -1}', "field 'counts' = -1.0 is outside"),
-    ('{"fault": "encoder_noise", "counts": 1e300}', "field 'counts' = 1e+300 is outside"),
-    ('{"fault": true}', "field 'fault'"),
-    ('{"fault": ["stall"]}', "field 'fault'"),
-    ('{"axis": 0}', "field 'fault' is missing"),
-])
+@pytest.mark.parametrize(
+    "payload, needle",
+    [
+        ('{"fault": "stall", "on": 1}', "field 'on'"),
+        ('{"fault": "stall", "on": "true"}', "field 'on'"),
+        ('{"fault": "encoder_noise", "counts": true}', "field 'counts' must be a number"),
+        ('{"fault": "encoder_noise", "counts": -1}', "field 'counts' = -1.0 is outside"),
+        ('{"fault": "encoder_noise", "counts": 1e300}', "field 'counts' = 1e+300 is outside"),
+        ('{"fault": true}', "field 'fault'"),
+        ('{"fault": ["stall"]}', "field 'fault'"),
+        ('{"axis": 0}', "field 'fault' is missing"),
+    ],
+)
 def test_inject_fields_have_their_own_types(payload, needle):
     _rejects(P.SIM_INJECT, payload, needle)

@@ -103,8 +103,13 @@ def test_sampling_late_continues_the_plan_without_a_jump():
 
 
 @settings(max_examples=40, deadline=None, derandomize=True)
-@given(st.lists(st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(-12, 12), st.floats(-12, 12),
-                          st.integers(1, 80)), min_size=1, max_size=20))
+@given(
+    st.lists(
+        st.tuples(st.floats(-4, 4), st.floats(-4, 4), st.floats(-12, 12), st.floats(-12, 12), st.integers(1, 80)),
+        min_size=1,
+        max_size=20,
+    )
+)
 def test_any_sequence_of_plans_keeps_the_setpoint_within_the_limits(plans):
     s = _smoother()
     t = 0.0

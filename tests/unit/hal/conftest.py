@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import pytest
 
@@ -21,8 +21,12 @@ class Runner:
         self.states: list[MotorState] = []
         self.statuses = []
 
-    def run(self, seconds: float, command: Callable[[float], MotorCommand | None] | MotorCommand | None = None,
-            until: Callable[[MotorState], bool] | None = None) -> MotorState:
+    def run(
+        self,
+        seconds: float,
+        command: Callable[[float], MotorCommand | None] | MotorCommand | None = None,
+        until: Callable[[MotorState], bool] | None = None,
+    ) -> MotorState:
         n = int(round(seconds / self.dt))
         st = self.b.read(self.t, 0.0)
         for _ in range(n):

@@ -63,11 +63,14 @@ def faulted(c: Clock, seconds: float = 1.0, **kw):
 
 
 # ------------------------------------------------------------------ each drive fault: FAULT, its cause, reset refused
-@pytest.mark.parametrize("code, word, fault", [
-    (0x4310, "excess temperature drive (EMCY 0x4310", FaultCode.INTERNAL),
-    (0x2310, "continuous overcurrent (EMCY 0x2310", FaultCode.INTERNAL),
-    (0xFF42, "device specific error (EMCY 0xFF42", FaultCode.INTERNAL),
-])
+@pytest.mark.parametrize(
+    "code, word, fault",
+    [
+        (0x4310, "excess temperature drive (EMCY 0x4310", FaultCode.INTERNAL),
+        (0x2310, "continuous overcurrent (EMCY 0x2310", FaultCode.INTERNAL),
+        (0xFF42, "device specific error (EMCY 0xFF42", FaultCode.INTERNAL),
+    ],
+)
 def test_an_emcy_faults_naming_its_code_and_reset_is_refused_until_the_drive_says_it_has_gone(drive, code, word, fault):
     c = homed(drive)
     drive.inject_drive_error(1, code)
@@ -220,9 +223,11 @@ def test_enable_steps_the_state_machine_one_transition_per_sync_and_disable_quic
         c.run(0.001, write=False)
         seen.append((emu.state, emu.cw))
     order = [x for k, x in enumerate(seen) if k == 0 or x != seen[k - 1]]
-    assert order[:3] == [(c4.State.OPERATION_ENABLED, c4.ENABLE_OPERATION),  # the period the request went out in
-                         (c4.State.QUICK_STOP_ACTIVE, c4.QUICK_STOP),  # braking, powered
-                         (c4.State.SWITCH_ON_DISABLED, c4.QUICK_STOP)], order  # stopped: the drive (0x605A = 2) ...
+    assert order[:3] == [
+        (c4.State.OPERATION_ENABLED, c4.ENABLE_OPERATION),  # the period the request went out in
+        (c4.State.QUICK_STOP_ACTIVE, c4.QUICK_STOP),  # braking, powered
+        (c4.State.SWITCH_ON_DISABLED, c4.QUICK_STOP),
+    ], order  # stopped: the drive (0x605A = 2) ...
     assert order[3] == (c4.State.SWITCH_ON_DISABLED, c4.DISABLE_VOLTAGE)  # ... and the master's disable voltage
     assert c.st.lifecycle is Lifecycle.DISABLED and not any(a.enabled for a in c.st.axes)
 
@@ -273,8 +278,9 @@ def test_method_37_homes_where_the_axis_is():
 
 def test_no_drive_on_the_bus_is_a_hal_error_naming_the_node():
     cfg = load_config()
-    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, channel="nobody-here",
-                                                                   sdo_timeout_s=0.05))
+    hal = dataclasses.replace(
+        cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, channel="nobody-here", sdo_timeout_s=0.05)
+    )
     from wristctl.hal import HalError
 
     with pytest.raises(HalError, match="node 1 .*no answer to an SDO read of the device type 0x1000"):
@@ -307,11 +313,11 @@ def test_the_canopen_table_is_validated(tmp_path):
 
     cfg_dir = Path(load_config.__code__.co_filename).parent
     text = (cfg_dir / "hal.toml").read_text()
-    for bad, match in ((("node_ids = [1, 2]", "node_ids = [1, 1]"), "two different node ids"),
-                       (("eds = [\"cia402-emulator.eds\", \"cia402-emulator.eds\"]", "eds = [\"x.eds\", \"y.eds\"]"),
-                        "is not a file"),
-                       (("heartbeat_timeout_s = 0.06", "heartbeat_timeout_s = 0.01"),
-                        "must exceed heartbeat_period_s")):
+    for bad, match in (
+        (("node_ids = [1, 2]", "node_ids = [1, 1]"), "two different node ids"),
+        (('eds = ["cia402-emulator.eds", "cia402-emulator.eds"]', 'eds = ["x.eds", "y.eds"]'), "is not a file"),
+        (("heartbeat_timeout_s = 0.06", "heartbeat_timeout_s = 0.01"), "must exceed heartbeat_period_s"),
+    ):
         assert bad[0] in text
         tmp = tmp_path
         (tmp / "hal.toml").write_text(text.replace(*bad))
@@ -333,8 +339,9 @@ def test_backends_are_entry_points_and_listed_by_the_command_line():
     assert {"sim", "canopen"} <= set(backend_names())
     rows = {name: origin for name, origin, _ in describe_backends()}
     assert "wristctl.hal.canopen:CanOpenBackend" in rows["canopen"]
-    out = subprocess.run([str(Path(sys.executable).with_name("wristctl")), "backends"], capture_output=True,
-                         text=True, timeout=60)
+    out = subprocess.run(
+        [str(Path(sys.executable).with_name("wristctl")), "backends"], capture_output=True, text=True, timeout=60
+    )
     assert out.returncode == 0 and "canopen" in out.stdout and "sim" in out.stdout and "CiA 402" in out.stdout
 
 

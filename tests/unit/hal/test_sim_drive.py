@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wristctl.hal import FaultCode, Lifecycle, MotorCommand, backend_names, wire_displacements
 from tests.unit.hal.conftest import Runner, make_sim
+from wristctl.hal import FaultCode, Lifecycle, MotorCommand, backend_names, wire_displacements
 
 
 def test_registry_and_wire_mapping():

@@ -44,8 +44,20 @@ def test_compare_fit_and_workspace(capsys, tmp_path):
 def test_twin_from_the_command_line(capsys, tmp_path):
     fk = json.loads(_run(capsys, "kin", "fk", "2", "0", "--model", "twin", "--json"))
     assert abs(fk["theta_deg"] - 66.1) < 1.5
-    cmp_ = json.loads(_run(capsys, "kin", "compare", "--reference", "twin", "--grid", "5", "--json",
-                           "--plot", str(tmp_path / "err.png")).splitlines()[0])
+    cmp_ = json.loads(
+        _run(
+            capsys,
+            "kin",
+            "compare",
+            "--reference",
+            "twin",
+            "--grid",
+            "5",
+            "--json",
+            "--plot",
+            str(tmp_path / "err.png"),
+        ).splitlines()[0]
+    )
     assert len(cmp_["table"]) == 18
     assert cmp_["summary"]["inconstant"]["rms_mm"] < cmp_["summary"]["constant"]["rms_mm"]
     assert (tmp_path / "err.png").exists()

@@ -144,8 +144,23 @@ def test_command_line(capsys, tmp_path, twin):
     assert ik["q"] == pytest.approx([2.0, 0.0], abs=1e-9) and not ik["saturated"]
     sat = json.loads(_run(capsys, "kin", "ik", "150", "30", "--model", "fitted", "--json"))
     assert sat["saturated"] and max(abs(x) for x in sat["q"]) == pytest.approx(3.0)
-    out = _run(capsys, "kin", "identify", "--model", "fitted", "--from", "twin", "--nodes", "8", "--degree", "6",
-               "--check-grid", "9", "--out", str(tmp_path / "f.json"))
+    out = _run(
+        capsys,
+        "kin",
+        "identify",
+        "--model",
+        "fitted",
+        "--from",
+        "twin",
+        "--nodes",
+        "8",
+        "--degree",
+        "6",
+        "--check-grid",
+        "9",
+        "--out",
+        str(tmp_path / "f.json"),
+    )
     assert "against the twin on a 9 x 9 grid (0 points shared" in out and FittedCoefficients.load(tmp_path / "f.json")
     out = _run(capsys, "kin", "plan", "--nodes", "4", "--out", str(tmp_path / "plan.csv"))
     assert len((tmp_path / "plan.csv").read_text().splitlines()) == 17

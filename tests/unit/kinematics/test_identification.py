@@ -13,7 +13,14 @@ from tests.conftest import copy_config
 from wristctl.config import load_config
 from wristctl.kinematics import load_model
 from wristctl.kinematics.comparison import compare_with_twin
-from wristctl.kinematics.identification import grid, identify, model_errors, samples_from_csv, samples_from_twin, write_coefficients
+from wristctl.kinematics.identification import (
+    grid,
+    identify,
+    model_errors,
+    samples_from_csv,
+    samples_from_twin,
+    write_coefficients,
+)
 from wristctl.kinematics.twin import Twin
 
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from wristctl.kinematics.cli import PAPER_EQ10_K, PAPER_EQ9_V
+from wristctl.kinematics.cli import PAPER_EQ9_V, PAPER_EQ10_K
 from wristctl.kinematics.coefficients import BendingCoefficients
 
 

@@ -37,7 +37,10 @@ def test_round_trip_fk_ik_fk(model):
     np.testing.assert_allclose(R.q, Q, atol=1e-9)
     P2 = model.forward_many(R.q)
     cosang = np.clip(np.einsum("ij,ij->i", P.rotation[:, :, 2], P2.rotation[:, :, 2]), -1, 1)
-    assert np.max(np.arccos(cosang)) < 1e-9 or np.max(np.linalg.norm(P.rotation[:, :, 2] - P2.rotation[:, :, 2], axis=1)) < 1e-9
+    assert (
+        np.max(np.arccos(cosang)) < 1e-9
+        or np.max(np.linalg.norm(P.rotation[:, :, 2] - P2.rotation[:, :, 2], axis=1)) < 1e-9
+    )
     assert np.max(np.abs(P.theta - P2.theta)) < 1e-9
 
 

@@ -8,12 +8,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from wristctl.kinematics import angles_to_direction, direction_to_angles
 from wristctl.scenarios import ScenarioError, builtin_names, load_scenario
 from wristctl.scenarios.recording import read_mcap, write_mcap
-from wristctl.kinematics import angles_to_direction, direction_to_angles
 
-BUILTIN = ["esd-marking", "esd-incision", "esd-dissection", "workspace-boundary", "step-response",
-           "tremor-hold", "stream-dropout"]
+BUILTIN = [
+    "esd-marking",
+    "esd-incision",
+    "esd-dissection",
+    "workspace-boundary",
+    "step-response",
+    "tremor-hold",
+    "stream-dropout",
+]
 
 
 def test_library_has_every_builtin_with_a_description():
@@ -84,25 +91,34 @@ def _write(tmp_path: Path, text: str) -> Path:
     return p
 
 
-GOOD = '''name = "t"
+GOOD = """name = "t"
 description = "a test scenario"
 [[segment]]
 type = "move"
 theta_deg = 20.0
 phi_deg = 0.0
 duration_s = 1.0
-'''
+"""
 
 
-@pytest.mark.parametrize("edit, match", [
-    (("theta_deg = 20.0", ""), r"segment\[0\] \(move\): theta_deg: missing key"),
-    (("theta_deg = 20.0", "theta_deg = 200.0"), r"segment\[0\] \(move\): theta_deg: 200.0 is above the maximum 180.0"),
-    (('type = "move"', 'type = "teleport"'), r"segment\[0\] \(teleport\): type: 'teleport' is not one of"),
-    (("duration_s = 1.0", "duration_s = -1.0"), r"segment\[0\] \(move\): duration_s: must be positive, got -1.0"),
-    (("duration_s = 1.0", "duration_s = 1.0\nspeed = 3"), r"segment\[0\] \(move\): speed: unknown key"),
-    (("duration_s = 1.0", "duration_s = 1.0\n[operator]\ndropouts = [[1.0]]"), r"operator.dropouts: must be a list of \[start_s, duration_s\]"),
-    (("duration_s = 1.0", "duration_s = 1.0\n[operator]\nrate_hz = 0"), r"operator.rate_hz: must be positive"),
-])
+@pytest.mark.parametrize(
+    "edit, match",
+    [
+        (("theta_deg = 20.0", ""), r"segment\[0\] \(move\): theta_deg: missing key"),
+        (
+            ("theta_deg = 20.0", "theta_deg = 200.0"),
+            r"segment\[0\] \(move\): theta_deg: 200.0 is above the maximum 180.0",
+        ),
+        (('type = "move"', 'type = "teleport"'), r"segment\[0\] \(teleport\): type: 'teleport' is not one of"),
+        (("duration_s = 1.0", "duration_s = -1.0"), r"segment\[0\] \(move\): duration_s: must be positive, got -1.0"),
+        (("duration_s = 1.0", "duration_s = 1.0\nspeed = 3"), r"segment\[0\] \(move\): speed: unknown key"),
+        (
+            ("duration_s = 1.0", "duration_s = 1.0\n[operator]\ndropouts = [[1.0]]"),
+            r"operator.dropouts: must be a list of \[start_s, duration_s\]",
+        ),
+        (("duration_s = 1.0", "duration_s = 1.0\n[operator]\nrate_hz = 0"), r"operator.rate_hz: must be positive"),
+    ],
+)
 def test_bad_files_name_the_segment_and_the_key(tmp_path, edit, match):
     with pytest.raises(ScenarioError, match=match):
         load_scenario(_write(tmp_path, GOOD.replace(*edit)))
@@ -116,8 +132,10 @@ def test_no_segments_and_unknown_name(tmp_path):
 
 
 def test_mcap_round_trip(tmp_path):
-    msgs = [(1000.0 + i * 0.005, "/wrist/measured_js", {"stamp": 1000.0 + i * 0.005, "position": [i * 0.1, -i * 0.1]})
-            for i in range(50)]
+    msgs = [
+        (1000.0 + i * 0.005, "/wrist/measured_js", {"stamp": 1000.0 + i * 0.005, "position": [i * 0.1, -i * 0.1]})
+        for i in range(50)
+    ]
     msgs.append((1000.1, "/wrist/operating_state", {"stamp": 1000.1, "state": "ENABLED"}))
     write_mcap(tmp_path / "r.mcap", msgs)
     back = list(read_mcap(tmp_path / "r.mcap"))

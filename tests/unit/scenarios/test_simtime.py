@@ -14,7 +14,7 @@ from wristctl.controller.simtime import Lockstep, apply_overrides, parse_sets, r
 from wristctl.scenarios import compute, load_scenario
 from wristctl.scenarios.recording import read_mcap
 
-SHORT = '''name = "short"
+SHORT = """name = "short"
 description = "a move, a cone and a gap in the stream"
 [operator]
 rate_hz = 200.0
@@ -33,7 +33,7 @@ theta_deg = 30.0
 phi_from_deg = 0.0
 phi_to_deg = 120.0
 duration_s = 1.4
-'''
+"""
 
 
 @pytest.fixture(scope="module")
@@ -112,16 +112,33 @@ def test_operator_delay_shows_as_the_command_latency(short):
 
 def test_overrides_change_the_configuration_and_the_operator_and_refuse_what_is_not_a_key(short):
     cfg, sc = load_config(), load_scenario(short)
-    s = apply_overrides(cfg, sc, parse_sets(["motion.max_jerk=5e4", "controller.command_timeout_s=0.03",
-                                              "operator.tremor_amplitude_deg=0.5", "model=constant",
-                                              "operator.seed=4", "plant=twin", "hal.sim.seed=3"]))
+    s = apply_overrides(
+        cfg,
+        sc,
+        parse_sets(
+            [
+                "motion.max_jerk=5e4",
+                "controller.command_timeout_s=0.03",
+                "operator.tremor_amplitude_deg=0.5",
+                "model=constant",
+                "operator.seed=4",
+                "plant=twin",
+                "hal.sim.seed=3",
+            ]
+        ),
+    )
     assert s.cfg.controller.motion.max_jerk == (5e4, 5e4)
     assert s.cfg.controller.command_timeout_s == 0.03 and s.cfg.controller.model == "constant"
     assert s.scenario.operator.tremor_amplitude == pytest.approx(math.radians(0.5)) and s.scenario.operator.seed == 4
     assert s.plant == "twin" and s.cfg.hal.sim.seed == 3
-    for bad, why in [({"motion.max_speed": 1}, "unknown key"), ({"motion.max_jerk": -1}, "positive"),
-                     ({"controller.rate_hz": "fast"}, "not a value"), ({"operator.colour": 1}, "unknown operator"),
-                     ({"nothing": 1}, "unknown key"), ({"controller.feedback_rate_hz": 5000}, "exceeds")]:
+    for bad, why in [
+        ({"motion.max_speed": 1}, "unknown key"),
+        ({"motion.max_jerk": -1}, "positive"),
+        ({"controller.rate_hz": "fast"}, "not a value"),
+        ({"operator.colour": 1}, "unknown operator"),
+        ({"nothing": 1}, "unknown key"),
+        ({"controller.feedback_rate_hz": 5000}, "exceeds"),
+    ]:
         with pytest.raises(ConfigError, match=why):
             apply_overrides(cfg, sc, bad)
 
@@ -136,16 +153,35 @@ def test_a_slower_jerk_limit_is_seen_in_the_metrics(short):
 def test_the_report_is_the_real_time_runners(short, tmp_path):
     from wristctl.controller.cli import main
 
-    assert main(["scenario", "run", str(short), "--sim-time", "--report", str(tmp_path / "r"),
-                 "--set", "operator.delay_s=0.001"]) == 0
+    assert (
+        main(
+            [
+                "scenario",
+                "run",
+                str(short),
+                "--sim-time",
+                "--report",
+                str(tmp_path / "r"),
+                "--set",
+                "operator.delay_s=0.001",
+            ]
+        )
+        == 0
+    )
     files = {p.name for p in (tmp_path / "r").iterdir()}
     assert files == {"metrics.json", "summary.md", "tracking.png", "joints.png", "path.png", "recording.mcap"}
     m = json.loads((tmp_path / "r" / "metrics.json").read_text())
     rec = list(read_mcap(tmp_path / "r" / "recording.mcap"))
     sent = [msg for _, t, msg in rec if t == "/wrist/servo_cp"]
     assert len(sent) == m["commands_sent"] and m["simulated"]["transport_delay_s"] == 0.001
-    assert {"/wrist/measured_js", "/wrist/setpoint_js", "/wrist/measured_cp", "/wrist/operating_state",
-            "/wrist/stats", "/wrist/error"} <= {t for _, t, _ in rec}
+    assert {
+        "/wrist/measured_js",
+        "/wrist/setpoint_js",
+        "/wrist/measured_cp",
+        "/wrist/operating_state",
+        "/wrist/stats",
+        "/wrist/error",
+    } <= {t for _, t, _ in rec}
 
 
 def test_set_without_sim_time_is_refused(short):

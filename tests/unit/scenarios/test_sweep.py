@@ -13,7 +13,7 @@ from wristctl.controller.sweep import parse_axes, run_tasks, run_variant, tasks_
 from wristctl.scenarios import load_scenario
 
 #: A small scenario: a step and a hold with tremor (1.2 s of stream).
-SMALL = '''name = "small-step"
+SMALL = """name = "small-step"
 description = "one step and a hold with tremor"
 [operator]
 rate_hz = 200.0
@@ -28,7 +28,7 @@ duration_s = 0.6
 [[segment]]
 type = "hold"
 duration_s = 0.6
-'''
+"""
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +57,30 @@ def test_a_sweep_of_20_variants_on_two_processes_writes_its_table_and_plots(smal
     from wristctl.controller.cli import main
 
     out = tmp_path / "sweep"
-    assert main(["scenario", "sweep", str(small), "--set", "motion.max_jerk=1e4,3e4,1e5,3e5",
-                 "--set", "controller.command_timeout_s=0.03,0.05", "--set", "operator.tremor_amplitude_deg=0,0.2,0.5",
-                 "--random", "20", "--seed", "1", "--jobs", "2", "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "scenario",
+                "sweep",
+                str(small),
+                "--set",
+                "motion.max_jerk=1e4,3e4,1e5,3e5",
+                "--set",
+                "controller.command_timeout_s=0.03,0.05",
+                "--set",
+                "operator.tremor_amplitude_deg=0,0.2,0.5",
+                "--random",
+                "20",
+                "--seed",
+                "1",
+                "--jobs",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     with open(out / "sweep.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 20 and all(r["error"] == "" for r in rows)
@@ -91,8 +112,9 @@ def test_dask_distributed_runs_the_same_worker_function_with_the_same_results(sm
         on_dask = run_tasks(tasks, dask=cluster.scheduler_address)
     local = run_tasks(tasks, jobs=2)
     assert [r["error"] for r in on_dask] == [None] * 4
-    assert [json.dumps(r["metrics"], sort_keys=True) for r in on_dask] == \
-           [json.dumps(r["metrics"], sort_keys=True) for r in local]
+    assert [json.dumps(r["metrics"], sort_keys=True) for r in on_dask] == [
+        json.dumps(r["metrics"], sort_keys=True) for r in local
+    ]
     # the model is a parameter like any other: the constant-curvature model tracks differently
     assert on_dask[0]["metrics"]["tracking"] != on_dask[1]["metrics"]["tracking"]
 
