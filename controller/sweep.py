@@ -278,11 +278,9 @@ def _cell(v: Any) -> str:
 
 def plot_sweep(res: SweepResult, out: Path) -> list[Path]:
     """One figure per parameter: every metric (that has a value) against it."""
-    import matplotlib
+    from wristctl.kinematics.figures import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     names = [n for n in METRICS if any(isinstance(r[n], (int, float)) and not isinstance(r[n], bool) for r in res.rows)]
     files = []
@@ -305,11 +303,7 @@ def plot_sweep(res: SweepResult, out: Path) -> list[Path]:
             if labels:
                 ax.set_xticks(range(len(labels)), labels, fontsize=7)
             ax.tick_params(labelsize=7)
-        fig.tight_layout()
-        path = out / f"{key.replace('/', '_')}.png"
-        fig.savefig(path, dpi=80)
-        plt.close(fig)
-        files.append(path)
+        files.append(save_figure(fig, out / f"{key.replace('/', '_')}.png", dpi=80))
     return files
 
 
