@@ -158,6 +158,7 @@ class CanOpenBackend(MotorBackend):
         self.lifecycle = Lifecycle.DISABLED
         self.t = 0.0
         self._syncs = 0
+        self._started = False  # the drives have answered their first SYNC
         self._pending = False  # a period has begun (a read with dt > 0) and had no SYNC yet
         self._enable_sync = 0
         self._bus_error: str | None = None
@@ -281,6 +282,7 @@ class CanOpenBackend(MotorBackend):
         for d in self._drives:
             d.tpdo_age = d.hb_age = 0
             d.target = d.pos
+        self._started = True
 
     # ------------------------------------------------------------ receive (called while draining)
     def _tpdo1_of(self, d: _Drive) -> Any:
@@ -330,7 +332,7 @@ class CanOpenBackend(MotorBackend):
     def _heartbeat_of(self, d: _Drive) -> Any:
         def on(state: int) -> None:
             d.hb_age = 0
-            if state != _NMT_OPERATIONAL:
+            if state != _NMT_OPERATIONAL and self._started:  # (one sent before the start may still come)
                 self._latch(
                     d,
                     FaultCode.INTERNAL,

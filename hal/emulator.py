@@ -21,11 +21,15 @@ the emulated time instead of letting it run on (a real drive's clock would not w
 
 Two ways to receive, chosen at construction:
 
-- ``lockstep=True``: every frame sent on the bus is handled at once, in the sender's thread
-  (the emulator's bus stands in a receive queue that dispatches instead of queueing). A SYNC's
-  TPDOs are thus on the master's queue when its `send` returns: deterministic, for tests.
+- ``lockstep=True`` (a virtual bus only): every frame sent on the bus is handled at once, in the
+  sender's thread (the emulator's bus stands in a receive queue that dispatches instead of
+  queueing). A SYNC's TPDOs are thus on the master's queue when its `send` returns:
+  deterministic. The tests use it, and so does `wristctl run --emulate-drives` on a virtual bus:
+  the drives' work is done in the control loop's thread, as it sends.
 - ``lockstep=False``: the emulator reads its bus in its own thread (a python-can Notifier), like
-  a device on a real bus; frames cross between threads. `wristctl run --emulate-drives`.
+  a device on a real bus (on a vcan, say); frames cross between threads. In one Python process
+  that thread contends with the loop for the interpreter: on a loaded machine it was starved
+  for more than `stale_syncs` SYNCs, which the master rightly reports as a dead drive.
 
 Fault injection (the `FaultInjectable` protocol, plus a few CANopen ones): a stall, an encoder
 loss, a limit switch, bus silence (all drives, or one), a lost heartbeat, and any EMCY code.
