@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test test-fast fuzz lint bench soak clean
+.PHONY: install demo test test-long test-fast fuzz lint bench soak clean
 
 install: $(STAMP)
 
@@ -19,7 +19,11 @@ demo: install
 	$(BIN)/wristctl demo
 
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not long"
+
+# The tests of a minute or more of real time (the 60 s recording).
+test-long: install
+	$(BIN)/python -m pytest -q -m long
 
 # The logic tests: no zenoh sessions, no processes (about a minute).
 test-fast: install

@@ -14,8 +14,8 @@ use the budget up to (i + 1) / n of it, so the time one key leaves unused goes t
 after it, and a flood on one key cannot starve the others. Each key always gets its first
 sample, so every key makes progress even when one parse alone exceeds the budget. What is
 left waits for the next tick (FIFO keys) or may be overwritten (servo rings): a servo ring left
-non-empty by a take is reported on its key once when that starts and once when the ring is
-emptied again, so samples lost unread are never lost in silence. `take` never
+non-empty long enough to have overflowed is reported on its key once when that becomes possible
+and once when the ring is emptied again, so samples lost unread are never lost in silence. `take` never
 raises: a poll that raises, or hands over something that is not a payload, is reported as a
 rejected message of its key.
 """
@@ -55,6 +55,9 @@ class Inbox:
         docstring says (each key still gets its first sample).
     clock : callable
         The clock the budget is measured on (default time.perf_counter).
+    ring_capacity : int
+        Samples a servo key's ring holds: a possible overflow is said once takes that never found the
+        ring empty have taken this many (0: as soon as one leaves it non-empty).
     """
 
     def __init__(
@@ -64,6 +67,7 @@ class Inbox:
         per_take: int = 64,
         budget_s: float = BUDGET_S,
         clock: Callable[[], float] = time.perf_counter,
+        ring_capacity: int = 0,
     ) -> None:
         self._sources = [(name, sources[name]) for name in ORDER if name in sources]
         self._max_bytes = max_bytes
@@ -74,7 +78,9 @@ class Inbox:
         self.received = 0  # samples taken (payloads, oversized markers and junk alike)
         self.deferred = 0  # times a key's take stopped on the time budget (the rest waits or is overwritten)
         self.backlog_ticks = 0  # ticks that left samples in a servo ring (older ones may be overwritten unread)
-        self._backlog: dict[str, int] = {}  # servo key -> ticks its ring has not been emptied
+        self._backlog: dict[str, int] = {}  # servo key -> samples taken since a possible overflow was said
+        self._streak: dict[str, int] = {}  # servo key -> samples taken since its ring was last found empty
+        self._ring_capacity = ring_capacity
         self._carry: dict[str, bytes | P.Oversized] = {}  # key -> a sample polled past the bounds, taken next tick
 
     def take(self) -> list[Incoming]:
@@ -88,6 +94,7 @@ class Inbox:
             deadline = t0 + self._budget * (i + 1) / n
             emptied = False
             stopped = True  # the take of this key ended on its bounds (count or time), not on an empty source
+            taken = 0
             for k in range(self._per_take):
                 if k > 0 and self._clock() >= deadline:
                     self.deferred += 1
@@ -113,6 +120,7 @@ class Inbox:
                     emptied, stopped = True, False
                     break
                 self.received += 1
+                taken += 1
                 cmd = self._parse(name, payload)
                 inc = Incoming(name, cmd, now)
                 if name in SERVO and not isinstance(cmd, P.ProtocolError):
@@ -133,30 +141,38 @@ class Inbox:
                 else:
                     self._carry[name] = more
             if name in SERVO:
-                note = self._backlog_note(name, emptied)
+                note = self._backlog_note(name, emptied, taken)
                 if note is not None:
                     items.append(Incoming(name, P.ProtocolError(note), now))
         if newest_servo is not None:
             items.append(newest_servo)
         return items
 
-    def _backlog_note(self, name: str, emptied: bool) -> str | None:
-        """A servo ring left non-empty is said once when it starts (its oldest samples may then be overwritten
-        before anyone reads them, as a stream's newest wins) and once when it is emptied again."""
+    def _backlog_note(self, name: str, emptied: bool, taken: int) -> str | None:
+        """Whether a servo ring may have overwritten samples unread: said once when that becomes possible and
+        once when the ring is emptied again.
+
+        A ring of capacity C that overflowed holds C samples at that moment, all taken before it is next
+        empty: so a run of takes that finds the ring non-empty each time and has taken fewer than C samples
+        cannot have lost any. The note comes when such a run reaches C (with no capacity given, as soon as a
+        take leaves the ring non-empty).
+        """
+        streak = self._streak.get(name, 0) + taken
         if not emptied:
             self.backlog_ticks += 1
-            ticks = self._backlog.get(name, 0)
-            self._backlog[name] = ticks + 1
-            if ticks == 0:
+            self._streak[name] = streak
+            if name not in self._backlog and streak >= self._ring_capacity:
+                self._backlog[name] = streak
                 return (
                     f"{name}: samples arrive faster than the loop parses them (at most {self._per_take} per "
-                    f"tick within its {self._budget * 1e6:.0f} us budget): the oldest in the ring may be "
-                    "overwritten unread while this lasts (the newest sample wins)"
+                    f"tick within its {self._budget * 1e6:.0f} us budget): the oldest in the ring of "
+                    f"{self._ring_capacity} may be overwritten unread while this lasts (the newest sample wins)"
                 )
             return None
-        ticks = self._backlog.pop(name, 0)
-        if ticks:
-            return f"{name}: backlog cleared after {ticks} tick(s); every sample since was read"
+        self._streak.pop(name, None)
+        if name in self._backlog:
+            self._backlog.pop(name)
+            return f"{name}: backlog cleared after {streak} sample(s); every sample since was read"
         return None
 
     def _parse(self, name: str, payload: object) -> P.Command | P.ProtocolError:

@@ -175,7 +175,8 @@ def run_router(args: argparse.Namespace) -> int:
         log.error("cannot start the router: %s", e)
         return 1
     log.info("router up, listening on %s", ", ".join(args.listen or ["the configured endpoints"]))
-    stop.wait()
+    while not stop.wait(0.5):  # a bounded wait: the main thread wakes to run the signal handler
+        pass
     bus.close()
     log.info("router stopped")
     return 0

@@ -265,6 +265,7 @@ class ControllerService:
             self.c.max_payload_bytes,
             per_take=PER_TICK,
             budget_s=self.c.parse_budget_s,
+            ring_capacity=capacity,
         )
         if self.fault_injection:
             log.warning("fault injection is on: %s accepts faults for the backend", P.key(self.prefix, P.SIM_INJECT))

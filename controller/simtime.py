@@ -184,6 +184,7 @@ class Lockstep:
             per_take=PER_TICK,
             budget_s=c.parse_budget_s,
             clock=lambda: 0.0,
+            ring_capacity=capacity,
         )
         self._pending: list[tuple[float, int, str, bytes]] = []
         self._order = 0

@@ -134,8 +134,9 @@ def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller
     stats = [m for t, m in monitor.rec.of("stats") if t > t0]
     assert len(stats) >= 3
     # it keeps running: on two saturated cores some deadlines are missed (and skipped, never caught up);
-    # 745-970 Hz measured here with two busy processes beside the controller, operator and monitor
-    assert all(s["rate_hz"] > 600 for s in stats), [s["rate_hz"] for s in stats]
+    # 500-970 Hz measured here with two busy processes beside the controller, operator, monitor and the
+    # test suite (without --realtime the loop shares the cores with them as an equal)
+    assert all(s["rate_hz"] > 300 for s in stats), [s["rate_hz"] for s in stats]
     assert all(s["ticks"] + s["skipped_deadlines"] >= stats[0]["ticks"] for s in stats)
     assert "late_ticks" in stats[-1] and stats[-1]["late_ticks"] >= stats[0]["late_ticks"]
     sps = [m for t, m in monitor.rec.of("setpoint_js") if t > t0]
@@ -173,9 +174,9 @@ def test_drive_fault_leads_to_fault_stops_the_motors_and_reset_recovers(controll
         f"\n[safety] {fault}: FAULT {1e3 * (f.received - t0):.0f} ms after injection ({s['fault']}); "
         f"motors at rest {1e3 * (still.received - f.received):.0f} ms later"
     )
-    start = len(monitor.errors)
+    t_enable = time.time()
     monitor.command("enable", wait=False)
-    assert "reset first" in monitor.wait_errors(1, start=start)[0]["message"]
+    monitor.wait_for(P.ERROR, lambda m: "reset first" in m["message"] and m["stamp"] >= t_enable - 0.5, timeout=3.0)
     monitor.inject(fault, axis, on=False)
     assert monitor.reset()["fault"] is None
     assert monitor.enable()["state"] == "ENABLED"

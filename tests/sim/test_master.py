@@ -5,6 +5,7 @@ re-engage; brakes and holds when the operator leaves; the tremor is filtered."""
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import subprocess
@@ -126,6 +127,11 @@ def rig(tmp_path_factory):
 
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
+    # this process is the master: a full garbage collection over the suite's heap would stall its 250 Hz
+    # stream by hundreds of milliseconds (the teleop then stops as for a silent master); collect now, not then
+    gc.collect()
+    collecting = gc.isenabled()
+    gc.disable()
     ctl_log = tmp_path_factory.mktemp("master") / "controller.log"
     with open(ctl_log, "wb") as f:  # a file, never an unread pipe that could fill and block the controller
         ctl = subprocess.Popen([WRISTCTL, "run", "--listen", endpoint], stdout=f, stderr=f)
@@ -193,6 +199,8 @@ def rig(tmp_path_factory):
         if master is not None:
             master.close()
         client.close()
+        if collecting:
+            gc.enable()
 
 
 _MAPPING = MasterMapping(load_config().controller.teleop, scale=SCALE)

@@ -241,6 +241,7 @@ def _rss_mib(pid: int) -> float:
 
 
 @pytest.mark.slow
+@pytest.mark.long
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads resident memory from /proc")
 def test_record_60_s_of_a_200_hz_stream_loses_nothing_in_flat_memory(process, client_of, tmp_path):
     p, endpoint = process

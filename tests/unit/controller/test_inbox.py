@@ -129,9 +129,24 @@ def test_a_servo_ring_left_full_is_reported_once_when_it_starts_and_once_when_it
         assert [i.command.seq for i in items if not isinstance(i.command, P.ProtocolError)][-1:]  # newest applied
     assert len(notes) == 2, notes
     assert "arrive faster than the loop parses them" in notes[0] and "overwritten unread" in notes[0]
-    assert "backlog cleared after 2 tick(s)" in notes[1]
+    assert "backlog cleared after 25 sample(s)" in notes[1]
     assert inbox.backlog_ticks == 2
     assert not [i for i in inbox.take() if isinstance(i.command, P.ProtocolError)]  # quiet once drained
+
+
+def test_a_backlog_too_short_to_overflow_its_ring_is_not_reported():
+    """A ring of 30 cannot have lost a sample while fewer than 30 were taken since it was last empty."""
+    src = Fifo([_jp(k) for k in range(25)])
+    inbox = _inbox({P.SERVO_JP: src}, per_take=10, ring_capacity=30)
+    notes = []
+    for _ in range(3):
+        notes += [str(i.command) for i in inbox.take() if isinstance(i.command, P.ProtocolError)]
+    assert notes == [] and inbox.backlog_ticks == 2
+    src.q.extend(_jp(k) for k in range(100, 140))  # 40 waiting: a run of takes reaches the capacity
+    for _ in range(5):
+        notes += [str(i.command) for i in inbox.take() if isinstance(i.command, P.ProtocolError)]
+    assert len(notes) == 2 and "ring of 30 may be overwritten unread" in notes[0], notes
+    assert "backlog cleared after 40 sample(s)" in notes[1]
 
 
 def test_the_count_bound_still_holds():
