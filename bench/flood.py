@@ -200,6 +200,7 @@ def phase_row(
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=5.0, help="length of each phase (s)")
+    ap.add_argument("--realtime", action="store_true", help="run the controller with `wristctl run --realtime`")
     args = ap.parse_args()
     S = args.seconds
     cfg = load_config()
@@ -215,7 +216,9 @@ def main() -> int:
     endpoint = f"tcp/127.0.0.1:{port}"
     log = Path(tempfile.gettempdir()) / f"wristctl-flood-{port}.log"
     with open(log, "wb") as f:
-        ctl = subprocess.Popen([WRISTCTL, "run", "--listen", endpoint], stdout=f, stderr=f)
+        ctl = subprocess.Popen(
+            [WRISTCTL, "run", "--listen", endpoint] + (["--realtime"] if args.realtime else []), stdout=f, stderr=f
+        )
     mon = None
     rss0 = float("nan")
     rows: list[dict] = []
