@@ -64,8 +64,13 @@ def test_keyboard_console_enables_homes_and_tilts_the_wrist(inproc, client_of):
         for _ in range(10):
             _keys(session, "Up")
         _wait_screen(session, "commanded: theta   20.0 deg")
-        m = monitor.wait_for(P.MEASURED_CP, lambda m: abs(math.degrees(m["theta"]) - 20.0) < 0.2, timeout=10.0)
-        assert abs(math.degrees(m.value["phi"])) < 1.0  # up tilts towards +x
+        # up tilts towards +x: the wrist comes to rest at theta 20 deg along phi 0
+        m = monitor.wait_for(
+            P.MEASURED_CP,
+            lambda m: abs(math.degrees(m["theta"]) - 20.0) < 0.2 and abs(math.degrees(m["phi"])) < 1.0,
+            timeout=10.0,
+        )
+        assert abs(math.degrees(m.value["phi"])) < 1.0
         for _ in range(5):
             _keys(session, "Right")
         m = monitor.wait_for(
