@@ -151,7 +151,8 @@ def test_flood_at_20_khz(target):
     assert received > 0
     during = [m["rate_hz"] for _, m in c.rec.of(P.STATS) if start_wall <= m["stamp"] <= end + 1.0]
     assert during and min(during) > 500, during  # slowed while both cores are busy, never stalled
-    assert after["rate_hz"] > 950  # and back at full rate once the flood is over
+    # and back at full rate once the flood (and what zenoh still held of it) is over
+    c.wait_for(P.STATS, lambda m: m["stamp"] > end and m["rate_hz"] > 950, timeout=15.0)
     assert ctl.alive()
     s = c.latest(P.OPERATING_STATE).value
     assert s["state"] == "ENABLED" and s["fault"] is None
