@@ -346,6 +346,10 @@ def controller_ready(st: dict[str, Any] | None, age: float) -> tuple[bool, str]:
     return True, ""
 
 
+def _state_key(st: dict[str, Any]) -> tuple[Any, ...]:
+    return st["state"], st["is_homed"], st["is_busy"], st["fault"]
+
+
 class TeleopRunner:
     """Streams `MasterMapping`'s goals to a controller at the configured rate; reports on `status_key`.
 
@@ -375,6 +379,8 @@ class TeleopRunner:
         self.stop_event = threading.Event()
         self.sent = 0
         self.events: list[tuple[float, str, str]] = []  # (monotonic, state, message)
+        self._state_seen: tuple[Any, ...] | None = None
+        self._state_changed_stamp = -math.inf
 
     def push(self, kind: str, value: Any, wall: float | None = None) -> None:
         with self._lock:
@@ -403,8 +409,15 @@ class TeleopRunner:
         c, m = self.client, self.mapping
         st = c.latest(P.OPERATING_STATE)
         ok, why = controller_ready(st.value if st else None, st.age if st else 0.0)
-        m.controller_ready(now, ok, why)
         mc = c.latest(P.MEASURED_CP)
+        if st is not None and (key := _state_key(st.value)) != self._state_seen:
+            self._state_seen, self._state_changed_stamp = key, float(st.value["stamp"])
+        # the clutch must not engage on a measurement older than the state change that made the
+        # controller ready (the states and the streams travel on different priorities: right after
+        # a homing, the newest measured_cp here may still be from before it)
+        if ok and (mc is None or float(mc.value["stamp"]) < self._state_changed_stamp):
+            ok, why = False, "waiting for a measurement newer than the controller's state change"
+        m.controller_ready(now, ok, why)
         if mc is not None:
             m.wrist(now, mc.value.get("model_direction") or mc.value["direction"])
         sc = c.latest(P.SETPOINT_CP)

@@ -31,7 +31,7 @@ from wristctl.config.controller import TeleopConfig
 from wristctl.controller import options
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
-from wristctl.controller.clutch import MasterMapping
+from wristctl.controller.clutch import MasterMapping, TeleopState
 from wristctl.controller.masters import (
     TELEOP_STATUS,
     GamepadDecoder,
@@ -66,6 +66,7 @@ class Console:
         self.tx = 0.0
         self.ty = 0.0
         self.note = ""
+        self.runner: TeleopRunner | None = None
 
     @property
     def theta_phi(self) -> tuple[float, float]:
@@ -95,8 +96,8 @@ class Console:
         return True
 
     def streaming(self) -> bool:
-        st = self.client.latest(P.OPERATING_STATE)
-        return st is not None and st.value["state"] == "ENABLED" and st.value["is_homed"] and not st.value["is_busy"]
+        """Whether the wrist follows the keys: the clutch engaged on a ready controller."""
+        return self.runner is not None and self.runner.mapping.state is TeleopState.FOLLOWING
 
     def draw(self, scr: curses.window) -> None:
         scr.erase()
@@ -148,7 +149,7 @@ def run(scr: curses.window, client: WristClient) -> None:
     scr.nodelay(True)
     scr.keypad(True)
     console = Console(client)
-    runner = keyboard_runner(client, console)
+    runner = console.runner = keyboard_runner(client, console)
     runner.push("present", True)
     period = 1.0 / RATE_HZ
     next_send = time.monotonic()
@@ -166,7 +167,8 @@ def run(scr: curses.window, client: WristClient) -> None:
                 next_send = now + period
             th, ph = console.theta_phi
             runner.push("orientation", quaternion(th, ph))
-            runner.push("clutch", console.streaming())
+            # the clutch is held whenever the controller is ready (as the mapping judged it at the last tick)
+            runner.push("clutch", runner.mapping.ready)
             runner.tick(now)
         if now >= next_draw:
             next_draw = now + 0.05

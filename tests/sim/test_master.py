@@ -442,7 +442,15 @@ def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_co
         assert moved > 2.0
     finally:
         sim.terminate()
-        sim.communicate(timeout=20)
+        try:
+            _, err = sim.communicate(timeout=45)  # its zenoh session may take up to ~10 s to close
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            _, err = sim.communicate()
+            raise AssertionError(f"simulate-master did not exit within 45 s of SIGTERM; its stderr:\n{err}") from None
+    assert sim.returncode in (0, -15), (
+        f"simulate-master exited with {sim.returncode}:\n{err}"
+    )  # -15: before its handler
     # (2) a SpaceMouse recording through the device path: the tip tilts towards +x by scale x the integral
     client.move_cp(theta=0.0, phi=0.0)
     cfg = load_config().controller.teleop

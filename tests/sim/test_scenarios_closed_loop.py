@@ -153,7 +153,10 @@ def test_real_time_and_simulated_time_agree(shared, sim_reports, name):
     assert abs(a["rms_deg"] - b["rms_deg"]) <= tol_rms
     assert abs(a["p99_deg"] - b["p99_deg"]) <= tol_p99
     assert abs(a["lag_ms"] - b["lag_ms"]) <= (REAL_TIME_EXTRA_LAG_S + 2 * jitter) * 1e3
-    assert max(rt["joints"]["peak_velocity"]) == pytest.approx(max(sim["joints"]["peak_velocity"]), rel=0.15)
+    # a late command and the catch-up after it may raise the real-time peak speed (within the limits,
+    # asserted next); the same motion must still happen
+    peak_rt, peak_sim = max(rt["joints"]["peak_velocity"]), max(sim["joints"]["peak_velocity"])
+    assert 0.85 * peak_sim <= peak_rt <= 1.4 * peak_sim
     assert not rt["joints"]["motion_limit_exceeded"] and not sim["joints"]["motion_limit_exceeded"]
     assert rt["joints"]["limit_violations"] == 0 == sim["joints"]["limit_violations"]
     # the watchdog: exactly the declared gaps on simulated time; in real time those, plus any stall of

@@ -379,3 +379,72 @@ def test_simulated_hand_is_seeded_smooth_and_trembles_near_10hz():
     s = Schedule()
     assert s.at(0.2) == (False, False) and s.at(2.0) == (True, True) and s.at(10.0) == (True, False)
     assert s.at(19.0) == (False, False) and s.at(22.0) == (True, True)
+
+
+class Latest:
+    """What a WristClient holds: the newest message of each feedback key, and the servo goals sent."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, dict] = {}
+        self.sent: list[tuple[float, float]] = []
+
+    def latest(self, name: str):
+        v = self.values.get(name)
+        return None if v is None else type("Fb", (), {"value": v, "age": 0.0})()
+
+    def servo_cp(self, theta: float, phi: float, stamp: float) -> None:
+        self.sent.append((theta, phi))
+
+
+def test_the_clutch_never_engages_on_a_measurement_older_than_the_state_that_made_the_controller_ready():
+    """Right after a homing the newest measured_cp may be from before it (the streams travel on a lower
+    priority than operating_state): an engagement then would offset the wrist by the pre-homing pose."""
+    from wristctl.controller import protocol as P
+
+    client = Latest()
+    runner = M.TeleopRunner(client, MasterMapping(teleop_cfg()), teleop_cfg(), log_events=False)
+    tilted = angles_to_direction(math.radians(5.0), math.radians(90.0)).tolist()
+    client.values[P.OPERATING_STATE] = {
+        "stamp": 10.0,
+        "state": "ENABLED",
+        "is_homed": False,
+        "is_busy": True,
+        "fault": None,
+    }
+    client.values[P.MEASURED_CP] = {"stamp": 10.5, "direction": tilted}
+    runner.push("present", True)
+    runner.push("orientation", quaternion(0.0, 0.0))
+    runner.tick(0.0)
+    assert not runner.mapping.ready
+    # homed at 11.0; the newest measurement is still the tilted one of 10.5
+    client.values[P.OPERATING_STATE] = {
+        "stamp": 11.0,
+        "state": "ENABLED",
+        "is_homed": True,
+        "is_busy": False,
+        "fault": None,
+    }
+    runner.tick(0.004)
+    assert not runner.mapping.ready
+    runner.push("clutch", True)
+    runner.tick(0.008)
+    assert runner.mapping.state is not TeleopState.FOLLOWING and client.sent == []
+    # the heartbeat (same state, a newer stamp) is no change: a measurement of 11.2 is newer than the change
+    client.values[P.OPERATING_STATE] = {
+        "stamp": 12.0,
+        "state": "ENABLED",
+        "is_homed": True,
+        "is_busy": False,
+        "fault": None,
+    }
+    client.values[P.MEASURED_CP] = {"stamp": 11.2, "direction": [0.0, 0.0, 1.0]}
+    runner.tick(0.012)
+    assert runner.mapping.ready
+    runner.push("clutch", False)
+    runner.tick(0.016)
+    runner.push("clutch", True)
+    runner.push("orientation", quaternion(0.0, 0.0))
+    runner.tick(0.020)
+    assert runner.mapping.state is TeleopState.FOLLOWING
+    theta, _ = client.sent[-1]
+    assert abs(theta) < 1e-9  # engaged at the homed pose, not at the 5 deg tilt
