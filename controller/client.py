@@ -76,6 +76,10 @@ class WristClient:
         folder holds its certificate, else "operator".
     allow_insecure_permissions : bool
         Only warn (instead of refusing) when the key or password file is accessible by others.
+    reliable_stream : bool
+        Send servo_cp and servo_jp with blocking puts, as the state commands are: none is dropped at
+        this end when this process is starved, at the cost of waiting behind a congested link. By
+        default a stream's puts drop (a stale goal is worth less than the next one).
 
     The answer on `config` is taken only when every reply comes from one replier and says the
     same; otherwise `ClientError` names the repliers and what each said (in the secured profile
@@ -92,6 +96,7 @@ class WristClient:
         secrets: str | None = None,
         principal: str | None = None,
         allow_insecure_permissions: bool = False,
+        reliable_stream: bool = False,
     ) -> None:
         settings = load_config().controller.zenoh
         self.prefix = prefix or settings.prefix
@@ -128,7 +133,7 @@ class WristClient:
         self._on_message = on_message
         self._seq = 0
         self._servo_pub = {
-            n: self._bus.publisher(P.key(self.prefix, n), reliable=False, express=True)
+            n: self._bus.publisher(P.key(self.prefix, n), reliable=reliable_stream, express=True)
             for n in (P.SERVO_CP, P.SERVO_JP)
         }
         self._reliable_pub = {

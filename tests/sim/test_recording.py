@@ -245,7 +245,7 @@ def _rss_mib(pid: int) -> float:
 @pytest.mark.skipif(not os.path.exists("/proc/self/status"), reason="reads resident memory from /proc")
 def test_record_60_s_of_a_200_hz_stream_loses_nothing_in_flat_memory(process, client_of, tmp_path):
     p, endpoint = process
-    wrist = client_of(endpoint)
+    wrist = client_of(endpoint, reliable_stream=True)  # a sender that drops none of its own: a count is a check
     wrist.enable()
     wrist.home()
     fb_seen: list[float] = []  # stamps of measured_js as a second subscriber (the operator's client) sees them
@@ -297,11 +297,7 @@ def test_record_60_s_of_a_200_hz_stream_loses_nothing_in_flat_memory(process, cl
         f"servo_cp: sent {n_sent}, recorded {len(seqs)}, taken by the controller {at_controller}; "
         f"missing from the recording: {len(missing)} {missing[:10]}"
     )
-    assert seqs == sorted(set(seqs)) and set(seqs) <= set(range(1, n_sent + 1))  # in order, each once
-    # the recorder loses nothing that reached the controller: on an idle machine both have every seq; when other
-    # processes starve the sender, its zenoh queue drops some stream samples (DROP congestion control, by design)
-    # before they reach anyone, and those are missing at the controller too
-    assert len(seqs) >= at_controller, (len(seqs), at_controller, missing[:10])
+    assert seqs == list(range(1, n_sent + 1)), (len(seqs), n_sent, missing[:10])  # every one, in order, once
     # every measured_js the operator's client saw while the recorder was surely up is in the recording (the
     # controller publishes fewer than 200 a second when other processes take its cores: a count is no check)
     window = [s for s in fb_seen if js_stamps[0] <= s <= js_stamps[-1]]
