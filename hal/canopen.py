@@ -47,6 +47,7 @@ it faults again, naming its error code.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import math
 import struct
@@ -58,6 +59,7 @@ import canopen
 from wristctl.config import HalConfig, JointLimits
 from wristctl.config.hal import CanOpenConfig
 from wristctl.hal import cia402 as c4
+from wristctl.hal.causes import FaultLatch, Persists, enable_refused, reset_refused
 from wristctl.hal.checks import plain_setpoint, setpoint
 from wristctl.hal.interface import (
     AxisState,
@@ -117,8 +119,7 @@ class _Drive:
         self.tpdo_age = 0  # SYNCs since the last TPDO1
         self.hb_age = 0  # SYNCs since the last heartbeat
         self.present: dict[int, str] = {}  # EMCY codes not yet reported gone
-        self.causes: dict[FaultCode, str] = {}
-        self.fault = FaultCode.NONE
+        self.causes = FaultLatch()
         self.homed = False
         self.phase = _NONE
         self.phase_sync = 0
@@ -514,11 +515,8 @@ class CanOpenBackend(MotorBackend):
 
     # ------------------------------------------------------------ faults
     def _latch(self, d: _Drive, code: FaultCode, text: str) -> None:
-        if code not in d.causes:
-            d.causes[code] = text
+        if d.causes.latch(code, text):
             log.warning("canopen: %s", text)
-        if d.fault is FaultCode.NONE:
-            d.fault = code
         if code is FaultCode.ENCODER:
             d.homed = False
         for x in self._drives:
@@ -535,33 +533,15 @@ class CanOpenBackend(MotorBackend):
             return d.tpdo_age > self._stale or d.hb_age > self._hb_syncs or self._bus_error is not None
         return any(c4.fault_code(c) is code for c in d.present)
 
-    def _present_causes(self) -> list[str]:
-        return [text for d in self._drives for code, text in d.causes.items() if self._persists(d, code)]
-
-    def _axis_text(self, d: _Drive) -> str | None:
-        if not d.causes:
-            return None
-        return "; ".join(
-            text if code is FaultCode.FOLLOWING_ERROR or self._persists(d, code) else f"{text} (gone since)"
-            for code, text in d.causes.items()
-        )
-
-    def _fault_summary(self) -> str:
-        return "; ".join(t for t in map(self._axis_text, self._drives) if t) or "no cause recorded"
+    def _latches(self) -> list[tuple[FaultLatch, Persists]]:
+        return [(d.causes, functools.partial(self._persists, d)) for d in self._drives]
 
     # ------------------------------------------------------------ lifecycle
     def enable(self) -> Status:
         self._drain()
         self._monitor()
         if self.lifecycle is Lifecycle.FAULT:
-            present = self._present_causes()
-            if present:
-                return Status(
-                    False,
-                    f"drive in FAULT and the cause persists ({'; '.join(present)}): "
-                    "enable refused; reset once it is gone",
-                )
-            return Status(False, f"drive in FAULT ({self._fault_summary()}): reset first")
+            return enable_refused(self._latches())
         if self.lifecycle is Lifecycle.ENABLED:
             return Status(True)
         self.lifecycle = Lifecycle.ENABLED
@@ -586,12 +566,11 @@ class CanOpenBackend(MotorBackend):
         self._monitor()
         if self.lifecycle is not Lifecycle.FAULT:
             return Status(True)
-        present = self._present_causes()
-        if present:
-            return Status(False, f"reset refused: the cause persists ({'; '.join(present)}): fault kept")
+        refused = reset_refused(self._latches())
+        if refused is not None:
+            return refused
         for d in self._drives:
             d.causes.clear()
-            d.fault = FaultCode.NONE
             if d.state in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE):
                 d.reset_edge = True
                 d.grace_until = 1 << 62  # until the fault reset has gone out (then a few SYNCs more)
@@ -688,8 +667,8 @@ class CanOpenBackend(MotorBackend):
                     homed=d.homed,
                     homing=d.phase in _HOMING_PHASES,
                     at_limit=any(c4.fault_code(c) is FaultCode.LIMIT_SWITCH for c in d.present),
-                    fault=d.fault,
-                    fault_text=self._axis_text(d) if d.causes else None,
+                    fault=d.causes.fault,
+                    fault_text=d.causes.text(functools.partial(self._persists, d)) if d.causes else None,
                 )
             )
         return MotorState(self.t, self.lifecycle, (axes[0], axes[1]))

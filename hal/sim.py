@@ -28,12 +28,14 @@ hard-wired enable input and always works.
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 import random
 from dataclasses import dataclass
 
 from wristctl.config import HalConfig, JointLimits, SimDriveConfig
+from wristctl.hal.causes import FaultLatch, Persists, enable_refused, reset_refused
 from wristctl.hal.checks import axis_arg as _axis
 from wristctl.hal.checks import finite as _finite
 from wristctl.hal.checks import on_arg as _on
@@ -70,12 +72,11 @@ class SimTruth:
 class _Axis(AxisModel):
     """One axis of the simulated drive: its physics, and the faults the drive latched on it."""
 
-    __slots__ = ("fault", "causes", "switch")
+    __slots__ = ("causes", "switch")
 
     def __init__(self, c: SimDriveConfig, x0: float, stop: float) -> None:
         super().__init__(c, x0, stop)
-        self.fault = FaultCode.NONE  # the first cause latched since the last reset
-        self.causes: dict[FaultCode, str] = {}  # every cause latched since then, in order
+        self.causes = FaultLatch()  # every cause latched since the last reset, in order
         self.switch = False  # limit switch state at the last check
 
 
@@ -123,14 +124,7 @@ class SimBackend(MotorBackend):
             return Status(False, "drive communication lost: enable not delivered")
         self._sense()
         if self.lifecycle is Lifecycle.FAULT:
-            present = self._present_causes()
-            if present:
-                return Status(
-                    False,
-                    f"drive in FAULT and the cause persists ({'; '.join(present)}): "
-                    "enable refused; reset once it is gone",
-                )
-            return Status(False, f"drive in FAULT ({self._fault_summary()}): reset first")
+            return enable_refused(self._latches())
         if self.lifecycle is Lifecycle.ENABLED:
             return Status(True)
         for a in self._axes:
@@ -162,12 +156,12 @@ class SimBackend(MotorBackend):
         self._sense()
         if self.lifecycle is not Lifecycle.FAULT:
             return Status(True)
-        present = self._present_causes()
-        if present:
-            return Status(False, f"reset refused: the cause persists ({'; '.join(present)}): fault kept")
+        refused = reset_refused(self._latches())
+        if refused is not None:
+            return refused
         for a in self._axes:
             a.causes.clear()
-            a.fault, a.fe_time = FaultCode.NONE, 0.0
+            a.fe_time = 0.0
         self.lifecycle = Lifecycle.DISABLED
         return Status(True)
 
@@ -326,10 +320,7 @@ class SimBackend(MotorBackend):
 
     def _latch(self, a: _Axis, code: FaultCode, text: str) -> None:
         """Record a fault cause on axis `a` and put the drive in FAULT (from any state)."""
-        if code not in a.causes:
-            a.causes[code] = text
-        if a.fault is FaultCode.NONE:
-            a.fault = code
+        a.causes.latch(code, text)
         a.homing = 0
         a.braking = False
         if self.lifecycle is Lifecycle.ENABLED:
@@ -345,19 +336,8 @@ class SimBackend(MotorBackend):
             return self._comm_lost
         return False
 
-    def _present_causes(self) -> list[str]:
-        return [text for a in self._axes for code, text in a.causes.items() if self._persists(a, code)]
-
-    def _axis_text(self, a: _Axis) -> str | None:
-        if not a.causes:
-            return None
-        return "; ".join(
-            text if code is FaultCode.FOLLOWING_ERROR or self._persists(a, code) else f"{text} (gone since)"
-            for code, text in a.causes.items()
-        )
-
-    def _fault_summary(self) -> str:
-        return "; ".join(t for t in map(self._axis_text, self._axes) if t) or "no cause recorded"
+    def _latches(self) -> list[tuple[FaultLatch, Persists]]:
+        return [(a.causes, functools.partial(self._persists, a)) for a in self._axes]
 
     def _encoder(self, a: _Axis) -> float:
         return a.encoder(self._rng)
@@ -372,8 +352,8 @@ class SimBackend(MotorBackend):
                 homed=a.homed,
                 homing=a.homing != 0,
                 at_limit=a.switch,
-                fault=a.fault,
-                fault_text=self._axis_text(a) if a.causes else None,
+                fault=a.causes.fault,
+                fault_text=a.causes.text(functools.partial(self._persists, a)) if a.causes else None,
             )
             for a in self._axes
         )
