@@ -43,6 +43,8 @@ STAMP_WINDOW_S = 60.0
 DISABLE_STOP_TIMEOUT_S = 1.0
 #: A drive halting its own motion (an interrupted homing) is at rest below this speed (mm/s).
 HALTED_MM_S = 1e-3
+#: Two clock readings this close are one instant (s): far below a tick, far above a double's rounding.
+_CLOCK_EPS_S = 1e-9
 
 
 @dataclass(frozen=True)
@@ -258,7 +260,8 @@ class ControllerCore:
         self.feedback.joints_and_pose(now, st, self.setpoint, self.goal.q, self.goal.saturated, self.seq)
 
     def _powered(self, now: float, dt: float, st: MotorState) -> None:
-        if self.streaming and now - self.last_servo > self.c.command_timeout_s:
+        # more than command_timeout_s: a gap equal to it up to rounding (4.097 - 4.047 > 0.05 in doubles) is not
+        if self.streaming and now - self.last_servo > self.c.command_timeout_s + _CLOCK_EPS_S:
             self._watchdog(now)
         if self.disabling and (not self.smoother.busy(now) or now - self.disabling_since > DISABLE_STOP_TIMEOUT_S):
             self._power_off(now)

@@ -3,6 +3,7 @@ its sim backend) or as a separate `wristctl run` process, and clients in their o
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
 import signal
@@ -10,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -80,19 +82,68 @@ def direction(theta: float, phi: float) -> tuple[float, float, float]:
     return (float(d[0]), float(d[1]), float(d[2]))
 
 
-@pytest.fixture()
-def inproc():
-    """A controller service in this process (its own zenoh session) and its endpoint."""
+@contextlib.contextmanager
+def service_in_process(backend: str | None = None, **backend_options) -> Iterator[tuple[ControllerService, str]]:
+    """A controller service in this process (its own zenoh session) on `backend` (the configured one by
+    default); yields it and its endpoint, and stops it and closes the backend at the end."""
     cfg = load_config()
     port = free_port()
-    backend = create_backend(cfg.hal, cfg.wrist.limits)
+    motors = create_backend(cfg.hal, cfg.wrist.limits, backend, **backend_options)
     model = load_model(cfg.wrist, cfg.controller.model)
     zconf = session_config(cfg.controller.zenoh, listen=[f"tcp/127.0.0.1:{port}"])
-    service = ControllerService(cfg, backend, model, zconf).start()
+    service = ControllerService(cfg, motors, model, zconf).start()
     try:
         yield service, f"tcp/127.0.0.1:{port}"
     finally:
         service.stop()
+        motors.close()
+
+
+@contextlib.contextmanager
+def run_process(tmp_path: Path, *args: str) -> Iterator[tuple[subprocess.Popen, str]]:
+    """`wristctl run [args]` as a user starts it, on a free port; yields (Popen, endpoint). Its output goes
+    to a file (`p.log`), never to a pipe nobody reads, which would fill and block the controller."""
+    port = free_port()
+    log = tmp_path / "wristctl-run.log"
+    with open(log, "wb") as f:
+        p = subprocess.Popen(
+            [WRISTCTL, "run", *args, "--listen", f"tcp/127.0.0.1:{port}"], stdout=f, stderr=f, env=dict(os.environ)
+        )
+    p.log = log  # type: ignore[attr-defined]
+    try:
+        yield p, f"tcp/127.0.0.1:{port}"
+    finally:
+        if p.poll() is None:
+            p.send_signal(signal.SIGKILL)
+        p.wait(timeout=10)
+
+
+@contextlib.contextmanager
+def backend_on_simulated_time(monkeypatch: pytest.MonkeyPatch, name: str) -> Iterator[list]:
+    """The simulated-time runner (controller.simtime) with its backend swapped for `name`, its drives
+    emulated in lockstep; yields the backends it made (closed at the end)."""
+    from wristctl.controller import simtime
+
+    made: list = []
+
+    def make(hal, limits, _name=None, **kw):
+        b = create_backend(hal, limits, name, emulate_drives=True, lockstep=True)
+        made.append(b)
+        return b
+
+    monkeypatch.setattr(simtime, "create_backend", make)
+    try:
+        yield made
+    finally:
+        for b in made:
+            b.close()
+
+
+@pytest.fixture()
+def inproc():
+    """A controller service in this process on the sim backend, and its endpoint."""
+    with service_in_process() as s:
+        yield s
 
 
 @pytest.fixture()
@@ -113,17 +164,6 @@ def client_of():
 
 @pytest.fixture()
 def process(tmp_path):
-    """`wristctl run` as a user starts it, on a free port; yields (Popen, endpoint). Its output goes to
-    a file (`p.log`), never to a pipe nobody reads, which would fill and block the controller."""
-    port = free_port()
-    env = dict(os.environ)
-    log = tmp_path / "wristctl-run.log"
-    with open(log, "wb") as f:
-        p = subprocess.Popen([WRISTCTL, "run", "--listen", f"tcp/127.0.0.1:{port}"], stdout=f, stderr=f, env=env)
-    p.log = log  # type: ignore[attr-defined]
-    try:
-        yield p, f"tcp/127.0.0.1:{port}"
-    finally:
-        if p.poll() is None:
-            p.send_signal(signal.SIGKILL)
-        p.wait(timeout=10)
+    """`wristctl run` on the sim backend as a separate process; yields (Popen, endpoint)."""
+    with run_process(tmp_path) as p:
+        yield p

@@ -3,13 +3,14 @@ clients in separate zenoh sessions over loopback (one controller as a separate p
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 
 import numpy as np
 import pytest
 
-from tests.sim.conftest import Recorder, Stream, direction
+from tests.sim.conftest import Recorder, Stream, backend_on_simulated_time, direction
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import angle_between
@@ -57,8 +58,19 @@ def _cone_on_simulated_time(seconds: float = 4.0, rate_hz: float = 500.0):
     return ls, sent, out
 
 
-def test_cone_tracking_watchdog_and_resume_on_simulated_time():
-    ls, sent, out = _cone_on_simulated_time()
+@pytest.mark.parametrize("backend", ["sim", "canopen"])
+def test_cone_tracking_watchdog_and_resume_on_simulated_time(backend, monkeypatch):
+    """On the sim, and on the canopen backend with its drive emulator in lockstep: the same expectations."""
+    with contextlib.ExitStack() as stack:
+        if backend != "sim":
+            made = stack.enter_context(backend_on_simulated_time(monkeypatch, backend))
+        ls, sent, out = _cone_on_simulated_time()
+        if backend != "sim":
+            assert type(made[0]).__name__ == "EmulatedCanOpenBackend"
+        _check_cone(ls, sent, out)
+
+
+def _check_cone(ls, sent, out) -> None:
     of = lambda name, since=0.0: [(t, m) for t, n, m in out if n == name and t >= since]
     t_stop = sent[-1][0]
     # Tracking: measured tip (by its stamp) against the command stamped one smoothing lag earlier,
