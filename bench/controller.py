@@ -92,10 +92,16 @@ def bare_loop(seconds: float, rate: float, late_s: float) -> np.ndarray:
     return np.array(out)
 
 
+# The operator's console: with a priority (argv[3] > 0) it runs under SCHED_FIFO below the controller, set
+# before its zenoh session so that zenoh's threads inherit it, as a master console on a lab PC would be set
+# up; without, it is one more normal process beside the busy ones. It reports the watchdog errors it saw
+# and its own longest gap between two sends (a stream with a gap beyond command_timeout_s is not healthy).
 OPERATOR_200HZ = r"""
-import math, sys, time
+import math, os, sys, time
 from wristctl.controller.client import WristClient
-endpoint, seconds = sys.argv[1], float(sys.argv[2])
+endpoint, seconds, priority = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+if priority > 0:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 trips = 0
 def on_message(name, msg, _t):
     global trips
@@ -104,16 +110,22 @@ def on_message(name, msg, _t):
 with WristClient(connect=[endpoint], on_message=on_message) as c:
     c.wait_connected(15); c.enable(); c.home()
     print("STREAMING", flush=True)
-    start = time.monotonic(); k = 0
+    start = time.monotonic(); k = 0; last = None; gap = 0.0
     while time.monotonic() - start < seconds:
         t = start + k / 200.0
         d = t - time.monotonic()
         if d > 0: time.sleep(d)
         c.servo_cp(theta=math.radians(40), phi=2 * math.pi * 0.25 * (t - start)); k += 1
+        now = time.monotonic()
+        if last is not None: gap = max(gap, now - last)
+        last = now
     time.sleep(0.5)
+print(f"GAP {gap * 1e3:.1f}", flush=True)
 print(f"WATCHDOG {trips}", flush=True)
 """
 
+#: The operator console's SCHED_FIFO priority in the --realtime run (the controller's loop runs at 80).
+OPERATOR_PRIORITY = 60
 BUSY = "import time\nend = time.monotonic() + float(__import__('sys').argv[1])\nwhile time.monotonic() < end: pass\n"
 
 
@@ -138,7 +150,9 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> di
     service.stats.keep_history()
     service.start()
     op = subprocess.Popen(
-        [sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds)], stdout=subprocess.PIPE, text=True
+        [sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds), str(OPERATOR_PRIORITY if realtime else 0)],
+        stdout=subprocess.PIPE,
+        text=True,
     )
     assert op.stdout is not None
     assert op.stdout.readline().strip() == "STREAMING"
@@ -154,12 +168,14 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> di
     service.stop()
     late = np.array(service.stats.history["lateness"][n0:])
     trips = int(out.split("WATCHDOG")[-1]) if "WATCHDOG" in out else -1
+    gap = float(out.split("GAP")[-1].split()[0]) if "GAP" in out else float("nan")
     return {
         "rate": (ticks1 - ticks0) / (t1 - t0),
         "p99": pct(late, 99),
         "late": int((late > c.late_tick_s).sum()),
         "skipped": skipped1 - skipped0,
         "trips": trips,
+        "gap_ms": gap,
         "mode": mode,
     }
 
@@ -181,16 +197,25 @@ def realtime_comparison(seconds: float, load: int) -> int:
     normal = _controller_under_load(cfg, seconds, load, realtime=False)
     rt = _controller_under_load(cfg, seconds, load, realtime=True)
     us = 1e6
-    print(f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} {'watchdog':>9s}")
+    print(
+        f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} {'watchdog':>9s}"
+        f" {'stream gap (ms)':>16s}"
+    )
     for name, a in (("bare loop, quiet", quiet), ("bare loop, loaded", loaded)):
         late = int((a > c.late_tick_s).sum())
-        print(f"{name:34s} {len(a) / seconds:10.1f} {pct(a, 99) * us:14.1f} {late:11d} {'-':>8s} {'-':>9s}")
+        print(f"{name:34s} {len(a) / seconds:10.1f} {pct(a, 99) * us:14.1f} {late:11d} {'-':>8s} {'-':>9s} {'-':>16s}")
     for name, r in (("controller, loaded", normal), ("controller, loaded, --realtime", rt)):
-        print(f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} {r['trips']:9d}")
-    print(f"    --realtime ran in: {rt['mode']}")
+        print(
+            f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} {r['trips']:9d}"
+            f" {r['gap_ms']:16.1f}"
+        )
+    print(f"    --realtime ran in: {rt['mode']}; its operator console under SCHED_FIFO {OPERATOR_PRIORITY}")
+    print("    stream gap: the operator's own longest time between two sends")
+    healthy = rt["gap_ms"] < c.command_timeout_s * 1e3
     goals = [
         ("--realtime loaded: rate >= 999 Hz", rt["rate"] >= 999.0),
         ("--realtime loaded: p99 lateness <= 2 x the quiet bare loop's", rt["p99"] <= 2 * pct(quiet, 99)),
+        ("--realtime loaded: the operator's stream healthy (no gap >= command_timeout_s)", healthy),
         ("--realtime loaded: no watchdog trip from the healthy 200 Hz stream", rt["trips"] == 0),
     ]
     for label, met in goals:

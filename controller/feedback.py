@@ -93,10 +93,22 @@ class Feedback:
     def stamp(self, now: float) -> float:
         """Wall-clock time of the loop time `now`: feedback carries the time its values were sampled."""
         if self._wall_offset is None or now >= self._next_sync:
-            # both clocks read together: any delay since the tick began must not leak into the offset
-            self._wall_offset = self.wall() - self.clock()
+            self._wall_offset = self._clock_offset()
             self._next_sync = now + 1.0
         return now + self._wall_offset
+
+    def _clock_offset(self, tries: int = 3) -> float:
+        """Wall clock minus the loop's clock, read together: the wall clock between two readings of the
+        loop's, the tightest of `tries` brackets (a preemption inside one would leak into the offset)."""
+        best: tuple[float, float] | None = None
+        for _ in range(tries):
+            a = self.clock()
+            w = self.wall()
+            b = self.clock()
+            if best is None or b - a < best[0]:
+                best = (b - a, w - 0.5 * (a + b))
+        assert best is not None
+        return best[1]
 
     # ---------------------------------------------------------- joint, Cartesian
     def joints_and_pose(

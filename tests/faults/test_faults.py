@@ -142,8 +142,9 @@ def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller
     sps = [m for t, m in monitor.rec.of("setpoint_js") if t > t0]
     for a, b in zip(sps, sps[1:]):
         dt = b["stamp"] - a["stamp"]
-        for i in range(2):  # continuous: never faster than the velocity limit, across late ticks too
-            assert abs(b["position"][i] - a["position"][i]) <= MOTION.max_velocity[i] * dt + 1e-9
+        for i in range(2):  # continuous: never faster than the velocity limit, across late ticks too (the
+            # stamps are the loop's clock mapped to the wall clock, with a few us of noise when resynchronised)
+            assert abs(b["position"][i] - a["position"][i]) <= MOTION.max_velocity[i] * (dt + 1e-5) + 1e-9
     s = monitor.latest(P.OPERATING_STATE).value
     assert s["state"] == "ENABLED" and s["fault"] is None
 
