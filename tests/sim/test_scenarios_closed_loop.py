@@ -153,10 +153,10 @@ def test_real_time_and_simulated_time_agree(shared, sim_reports, name):
     assert abs(a["rms_deg"] - b["rms_deg"]) <= tol_rms
     assert abs(a["p99_deg"] - b["p99_deg"]) <= tol_p99
     assert abs(a["lag_ms"] - b["lag_ms"]) <= (REAL_TIME_EXTRA_LAG_S + 2 * jitter) * 1e3
-    # a late command and the catch-up after it may raise the real-time peak speed (within the limits,
-    # asserted next); the same motion must still happen
+    # the same motion happens; late commands and the catch-up after them may raise the real-time peak speed
+    # up to the limit (measured: 5.1 mm/s simulated, 5.9 on a quiet machine, 10.0 under load), never beyond
     peak_rt, peak_sim = max(rt["joints"]["peak_velocity"]), max(sim["joints"]["peak_velocity"])
-    assert 0.85 * peak_sim <= peak_rt <= 1.4 * peak_sim
+    assert 0.85 * peak_sim <= peak_rt <= max(rt["joints"]["max_velocity"]) * (1 + 1e-9)
     assert not rt["joints"]["motion_limit_exceeded"] and not sim["joints"]["motion_limit_exceeded"]
     assert rt["joints"]["limit_violations"] == 0 == sim["joints"]["limit_violations"]
     # the watchdog: exactly the declared gaps on simulated time; in real time those, plus any stall of
