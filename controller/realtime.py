@@ -12,7 +12,10 @@ policy, any busy process could preempt them while they hold it and so stall the 
 them (a priority inversion through the GIL). They are therefore raised too, by
 `enter_helper_realtime`, but `HELPER_OFFSET` below the loop, and the interpreter's switch
 interval is shortened to `SWITCH_INTERVAL_S`, so the loop gets the lock back within a fraction of
-a period. zenoh's own threads never take the lock and keep the normal policy. The loop sleeps to each deadline (it never
+a period. zenoh's own threads never take the lock, but they carry the commands in: a busy process
+preempting them would delay a healthy stream past the command watchdog. The session is therefore
+opened from a thread raised `ZENOH_OFFSET` below the loop, and zenoh's threads (its runtime, then
+each link's) inherit that policy. The loop sleeps to each deadline (it never
 spins), and `MIN_SLEEP_FRACTION` of every period is left to the rest of the machine even when
 a tick overruns, so a real-time loop cannot starve a one-core machine.
 """
@@ -34,6 +37,8 @@ MIN_SLEEP_FRACTION = 0.1
 
 #: How far below the loop the controller's other Python threads run under SCHED_FIFO.
 HELPER_OFFSET = 10
+#: How far below the loop zenoh's threads run under SCHED_FIFO (they carry the commands in).
+ZENOH_OFFSET = 20
 #: The interpreter's switch interval in real-time mode (s; Python's default is 5 ms, five periods).
 SWITCH_INTERVAL_S = 2e-4
 
@@ -144,14 +149,14 @@ def enter_realtime(settings: RealtimeSettings) -> RealtimeStatus:
     return status
 
 
-def enter_helper_realtime(settings: RealtimeSettings) -> bool:
-    """Raise the calling helper thread to SCHED_FIFO, HELPER_OFFSET below the loop (see the module
+def enter_helper_realtime(settings: RealtimeSettings, offset: int = HELPER_OFFSET) -> bool:
+    """Raise the calling helper thread to SCHED_FIFO, `offset` below the loop (see the module
     docstring), when real-time operation is asked for; True if granted. Never raises."""
     if not settings.enabled:
         return False
     try:
         lo = os.sched_get_priority_min(os.SCHED_FIFO)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(lo, settings.priority - HELPER_OFFSET)))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(max(lo, settings.priority - offset)))
         return True
     except (OSError, AttributeError):
         return False  # the loop's own refusal already says why, with its fix

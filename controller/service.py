@@ -44,6 +44,7 @@ from wristctl.controller.feedback import Tracker
 from wristctl.controller.inbox import SERVO, Inbox
 from wristctl.controller.realtime import (
     MIN_SLEEP_FRACTION,
+    ZENOH_OFFSET,
     RealtimeSettings,
     RealtimeStatus,
     enter_helper_realtime,
@@ -229,7 +230,10 @@ class ControllerService:
             except OSError as e:
                 log.warning("could not lower the priority of zenoh's threads and the publishers: %s", e)
         try:
-            self._open()
+            if self.realtime.enabled:
+                self._open_in_realtime_thread()
+            else:
+                self._open()
         finally:
             self._go.set()
         self._loop_ready.wait(5.0)  # the loop has asked for its scheduling: realtime_status says what it got
@@ -241,6 +245,25 @@ class ControllerService:
             type(self.backend).__name__,
         )
         return self
+
+    def _open_in_realtime_thread(self) -> None:
+        """`_open` from a thread under SCHED_FIFO ZENOH_OFFSET below the loop, so that the threads zenoh
+        starts inherit it (see controller.realtime); its exception, if any, is raised here."""
+        failure: list[BaseException] = []
+
+        def run() -> None:
+            if not enter_helper_realtime(self.realtime, ZENOH_OFFSET):
+                log.warning("zenoh's threads run at the normal policy (SCHED_FIFO refused for them)")
+            try:
+                self._open()
+            except BaseException as e:  # re-raised on the calling thread
+                failure.append(e)
+
+        th = threading.Thread(target=run, name="wristctl zenoh opener", daemon=True)
+        th.start()
+        th.join()
+        if failure:
+            raise failure[0]
 
     def _open(self) -> None:
         limit_session(

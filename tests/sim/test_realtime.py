@@ -5,6 +5,7 @@ in normal mode, says so with the fix, and `stats` says which mode runs."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -30,6 +31,24 @@ def _fifo_threads(pid: int) -> list[int]:
             if os.sched_getscheduler(int(task.name)) == os.SCHED_FIFO:
                 out.append(os.sched_getparam(int(task.name)).sched_priority)
         except (ProcessLookupError, PermissionError):
+            continue
+    return out
+
+
+#: The names zenoh gives its threads: its runtime's, and each link's receiver and transmitter.
+ZENOH_THREAD = re.compile(r"(app|net|acc|rx|tx)-\d+")
+
+
+def _zenoh_threads(pid: int) -> dict[str, tuple[int, int]]:
+    """Name -> (policy, priority) of every zenoh thread of `pid`."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            if ZENOH_THREAD.fullmatch(name):
+                tid = int(task.name)
+                out[f"{name}/{tid}"] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except (ProcessLookupError, FileNotFoundError, PermissionError):
             continue
     return out
 
@@ -74,6 +93,10 @@ def test_realtime_is_applied_when_permitted(tmp_path):
             prios = _fifo_threads(proc.pid)
             assert 80 in prios, prios  # the loop
             assert all(p <= 80 for p in prios), prios  # everything else below it
+            # zenoh's threads, those of the client's link too, carry the commands in: FIFO, 20 below the loop
+            zt = _zenoh_threads(proc.pid)
+            assert any(n.startswith("rx-") for n in zt), zt
+            assert all(v == (os.SCHED_FIFO, 60) for v in zt.values()), zt
             c.enable()
             c.home()
     finally:
