@@ -60,7 +60,7 @@ from wristctl.config import HalConfig, JointLimits
 from wristctl.config.hal import CanOpenConfig
 from wristctl.hal import cia402 as c4
 from wristctl.hal.causes import FaultLatch, Persists, enable_refused, reset_refused
-from wristctl.hal.checks import plain_setpoint, setpoint
+from wristctl.hal.checks import clamp_setpoint, plain_setpoint, setpoint
 from wristctl.hal.interface import (
     AxisState,
     FaultCode,
@@ -636,14 +636,9 @@ class CanOpenBackend(MotorBackend):
             if d.phase != _NONE:
                 notes.append(f"axis {i + 1} {'homing' if d.phase in _HOMING_PHASES else 'halting'}: setpoint ignored")
                 continue
-            p, lim = values[i], self.limits[i]
-            if p > lim or p < -lim:
-                clamped[i] = True
-                notes.append(
-                    f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit {math.copysign(lim, p)!r} mm"
-                )
-                p = math.copysign(lim, p)
-                values[2 + i] = 0.0
+            p, clamped[i] = clamp_setpoint(i, values[i], self.limits[i], notes)
+            if clamped[i]:
+                values[2 + i] = 0.0  # no feed-forward into the limit
             if d.state is c4.State.OPERATION_ENABLED and d.mode_display == c4.MODE_CSP and d.was_enabled:
                 d.following = True
                 d.target = int(round(p * cpm))

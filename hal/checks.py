@@ -82,3 +82,13 @@ def short(x: object) -> str:
     except Exception:  # noqa: BLE001
         r = f"<{type(x).__name__}>"
     return r if len(r) <= 80 else r[:77] + "..."
+
+
+def clamp_setpoint(axis: int, position: float, limit: float, notes: list[str]) -> tuple[float, bool]:
+    """`position` of `axis` (0-based) within the software limit +/-`limit`, and whether it was clamped
+    (then a note naming the value and the limit is added to `notes`)."""
+    if not (position > limit or position < -limit):
+        return position, False
+    clamped = math.copysign(limit, position)
+    notes.append(f"axis {axis + 1}: setpoint {position!r} mm clamped to the software limit {clamped!r} mm")
+    return clamped, True

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from wristctl.config import HalConfig, JointLimits, SimDriveConfig
 from wristctl.hal.causes import FaultLatch, Persists, enable_refused, reset_refused
 from wristctl.hal.checks import axis_arg as _axis
+from wristctl.hal.checks import clamp_setpoint
 from wristctl.hal.checks import finite as _finite
 from wristctl.hal.checks import on_arg as _on
 from wristctl.hal.checks import plain_setpoint as _plain_setpoint
@@ -246,14 +247,9 @@ class SimBackend(MotorBackend):
             if a.homing or a.braking:
                 notes.append(f"axis {i + 1} {'homing' if a.homing else 'halting'}: setpoint ignored")
                 continue
-            p, lim = values[i], self.limits[i]
-            if p > lim or p < -lim:
-                clamped[i] = True
-                notes.append(
-                    f"axis {i + 1}: setpoint {p!r} mm clamped to the software limit {math.copysign(lim, p)!r} mm"
-                )
-                p = math.copysign(lim, p)
-                values[2 + i] = 0.0
+            p, clamped[i] = clamp_setpoint(i, values[i], self.limits[i], notes)
+            if clamped[i]:
+                values[2 + i] = 0.0  # no feed-forward into the limit
             a.sp = p
             a.ff = max(-self.config.max_velocity, min(self.config.max_velocity, values[2 + i]))
         return WriteStatus(True, (clamped[0], clamped[1]), "; ".join(notes) or None)
