@@ -27,6 +27,8 @@ import ctypes.util
 import logging
 import os
 import sys
+import threading
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 log = logging.getLogger(__name__)
@@ -147,6 +149,48 @@ def enter_realtime(settings: RealtimeSettings) -> RealtimeStatus:
         sys.setswitchinterval(SWITCH_INTERVAL_S)
     (log.info if status.mode == "realtime" else log.warning)("control loop: %s", status.describe())
     return status
+
+
+@dataclass
+class RaisedThreads:
+    """What `raise_python_threads` changed (to undo with `restore`) and the threads it could not raise."""
+
+    saved: list[tuple[int, int, int]] = field(default_factory=list)  # (thread id, policy, priority) before
+    refused: list[str] = field(default_factory=list)
+
+    def restore(self) -> None:
+        """Put the raised threads that still run back to their policy."""
+        for tid, policy, priority in self.saved:
+            try:
+                os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            except OSError:
+                continue  # the thread has ended
+        self.saved.clear()
+
+
+def raise_python_threads(settings: RealtimeSettings, exclude: Iterable[threading.Thread]) -> RaisedThreads:
+    """Raise every other running Python thread of this process (the caller's too) to SCHED_FIFO,
+    HELPER_OFFSET below the loop: the main thread, the log writer, a backend's bus reader. Any of them
+    left at the normal policy could be preempted by a busy process while it holds the interpreter's
+    lock, and the loop would wait behind it."""
+    out = RaisedThreads()
+    if not settings.enabled:
+        return out
+    skip = {t.native_id for t in exclude}
+    lo = os.sched_get_priority_min(os.SCHED_FIFO)
+    param = os.sched_param(max(lo, settings.priority - HELPER_OFFSET))
+    for t in threading.enumerate():
+        tid = t.native_id
+        try:
+            if tid is None or tid in skip or os.sched_getscheduler(tid) == os.SCHED_FIFO:
+                continue
+            before = (tid, os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            out.saved.append(before)
+        except OSError:  # refused, or the thread ended meanwhile
+            if t.is_alive():
+                out.refused.append(t.name)
+    return out
 
 
 def enter_helper_realtime(settings: RealtimeSettings, offset: int = HELPER_OFFSET) -> bool:

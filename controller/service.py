@@ -45,10 +45,12 @@ from wristctl.controller.inbox import SERVO, Inbox
 from wristctl.controller.realtime import (
     MIN_SLEEP_FRACTION,
     ZENOH_OFFSET,
+    RaisedThreads,
     RealtimeSettings,
     RealtimeStatus,
     enter_helper_realtime,
     enter_realtime,
+    raise_python_threads,
 )
 from wristctl.controller.transport import Bus, SessionConfig, limit_session
 from wristctl.hal import MotorBackend
@@ -213,6 +215,7 @@ class ControllerService:
         self.realtime = realtime or RealtimeSettings(rt.enabled, rt.priority, rt.lock_memory, rt.cpus)
         self.realtime_status = RealtimeStatus(requested=self.realtime.enabled)  # what the loop thread was granted
         self._loop_ready = threading.Event()
+        self._raised = RaisedThreads()  # the program's own threads raised with the loop (put back at stop)
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> ControllerService:
@@ -237,6 +240,12 @@ class ControllerService:
         finally:
             self._go.set()
         self._loop_ready.wait(5.0)  # the loop has asked for its scheduling: realtime_status says what it got
+        if self.realtime_status.fifo and self._loop_thread is not None:
+            self._raised = raise_python_threads(self.realtime, exclude=[self._loop_thread])
+            if self._raised.refused:
+                log.warning(
+                    "threads left at the normal policy (SCHED_FIFO refused): %s", ", ".join(self._raised.refused)
+                )
         log.info(
             "controller up: prefix %r, model %s, %g Hz, backend %s",
             self.prefix,
@@ -314,6 +323,7 @@ class ControllerService:
         if self._bus is not None:
             self._bus.close()
             self._bus = None
+        self._raised.restore()
         self._stopped.set()
         log.info("controller stopped")
 

@@ -97,6 +97,9 @@ def test_realtime_is_applied_when_permitted(tmp_path):
             zt = _zenoh_threads(proc.pid)
             assert any(n.startswith("rx-") for n in zt), zt
             assert all(v == (os.SCHED_FIFO, 60) for v in zt.values()), zt
+            # the program's other Python threads, the main thread among them, 10 below the loop: none of them
+            # may be preempted by a busy process while it holds the interpreter's lock
+            assert (os.sched_getscheduler(proc.pid), os.sched_getparam(proc.pid).sched_priority) == (os.SCHED_FIFO, 70)
             c.enable()
             c.home()
     finally:
@@ -125,3 +128,28 @@ def test_realtime_refused_runs_in_normal_mode_and_names_the_fix(tmp_path):
     assert "WARNING" in text and "control loop: NORMAL MODE" in text, text
     assert "SCHED_FIFO refused" in text and "CAP_SYS_NICE" in text and "LimitRTPRIO" in text, text
     assert "mlockall refused" in text and "LimitMEMLOCK" in text, text
+
+
+@pytest.mark.skipif(not _can_raise_priority(), reason="this account may not use SCHED_FIFO")
+def test_the_program_threads_raised_with_the_loop_are_put_back_at_stop():
+    """An embedding program's threads (here this test's) are raised 10 below the loop while the service runs
+    in real-time mode, and their policy is restored when it stops."""
+    import threading
+
+    from wristctl.controller.realtime import RealtimeSettings, raise_python_threads
+
+    done = threading.Event()
+    th = threading.Thread(target=done.wait, name="a program's thread", daemon=True)
+    th.start()
+    before = os.sched_getscheduler(th.native_id)
+    raised = raise_python_threads(RealtimeSettings(enabled=True, priority=80), exclude=[])
+    try:
+        assert os.sched_getscheduler(th.native_id) == os.SCHED_FIFO
+        assert os.sched_getparam(th.native_id).sched_priority == 70
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO  # the caller's thread too
+    finally:
+        raised.restore()  # never leave this test run at a real-time priority
+        after = os.sched_getscheduler(th.native_id)
+        done.set()
+        th.join()
+    assert after == before == os.sched_getscheduler(0)
