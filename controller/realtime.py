@@ -10,7 +10,9 @@ The loop thread is raised to `priority`. The controller's other Python threads (
 the queryable) hold the interpreter's lock while they encode a message; left at the normal
 policy, any busy process could preempt them while they hold it and so stall the loop behind
 them (a priority inversion through the GIL). They are therefore raised too, by
-`enter_helper_realtime`, but `HELPER_OFFSET` below the loop, and the interpreter's switch
+`enter_helper_realtime` (the publishers) and `raise_python_threads` (every other Python thread
+running when the service starts: the main thread, the log writer, a backend's bus reader; put back
+when it stops), but `HELPER_OFFSET` below the loop, and the interpreter's switch
 interval is shortened to `SWITCH_INTERVAL_S`, so the loop gets the lock back within a fraction of
 a period. zenoh's own threads never take the lock, but they carry the commands in: a busy process
 preempting them would delay a healthy stream past the command watchdog. The session is therefore
