@@ -92,9 +92,9 @@ def bare_loop(seconds: float, rate: float, late_s: float) -> np.ndarray:
     return np.array(out)
 
 
-# The operator's console: with a priority (argv[3] > 0) it runs under SCHED_FIFO below the controller, set
-# before its zenoh session so that zenoh's threads inherit it, as a master console on a lab PC would be set
-# up; without, it is one more normal process beside the busy ones. It reports the watchdog errors it saw
+# The operator's console: with a priority (argv[3] > 0, --operator-priority) it runs under SCHED_FIFO, set
+# before its zenoh session so that zenoh's threads inherit it; by default it is one more normal process
+# beside the busy ones. It reports the watchdog errors it saw
 # and its own longest gap between two sends (a stream with a gap beyond command_timeout_s is not healthy).
 OPERATOR_200HZ = r"""
 import math, os, sys, time
@@ -124,8 +124,6 @@ print(f"GAP {gap * 1e3:.1f}", flush=True)
 print(f"WATCHDOG {trips}", flush=True)
 """
 
-#: The operator console's SCHED_FIFO priority in the --realtime run (the controller's loop runs at 80).
-OPERATOR_PRIORITY = 60
 BUSY = "import time\nend = time.monotonic() + float(__import__('sys').argv[1])\nwhile time.monotonic() < end: pass\n"
 
 
@@ -134,7 +132,7 @@ def _busy(n: int, seconds: float) -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", BUSY, str(seconds)]) for _ in range(n)]
 
 
-def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> dict:
+def _controller_under_load(cfg, seconds: float, load: int, realtime: bool, operator_priority: int = 0) -> dict:
     """The controller (in this process) with `load` busy processes and a 200 Hz operator from another."""
     from wristctl.controller.realtime import RealtimeSettings
 
@@ -150,7 +148,7 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> di
     service.stats.keep_history()
     service.start()
     op = subprocess.Popen(
-        [sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds), str(OPERATOR_PRIORITY if realtime else 0)],
+        [sys.executable, "-c", OPERATOR_200HZ, endpoint, str(seconds), str(operator_priority)],
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -180,7 +178,7 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool) -> di
     }
 
 
-def realtime_comparison(seconds: float, load: int) -> int:
+def realtime_comparison(seconds: float, load: int, operator_priority: int = 0) -> int:
     """Four runs side by side: the bare loop quiet and loaded, the controller loaded without and with --realtime."""
     cfg = load_config()
     c = cfg.controller
@@ -195,7 +193,7 @@ def realtime_comparison(seconds: float, load: int) -> int:
     for h in hogs:
         h.wait()
     normal = _controller_under_load(cfg, seconds, load, realtime=False)
-    rt = _controller_under_load(cfg, seconds, load, realtime=True)
+    rt = _controller_under_load(cfg, seconds, load, realtime=True, operator_priority=operator_priority)
     us = 1e6
     print(
         f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} {'watchdog':>9s}"
@@ -209,7 +207,8 @@ def realtime_comparison(seconds: float, load: int) -> int:
             f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} {r['trips']:9d}"
             f" {r['gap_ms']:16.1f}"
         )
-    print(f"    --realtime ran in: {rt['mode']}; its operator console under SCHED_FIFO {OPERATOR_PRIORITY}")
+    console = f"SCHED_FIFO {operator_priority}" if operator_priority > 0 else "the normal policy"
+    print(f"    --realtime ran in: {rt['mode']}; its operator console under {console}")
     print("    stream gap: the operator's own longest time between two sends")
     healthy = rt["gap_ms"] < c.command_timeout_s * 1e3
     goals = [
@@ -248,9 +247,16 @@ def main() -> int:
         action="store_true",
         help="with --load: the comparison includes --realtime (always on; kept for the command line of the README)",
     )
+    ap.add_argument(
+        "--operator-priority",
+        type=int,
+        default=0,
+        metavar="P",
+        help="with --load: the operator console of the --realtime run under SCHED_FIFO P (default 0: the normal policy)",
+    )
     args = ap.parse_args()
     if args.load is not None:
-        return realtime_comparison(args.seconds, args.load)
+        return realtime_comparison(args.seconds, args.load, args.operator_priority)
     cfg = load_config()
     c = cfg.controller
     print(f"machine: {machine()}")

@@ -47,6 +47,7 @@ ZENOH_OFFSET = 20
 SWITCH_INTERVAL_S = 2e-4
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+_RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0x40000000)
 
 
 @dataclass(frozen=True)
@@ -184,10 +185,11 @@ def raise_python_threads(settings: RealtimeSettings, exclude: Iterable[threading
     for t in threading.enumerate():
         tid = t.native_id
         try:
-            if tid is None or tid in skip or os.sched_getscheduler(tid) == os.SCHED_FIFO:
+            if tid is None or tid in skip or os.sched_getscheduler(tid) & ~_RESET_ON_FORK == os.SCHED_FIFO:
                 continue
             before = (tid, os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            # reset on fork: what these threads start later (a child process, a thread) runs at the normal policy
+            os.sched_setscheduler(tid, os.SCHED_FIFO | _RESET_ON_FORK, param)
             out.saved.append(before)
         except OSError:  # refused, or the thread ended meanwhile
             if t.is_alive():

@@ -9,6 +9,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -99,7 +100,8 @@ def test_realtime_is_applied_when_permitted(tmp_path):
             assert all(v == (os.SCHED_FIFO, 60) for v in zt.values()), zt
             # the program's other Python threads, the main thread among them, 10 below the loop: none of them
             # may be preempted by a busy process while it holds the interpreter's lock
-            assert (os.sched_getscheduler(proc.pid), os.sched_getparam(proc.pid).sched_priority) == (os.SCHED_FIFO, 70)
+            assert os.sched_getscheduler(proc.pid) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO
+            assert os.sched_getparam(proc.pid).sched_priority == 70
             c.enable()
             c.home()
     finally:
@@ -144,9 +146,14 @@ def test_the_program_threads_raised_with_the_loop_are_put_back_at_stop():
     before = os.sched_getscheduler(th.native_id)
     raised = raise_python_threads(RealtimeSettings(enabled=True, priority=80), exclude=[])
     try:
-        assert os.sched_getscheduler(th.native_id) == os.SCHED_FIFO
+        # raised, and reset on fork: what they start (here a process) runs at the normal policy
+        assert os.sched_getscheduler(th.native_id) == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
         assert os.sched_getparam(th.native_id).sched_priority == 70
-        assert os.sched_getscheduler(0) == os.SCHED_FIFO  # the caller's thread too
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO | os.SCHED_RESET_ON_FORK  # the caller's thread too
+        child = subprocess.run(
+            [sys.executable, "-c", "import os; print(os.sched_getscheduler(0))"], capture_output=True, text=True
+        )
+        assert int(child.stdout) == os.SCHED_OTHER, child
     finally:
         raised.restore()  # never leave this test run at a real-time priority
         after = os.sched_getscheduler(th.native_id)
