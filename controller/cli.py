@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     record.add_parser(sub)
     foxglove_live.add_parser(sub)
+    from wristctl.controller import console  # wristctl console
+
+    console.add_parser(sub)
     run = sub.add_parser("run", help="run the controller as a service (sim backend by default)")
     run.add_argument("--backend", help="motor backend (default: hal.toml's, sim)")
     run.add_argument(

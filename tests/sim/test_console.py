@@ -1,0 +1,367 @@
+"""The web console (`wristctl console`) in a real browser: headless Chromium (Debian's package) driven by
+Playwright, against a real controller over zenoh on loopback. The page shows the state, its buttons
+enable and home the wrist, a jog moves it (the 3D view and the plots follow), a servo_cp stream from the
+page moves it, a scenario runs from the page and links its report, a monitor's page has no controls,
+and bad requests are answered with what was wrong."""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import signal
+import subprocess
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from tests.sim.conftest import WRISTCTL
+from wristctl.config import DEFAULT_DIR
+from wristctl.controller import protocol as P
+from wristctl.controller.client import WristClient
+from wristctl.controller.launcher import free_port
+from wristctl.controller.security import init_secrets
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+try:
+    import playwright.sync_api as pw
+except ImportError:  # the test extra was not installed
+    pw = None  # type: ignore[assignment]
+
+browser_tests = pytest.mark.skipif(
+    CHROMIUM is None or pw is None,
+    reason="headless Chromium is not installed (.ci/run and `make install` install Debian's chromium) "
+    "or the playwright package is missing",
+)
+pytestmark = pytest.mark.slow
+
+#: A pixel hash of a canvas below its first rows (the 3D view writes the measured angles there as text).
+_HASH_BODY = """
+  const c = document.getElementById(id);
+  const d = c.getContext('2d').getImageData(0, top, c.width, c.height - top).data;
+  let hash = 0;
+  for (let i = 0; i < d.length; i += 4) hash = (Math.imul(hash, 31) + d[i] + 7 * d[i + 1] + 13 * d[i + 2] + 17 * d[i + 3]) | 0;
+"""
+CANVAS_HASH = "([id, top]) => {" + _HASH_BODY + "return hash; }"
+CANVAS_CHANGED = "([id, top, before]) => {" + _HASH_BODY + "return hash !== before; }"
+
+
+class Console:
+    """`wristctl console` as a user starts it, on a free port, its output in a file."""
+
+    def __init__(self, tmp_path: Path, endpoint: str, *extra: str) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}/"
+        self.log = tmp_path / f"console-{self.port}.log"
+        cmd = [WRISTCTL, "console", "--connect", endpoint, "--port", str(self.port)]
+        cmd += ["--reports", str(tmp_path / "reports"), *extra]
+        with open(self.log, "wb") as f:
+            self.proc = subprocess.Popen(cmd, stdout=f, stderr=f)
+        deadline = time.monotonic() + 30.0
+        while True:
+            try:
+                with urllib.request.urlopen(self.url + "api/info", timeout=2.0) as r:
+                    self.info = json.loads(r.read())
+                    break
+            except OSError:
+                pass
+            assert self.proc.poll() is None, f"the console exited: {self.log.read_text()}"
+            assert time.monotonic() < deadline, f"the console did not serve within 30 s: {self.log.read_text()}"
+            time.sleep(0.1)  # polling the port until the server is up, with a deadline
+
+    def request(self, method: str, path: str, body: bytes | None = None, ctype: str | None = "application/json"):
+        """(status, decoded JSON body) of one request."""
+        req = urllib.request.Request(self.url + path.lstrip("/"), data=body, method=method)
+        if ctype:
+            req.add_header("Content-Type", ctype)
+        try:
+            with urllib.request.urlopen(req, timeout=10.0) as r:
+                return r.status, json.loads(r.read() or b"null")
+        except urllib.error.HTTPError as e:
+            return e.code, json.loads(e.read() or b"null")
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+                return -9
+        return self.proc.returncode
+
+
+@pytest.fixture()
+def console(tmp_path):
+    made: list[Console] = []
+
+    def start(endpoint: str, *extra: str) -> Console:
+        c = Console(tmp_path, endpoint, *extra)
+        made.append(c)
+        return c
+
+    yield start
+    for c in made:
+        c.stop()
+
+
+def _controller(tmp_path: Path, *args: str):
+    """`wristctl run` in a process of its own (the browser's driver shares no interpreter with its loop), under
+    SCHED_FIFO where the system allows it (as on a lab PC), with the simulated drive's watchdog at 1 s instead
+    of 0.1 s: a stall of this shared machine must not FAULT the wrist while a page is being tested."""
+    config = tmp_path / "config"
+    if not config.exists():
+        shutil.copytree(DEFAULT_DIR, config, ignore=shutil.ignore_patterns("*.py", "__pycache__"))
+        hal = config / "hal.toml"
+        text, n = re.subn(r"(?m)^watchdog_timeout_s = 0\.1 ", "watchdog_timeout_s = 1.0 ", hal.read_text())
+        assert n == 1, "hal.toml: [sim] watchdog_timeout_s not found"
+        hal.write_text(text)
+    with open(tmp_path / "wristctl-run.log", "ab") as f:
+        p = subprocess.Popen([WRISTCTL, "run", "--realtime", "--config", str(config), *args], stdout=f, stderr=f)
+    return p
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+@pytest.fixture()
+def controller(tmp_path):
+    """A controller on the sim backend and its endpoint."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    p = _controller(tmp_path, "--listen", ep)
+    yield p, ep
+    _stop(p)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with pw.sync_playwright() as p:
+        b = p.chromium.launch(
+            executable_path=CHROMIUM, headless=True, args=["--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu"]
+        )
+        yield b
+        b.close()
+
+
+def open_page(browser, url: str, foreign: list[str]):
+    page = browser.new_page(viewport={"width": 1400, "height": 1150})
+    page.set_default_timeout(20_000)
+    page.on(
+        "request",
+        lambda r: (
+            None if r.url.startswith(url) or r.url.startswith(url.replace("http", "ws")) else foreign.append(r.url)
+        ),
+    )
+    page.goto(url)
+    return page
+
+
+def text_is(page, element: str, expected: str, timeout: float = 20_000) -> None:
+    page.wait_for_function(
+        "([id, t]) => document.getElementById(id).textContent === t", arg=[element, expected], timeout=timeout
+    )
+
+
+def log_has(page, fragment: str, timeout: float = 20_000) -> None:
+    page.wait_for_function(
+        "(t) => document.getElementById('log').textContent.includes(t)", arg=fragment, timeout=timeout
+    )
+
+
+def changed(page, canvas: str, top: int, before: int, timeout: float = 20_000) -> None:
+    """Wait until the canvas's pixels (below row `top`) differ from the hash `before`."""
+    page.wait_for_function(CANVAS_CHANGED, arg=[canvas, top, before], timeout=timeout)
+
+
+def plotted_near(page, chart: str, series: int, value: float, tol: float, timeout: float = 20_000) -> None:
+    """The chart's newest sample of `series` is within `tol` of `value`."""
+    page.wait_for_function(
+        """([id, k, v, tol]) => {
+            const last = document.getElementById(id).dataset.last;
+            if (!last) return false;
+            const x = JSON.parse(last)[k];
+            return x !== null && Math.abs(x - v) <= tol;
+        }""",
+        arg=[chart, series, value, tol],
+        timeout=timeout,
+    )
+
+
+@browser_tests
+def test_operator_page_enables_homes_jogs_and_streams(controller, client_of, console, browser, tmp_path):
+    _, endpoint = controller
+    watcher = client_of(endpoint)
+    con = console(endpoint)
+    foreign: list[str] = []
+    page = open_page(browser, con.url, foreign)
+
+    text_is(page, "state", "DISABLED")
+    assert page.locator("#controls").count() == 1
+    # a command the controller refuses shows on the page's log, with the controller's reason
+    page.click("#btn-home")
+    log_has(page, "home rejected")
+    page.click("#btn-enable")
+    text_is(page, "state", "ENABLED")
+    page.click("#btn-home")
+    text_is(page, "homed", "yes")
+    text_is(page, "busy", "no")
+    watcher.wait_for(P.MEASURED_CP, lambda m: m["theta"] < math.radians(0.2), timeout=10.0)
+    text_is(page, "m-theta", "0.0")
+    view_before = page.evaluate(CANVAS_HASH, ["view3d", 60])
+    theta_before = page.evaluate(CANVAS_HASH, ["plot-theta", 0])
+
+    # two jogs of 10 degrees towards +x: move_cp to theta 20, phi 0
+    page.select_option("#jog-step", "10")
+    page.click("#jog-px")
+    page.click("#jog-px")
+    text_is(page, "t-theta", "20.0")
+    m = watcher.wait_for(
+        P.MEASURED_CP,
+        lambda m: abs(math.degrees(m["theta"]) - 20.0) < 0.3 and abs(math.degrees(m["phi"])) < 1.0,
+        timeout=15.0,
+    )
+    assert abs(math.degrees(m.value["phi"])) < 1.0
+    text_is(page, "m-theta", "20.0")
+    plotted_near(page, "plot-theta", 1, 20.0, 0.3)  # the measured series
+    plotted_near(page, "plot-theta", 0, 20.0, 0.3)  # the commanded one
+    changed(page, "view3d", 60, view_before)
+    changed(page, "plot-theta", 0, theta_before)
+
+    # servo_cp: the console streams the page's target; two jogs towards +y lead to theta 28.3, phi 45
+    page.check("#mode-servo")
+    page.click("#jog-py")
+    page.click("#jog-py")
+    page.wait_for_function("() => document.getElementById('servo-state').textContent.startsWith('streaming')")
+    watcher.wait_for(
+        P.MEASURED_CP,
+        lambda m: abs(math.degrees(m["phi"]) - 45.0) < 0.5 and abs(math.degrees(m["theta"]) - math.hypot(20, 20)) < 0.5,
+        timeout=15.0,
+    )
+    plotted_near(page, "plot-phi", 1, 45.0, 0.5)
+    page.check("#mode-move")  # the stream stops, the controller's watchdog holds the wrist and says so
+    page.wait_for_function("() => document.getElementById('servo-state').textContent.startsWith('not streaming')")
+    log_has(page, "watchdog")
+    page.screenshot(path=str(tmp_path / "console.png"), full_page=True)
+
+    # the built-in scenarios are listed, each with its run button (running one: the test below, in make test-long)
+    page.wait_for_selector("#run-tremor-hold")
+    assert page.locator("button.run").count() == len(con.info["scenarios"]) >= 7
+
+    assert foreign == [], f"the page asked for something from elsewhere: {foreign}"
+    page.close()
+    assert con.stop() == 0, con.log.read_text()
+
+
+@browser_tests
+@pytest.mark.long
+def test_a_scenario_runs_from_the_page_and_its_report_is_linked(controller, console, browser):
+    _, endpoint = controller
+    con = console(endpoint)
+    foreign: list[str] = []
+    page = open_page(browser, con.url, foreign)
+    text_is(page, "state", "DISABLED")
+    page.click("#run-tremor-hold")  # the run enables and homes the wrist itself
+    text_is(page, "last-tremor-hold", "running\u2026")
+    link = page.wait_for_selector("#last-tremor-hold a.report-link", timeout=120_000)
+    href = link.get_attribute("href")
+    report = page.context.request.get(con.url.rstrip("/") + href)
+    assert report.status == 200
+    body = report.text()
+    assert "tremor-hold" in body and '<img src="tracking.png"' in body
+    image = page.context.request.get(con.url.rstrip("/") + href + "tracking.png")
+    assert image.status == 200 and image.body()[:4] == b"\x89PNG"
+    log_has(page, "tremor-hold: done")
+    status, body = con.request("POST", "api/scenarios/tremor-hold/run", b"{}")
+    assert status == 202 and body["state"] == "running"
+    status, body = con.request("POST", "api/scenarios/step-response/run", b"{}")
+    assert status == 409 and "tremor-hold is running" in body["error"]
+    assert foreign == []
+    page.close()
+
+
+@pytest.fixture()
+def secured(tmp_path):
+    """Credentials made as `wristctl secure init` makes them, and `wristctl run` in the secured profile."""
+    secrets = init_secrets(tmp_path / "secrets")
+    ep = f"tls/127.0.0.1:{free_port()}"
+    p = _controller(tmp_path, "--secure", "--secrets", str(secrets), "--listen", ep)
+    yield p, ep, secrets
+    _stop(p)
+
+
+@browser_tests
+def test_a_monitors_page_shows_no_controls(secured, console, browser):
+    _, ep, secrets = secured
+    con = console(ep, "--secrets", str(secrets), "--user", "monitor")
+    assert con.info["user"] == "monitor" and con.info["commands"] == []
+    foreign: list[str] = []
+    page = open_page(browser, con.url, foreign)
+    text_is(page, "state", "DISABLED")
+    page.wait_for_selector("#scenario-tremor-hold")  # the scenarios are listed, without a run button
+    assert page.locator("button").count() == 0
+    for absent in ("#controls", "#picker", "#jog", "input", "select"):
+        assert page.locator(absent).count() == 0, absent
+    # the console refuses a monitor's command itself; the state changes only when the operator commands
+    status, body = con.request("POST", "api/command", json.dumps({"command": "enable"}).encode())
+    assert status == 403 and "monitor" in body["error"]
+    status, body = con.request("POST", "api/scenarios/tremor-hold/run", b"{}")
+    assert status == 403
+    with WristClient(connect=[ep], secrets=str(secrets), principal="operator") as op:
+        op.wait_connected(15.0)
+        assert op.latest(P.OPERATING_STATE).value["state"] == "DISABLED"
+        op.enable()
+        text_is(page, "state", "ENABLED")
+    assert foreign == []
+    page.close()
+
+
+def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
+    _, endpoint = inproc  # in this process: no browser here
+    con = console(endpoint)
+
+    def post(path: str, payload, ctype: str | None = "application/json"):
+        body = payload if isinstance(payload, bytes) else json.dumps(payload).encode()
+        return con.request("POST", path, body, ctype)
+
+    cases = [
+        (post("api/command", {"command": "fly"}), 400, "'fly' is not one of enable"),
+        (post("api/command", {"command": "enable", "now": True}), 400, '{"command": NAME}'),
+        (post("api/command", b"{enable"), 400, "not JSON"),
+        (post("api/command", {"command": "enable"}, ctype="text/plain"), 415, "application/json"),
+        (post("api/move_cp", {"theta": "a", "phi": 0}), 400, "theta: must be a number"),
+        (post("api/move_cp", {"theta": 4.0, "phi": 0}), 400, "theta: 4.0 is outside"),
+        (post("api/move_cp", {"theta": 0.1, "phi": 0, "roll": 1}), 400, "unknown field(s) roll"),
+        (post("api/servo_cp", {"direction": [0, 0, 0]}), 400, "norm must be positive"),
+        (post("api/servo_cp", [1, 2]), 400, "must be a JSON object"),
+        (post("api/scenarios/nope/run", {}), 404, "no built-in scenario 'nope'"),
+        (post("api/command", b"x" * 10000), 413, "larger than 4096 bytes"),
+        (con.request("GET", "api/nothing"), 404, "no such path /api/nothing"),
+        (con.request("GET", "api/command"), 405, "GET is not allowed"),
+        (con.request("GET", "reports/nothing/"), 404, "no scenario run 'nothing'"),
+    ]
+    for (status, body), want_status, fragment in cases:
+        assert status == want_status, (status, body, fragment)
+        assert fragment in body["error"], (body, fragment)
+    # a command from another origin is refused (a web page elsewhere cannot drive the wrist through the browser)
+    req = urllib.request.Request(con.url + "api/command", data=b'{"command": "enable"}', method="POST")
+    req.add_header("Content-Type", "application/json")
+    req.add_header("Origin", "http://example.invalid")
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=10.0)
+    assert e.value.code == 403
+    # a good one is accepted
+    status, body = post("api/command", {"command": "enable"})
+    assert status == 202 and body == {"sent": "enable"}
+    assert con.stop() == 0
