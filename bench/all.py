@@ -13,7 +13,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SKIP = {"__init__.py", "common.py", "all.py"}
-ARGS = {"soak.py": ["--seconds", "60"]}
+ARGS = {"soak.py": ["--seconds", "60"], "console.py": ["--seconds", "15"]}
 
 
 def main() -> int:

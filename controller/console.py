@@ -13,9 +13,11 @@ has no controls, and its console refuses commands with 403.
 
 Data reach the page over one WebSocket per browser at `PUSH_HZ`: each message carries the
 newest values of every key, the scene, and the plot samples and log entries that browser has
-not had yet (from bounded rings, so a browser that falls behind gets the newest, never a
-backlog). Every browser is served by its own task: a slow one waits on its own socket and
-holds up no one else. The scene is `scenarios.scene.scene_update` (the one the recordings and
+not had yet (from bounded rings). The page answers each message it has applied with "ack",
+and a browser is sent a frame only while fewer than `MAX_INFLIGHT` are unanswered: a page
+that falls behind gets fewer frames, each the newest, never a backlog queued in the sockets.
+Every browser is served by its own task: a slow one waits on its own socket and holds up no
+one else. The scene is `scenarios.scene.scene_update` (the one the recordings and
 the Foxglove live view draw), at the pose the controller measures: the model's, or the
 twin's tip seen by its tracker under ``--plant twin``.
 
@@ -74,6 +76,8 @@ LOG_PER_SECOND = 5
 #: Largest request body (bytes) and most browsers at once.
 MAX_BODY = 4096
 MAX_BROWSERS = 16
+#: Frames sent to a page before it says it applied them: beyond, it is sent nothing until it does (then the newest).
+MAX_INFLIGHT = 2
 #: Points of each disk face drawn.
 DISK_SEGMENTS = 24
 USERS = ("operator", "monitor")
@@ -357,6 +361,15 @@ def parse_goal(body: Any) -> dict[str, Any]:
     raise RequestError(
         400, f"give theta and phi (rad), or direction [x, y, z]; got {', '.join(sorted(keys)) or 'nothing'}"
     )
+
+
+@dataclass
+class _Browser:
+    """One page's WebSocket: the last frame sent to it, and the frames it has not yet said it applied."""
+
+    seen: int = -1
+    inflight: int = 0
+    sent: int = 0
 
 
 class ConsoleServer:
@@ -775,7 +788,9 @@ class ConsoleServer:
                 continue
             try:
                 frame = json.dumps(self.build_frame(), separators=(",", ":"), allow_nan=False)
-            except ValueError:  # a non-finite number in what the controller said: this frame is skipped
+            except Exception as e:  # e.g. a non-finite number in what the controller said: this frame is skipped
+                log.warning("console: a frame could not be built: %r", e, exc_info=self.frames_built == 0)
+                self.book.add("error", "console", f"a frame could not be built: {e!r}")
                 continue
             self.frames_built += 1
             async with self._cond:
@@ -831,19 +846,27 @@ class ConsoleServer:
         self._browsers += 1
         assert self._cond is not None
 
-        async def read() -> None:  # control frames (close, pong) are handled while receiving; text is ignored
+        browser = _Browser()
+        cond = self._cond
+
+        async def read() -> None:
+            # control frames (close, pong) are handled while receiving; "ack" says the page has applied a frame
             async for msg in ws:
                 if msg.type in (WSMsgType.ERROR, WSMsgType.CLOSE):
                     break
+                if msg.type == WSMsgType.TEXT and msg.data == "ack":
+                    async with cond:
+                        browser.inflight = max(0, browser.inflight - 1)
+                        cond.notify_all()
 
         reader = asyncio.get_running_loop().create_task(read())
         rows, loop_i, log_i = max(0, self.telemetry.rows.next_index - ROWS_KEPT), 0, 0
-        seen = -1
         try:
             while not ws.closed and not reader.done() and not self._stop.is_set():
-                async with self._cond:
-                    await self._cond.wait_for(functools.partial(self._news, seen, reader))
-                    seen, frame = self._version, self._frame_json
+                async with cond:
+                    await cond.wait_for(functools.partial(self._news, browser, reader))
+                    browser.seen, frame = self._version, self._frame_json
+                    browser.inflight += 1
                 if self._stop.is_set() or reader.done():
                     break
                 new_rows, rows = self.telemetry.rows.since(rows)
@@ -860,6 +883,7 @@ class ConsoleServer:
                     + json.dumps(new_log, separators=(",", ":"), default=str)
                     + "}"
                 )
+                browser.sent += 1
                 await ws.send_str(text)  # waits only on this browser's own socket when it reads slowly
         except (ConnectionError, RuntimeError, asyncio.CancelledError):
             pass  # the browser went away
@@ -870,9 +894,12 @@ class ConsoleServer:
                 await ws.close()
         return ws
 
-    def _news(self, seen: int, reader: asyncio.Task[None]) -> bool:
-        """Whether a browser that has frame `seen` has something to do: a newer frame, a stop, its socket closed."""
-        return self._version != seen or self._stop.is_set() or reader.done()
+    def _news(self, browser: _Browser, reader: asyncio.Task[None]) -> bool:
+        """Whether there is something to do for a browser: a frame newer than its last one while it has applied
+        all but MAX_INFLIGHT of those sent (a slow page gets fewer frames, each the newest, never a backlog in
+        the sockets), a stop, or its socket closed."""
+        fresh = self._version != browser.seen and browser.inflight < MAX_INFLIGHT
+        return fresh or self._stop.is_set() or reader.done()
 
     def _operator(self) -> WristClient:
         if self.user != "operator":

@@ -711,6 +711,7 @@
       } catch (e) {
         note("error", "console", `a frame could not be shown: ${e}`);
       }
+      ws.send("ack"); // the console sends the next frame (the newest) only once this one is shown
     };
     ws.onclose = () => {
       const link = $("link");
