@@ -73,6 +73,8 @@ LOOP_KEPT = 120
 #: Log entries kept; entries of one source beyond LOG_PER_SECOND in a second are counted, then summarised.
 LOG_KEPT = 200
 LOG_PER_SECOND = 5
+#: Errors the console's client keeps (the log has its own ring).
+ERRORS_KEPT = 500
 #: Largest request body (bytes) and most browsers at once.
 MAX_BODY = 4096
 MAX_BROWSERS = 16
@@ -784,6 +786,9 @@ class ConsoleServer:
                 nxt = loop.time() + period
             await asyncio.sleep(max(0.0, nxt - loop.time()))
             self.book.flush()
+            errors = self.client.errors if self.client is not None else []
+            if len(errors) > 2 * ERRORS_KEPT:  # the client keeps every error; a console runs for days
+                del errors[: len(errors) - ERRORS_KEPT]
             if self._browsers == 0:
                 continue
             try:
