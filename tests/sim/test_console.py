@@ -6,6 +6,7 @@ and bad requests are answered with what was wrong."""
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import re
@@ -153,6 +154,7 @@ def browser():
         )
         yield b
         b.close()
+    gc.collect()  # Playwright's objects, collected here rather than in the middle of a later test's stream
 
 
 def open_page(browser, url: str, foreign: list[str]):
