@@ -15,6 +15,7 @@ from tests.faults.conftest import ControllerProcess, check_invariants
 from tests.sim.conftest import Recorder, free_port
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
+from wristctl.controller.inbox import SERVO
 
 pytestmark = pytest.mark.slow
 
@@ -48,11 +49,22 @@ def _reported(c: WristClient) -> dict[str, int]:
     return out
 
 
+def _overflow_said(c: WristClient) -> set[str]:
+    """The keys on which the controller said its ring may have overwritten samples unread."""
+    return {e["key"] for e in list(c.errors) if "may be overwritten unread" in e["message"]}
+
+
 def _wait_all_reported(c: WristClient, timeout: float = 15.0) -> None:
+    """Every rejection sent is reported, except on a servo key whose ring overflowed (newest wins there,
+    and the controller says so on the key: the samples it overwrote were never read)."""
     deadline = time.monotonic() + timeout
     while True:
-        rep = _reported(c)
-        missing = {k: n - rep.get(f"wrist/{k}", 0) for k, n in c.sent.items() if rep.get(f"wrist/{k}", 0) < n}
+        rep, overflowed = _reported(c), _overflow_said(c)
+        missing = {
+            k: n - rep.get(f"wrist/{k}", 0)
+            for k, n in c.sent.items()
+            if rep.get(f"wrist/{k}", 0) < n and not (k in SERVO and f"wrist/{k}" in overflowed)
+        }
         if not missing:
             return
         if time.monotonic() > deadline:
