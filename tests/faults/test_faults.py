@@ -146,7 +146,7 @@ def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller
             # stamps are the loop's clock mapped to the wall clock, with a few us of noise when resynchronised)
             assert abs(b["position"][i] - a["position"][i]) <= MOTION.max_velocity[i] * (dt + 1e-5) + 1e-9
     s = monitor.latest(P.OPERATING_STATE).value
-    assert s["state"] == "ENABLED" and s["fault"] is None
+    assert s["state"] == "ENABLED" and s["fault"] is None, s
 
 
 @pytest.mark.parametrize(

@@ -117,7 +117,7 @@ def test_fuzz_was_all_reported_and_nothing_moved(target):
     assert sum(c.sent.values()) >= 200
     _wait_all_reported(c)
     s = c.latest(P.OPERATING_STATE).value
-    assert s["state"] == "ENABLED" and s["fault"] is None
+    assert s["state"] == "ENABLED" and s["fault"] is None, s
     sp = [m for _, m in c.rec.of("setpoint_js")]
     assert all(m["position"] == sp[0]["position"] for m in sp[-100:])
 
@@ -167,4 +167,4 @@ def test_flood_at_20_khz(target):
     c.wait_for(P.STATS, lambda m: m["stamp"] > end and m["rate_hz"] > 950, timeout=15.0)
     assert ctl.alive()
     s = c.latest(P.OPERATING_STATE).value
-    assert s["state"] == "ENABLED" and s["fault"] is None
+    assert s["state"] == "ENABLED" and s["fault"] is None, s
