@@ -326,8 +326,22 @@ class ScenarioRun:
         }
 
 
+#: The addresses that bind the console to this machine only, and the names a request may give for them.
+_LOOPBACK = ("127.0.0.1", "localhost", "::1")
+_LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
+
+
+def _same_origin(request: Any) -> None:
+    """Refuse a browser request from a page of another origin (a request without Origin is no browser's)."""
+    origins = request.headers.getall("Origin", [])
+    if any(o.split("://", 1)[-1] != request.host for o in origins):
+        raise RequestError(403, f"a request from another origin ({', '.join(origins)[:200]}) is refused")
+
+
 def _number(body: dict[str, Any], key: str, low: float, high: float) -> float:
     v = body[key]
+    if isinstance(v, P.BigInt):
+        raise RequestError(400, f"{key}: an integer of {v.digits} digits is outside [{low:g}, {high:g}]")
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise RequestError(400, f"{key}: must be a number (radians), not {type(v).__name__}")
     x = float(v)
@@ -352,9 +366,9 @@ def parse_goal(body: Any) -> dict[str, Any]:
         ):
             raise RequestError(400, "direction: must be a list of three numbers")
         v = [float(x) for x in d]
-        n = math.sqrt(sum(x * x for x in v))
+        n = math.hypot(*v)
         if not math.isfinite(n) or n <= 0.0:
-            raise RequestError(400, "direction: its norm must be positive and finite")
+            raise RequestError(400, f"direction: {d!r} has no finite, non-zero length")
         theta = math.acos(max(-1.0, min(1.0, v[2] / n)))
         return {"theta": theta, "phi": math.atan2(v[1], v[0])}
     unknown = sorted(keys - {"theta", "phi", "direction"})
@@ -844,6 +858,7 @@ class ConsoleServer:
     async def _ws(self, request: Any) -> Any:
         from aiohttp import WSMsgType, web
 
+        _same_origin(request)  # another site's page may neither read the telemetry nor take a slot
         if self._browsers >= MAX_BROWSERS:
             raise RequestError(503, f"{MAX_BROWSERS} browsers are connected already")
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_BODY)
@@ -916,14 +931,12 @@ class ConsoleServer:
         ctype = request.content_type
         if ctype != "application/json":
             raise RequestError(415, f"the body must be JSON (Content-Type: application/json), not {ctype or 'none'}")
-        origin = request.headers.get("Origin")
-        if origin is not None and origin.split("://", 1)[-1] != request.host:
-            raise RequestError(403, f"a request from another origin ({origin}) is refused")
+        _same_origin(request)
         raw = await request.read()
         try:
-            return json.loads(raw)
-        except (ValueError, UnicodeDecodeError) as e:
-            raise RequestError(400, f"the body is not JSON: {e}") from None
+            return P.load_json(raw)
+        except P.ProtocolError as e:
+            raise RequestError(400, f"the body: {e}") from None
 
     async def _command(self, request: Any) -> Any:
         from aiohttp import web
@@ -1031,6 +1044,16 @@ class ConsoleServer:
 
         return web.json_response({"error": message}, status=status)
 
+    def _check_host(self, request: Any) -> None:
+        """Bound to loopback, the console answers only requests addressed to a loopback name: a page of
+        another site whose name was made to resolve to 127.0.0.1 (DNS rebinding) sends its own Host."""
+        if self.host not in _LOOPBACK:
+            return
+        host = request.headers.get("Host", "")
+        name, _, port = host.rpartition(":") if not host.endswith("]") else (host, "", "")
+        if name not in _LOOPBACK_NAMES or port != str(self.port):
+            raise RequestError(403, f"a request for host {host[:100]!r} is refused: this console answers {self.url}")
+
     @property
     def _errors(self) -> Callable[..., Any]:
         from aiohttp import web
@@ -1038,6 +1061,7 @@ class ConsoleServer:
         @web.middleware
         async def errors(request: Any, handler: Callable[[Any], Any]) -> Any:
             try:
+                self._check_host(request)
                 return await handler(request)
             except RequestError as e:
                 return self._error_response(e.status, e.message)

@@ -134,7 +134,7 @@ class InjectFault:
 Command = StateCommand | CartesianGoal | JointGoal | InjectFault
 
 
-class _BigInt:
+class BigInt:
     """An integer literal of more than MAX_INT_DIGITS digits, kept as its text (never converted to int)."""
 
     __slots__ = ("text",)
@@ -150,10 +150,10 @@ class _BigInt:
         return f"<integer of {self.digits} digits>"
 
 
-def _parse_int(text: str) -> int | _BigInt:
+def _parse_int(text: str) -> int | BigInt:
     """The decoder's integer hook: a bounded conversion (a 5000-digit literal must not reach int())."""
     if len(text.lstrip("-")) > MAX_INT_DIGITS:
-        return _BigInt(text)
+        return BigInt(text)
     return int(text)
 
 
@@ -203,15 +203,9 @@ def parse(name: str, payload: bytes | Oversized, max_bytes: int = MAX_PAYLOAD_BY
         raise ProtocolError(f"payload could not be parsed ({detail}): rejected") from e
 
 
-def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
-    if isinstance(payload, Oversized):
-        raise ProtocolError(f"payload of {payload.size} bytes exceeds {max_bytes}: rejected unread")
-    if not isinstance(payload, (bytes, bytearray, memoryview)):
-        raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}: rejected")
-    if len(payload) > max_bytes:
-        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {max_bytes}: rejected unread")
-    if name not in (STATE_COMMAND, SERVO_CP, SERVO_JP, MOVE_CP, MOVE_JP, SIM_INJECT):
-        raise ProtocolError(f"unknown command key {_short(name)}: rejected")
+def load_json(payload: bytes | bytearray | memoryview) -> Any:
+    """Untrusted JSON, decoded as the commands are (UTF-8, at most MAX_CONTAINERS arrays and objects,
+    no duplicate field, integer literals of at most 19 digits); ProtocolError naming what was wrong."""
     try:
         text = bytes(payload).decode("utf-8")
     except UnicodeDecodeError as e:
@@ -226,11 +220,23 @@ def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
             f"at most {MAX_CONTAINERS}): rejected"
         )
     try:
-        obj = _DECODER.decode(text)
+        return _DECODER.decode(text)
     except RecursionError:
         raise ProtocolError("payload nests too deeply: rejected") from None
     except json.JSONDecodeError as e:
         raise ProtocolError(f"malformed JSON ({e.msg} at line {e.lineno} column {e.colno}): rejected") from None
+
+
+def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
+    if isinstance(payload, Oversized):
+        raise ProtocolError(f"payload of {payload.size} bytes exceeds {max_bytes}: rejected unread")
+    if not isinstance(payload, (bytes, bytearray, memoryview)):
+        raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}: rejected")
+    if len(payload) > max_bytes:
+        raise ProtocolError(f"payload of {len(payload)} bytes exceeds {max_bytes}: rejected unread")
+    if name not in (STATE_COMMAND, SERVO_CP, SERVO_JP, MOVE_CP, MOVE_JP, SIM_INJECT):
+        raise ProtocolError(f"unknown command key {_short(name)}: rejected")
+    obj = load_json(payload)
     if not isinstance(obj, dict):
         raise ProtocolError(f"payload must be a JSON object, got {_json_type(obj)}: rejected")
     if name == STATE_COMMAND:
@@ -243,7 +249,7 @@ def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
 
 
 def _json_type(v: Any) -> str:
-    if isinstance(v, _BigInt):
+    if isinstance(v, BigInt):
         return "int"
     return type(v).__name__
 
@@ -261,7 +267,7 @@ def _unknown(obj: dict[str, Any], allowed: tuple[str, ...]) -> None:
 
 def _float(v: Any, label: str) -> float:
     """A JSON number as a finite float; `label` names the field in messages."""
-    if isinstance(v, _BigInt):
+    if isinstance(v, BigInt):
         x = float(v.text)  # the float its digits spell (no int conversion)
         if not math.isfinite(x):
             raise ProtocolError(f"field {label} = {v!r} is beyond the range of a float: rejected")
@@ -293,7 +299,7 @@ def _short(v: Any) -> str:
 def _meta(obj: dict[str, Any]) -> tuple[int | None, float | None]:
     """The optional ``seq`` (an integer, |seq| < 2**63) and ``stamp`` (seconds, |stamp| <= STAMP_MAX)."""
     seq = obj.get("seq")
-    if isinstance(seq, _BigInt):
+    if isinstance(seq, BigInt):
         raise ProtocolError(f"field 'seq' = {seq!r} is out of range (|seq| < 2**63): rejected")
     if seq is not None:
         if isinstance(seq, bool) or not isinstance(seq, int):

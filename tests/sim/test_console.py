@@ -340,12 +340,15 @@ def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
     cases = [
         (post("api/command", {"command": "fly"}), 400, "'fly' is not one of enable"),
         (post("api/command", {"command": "enable", "now": True}), 400, '{"command": NAME}'),
-        (post("api/command", b"{enable"), 400, "not JSON"),
+        (post("api/command", b"{enable"), 400, "malformed JSON"),
+        (post("api/move_cp", b'{"theta": ' + b"9" * 4000 + b', "phi": 0}'), 400, "theta: an integer of 4000 digits"),
+        (post("api/move_cp", b"[" * 2000 + b"]" * 2000), 400, "nests too deeply"),
+        (post("api/move_cp", b'{"theta": NaN, "phi": 0}'), 400, "NaN is not a finite number"),
         (post("api/command", {"command": "enable"}, ctype="text/plain"), 415, "application/json"),
         (post("api/move_cp", {"theta": "a", "phi": 0}), 400, "theta: must be a number"),
         (post("api/move_cp", {"theta": 4.0, "phi": 0}), 400, "theta: 4.0 is outside"),
         (post("api/move_cp", {"theta": 0.1, "phi": 0, "roll": 1}), 400, "unknown field(s) roll"),
-        (post("api/servo_cp", {"direction": [0, 0, 0]}), 400, "norm must be positive"),
+        (post("api/servo_cp", {"direction": [0, 0, 0]}), 400, "no finite, non-zero length"),
         (post("api/servo_cp", [1, 2]), 400, "must be a JSON object"),
         (post("api/scenarios/nope/run", {}), 404, "no built-in scenario 'nope'"),
         (post("api/command", b"x" * 10000), 413, "larger than 4096 bytes"),
@@ -363,6 +366,19 @@ def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
     with pytest.raises(urllib.error.HTTPError) as e:
         urllib.request.urlopen(req, timeout=10.0)
     assert e.value.code == 403
+    # nor may another site's page read the telemetry or take a browser's slot
+    req = urllib.request.Request(con.url + "ws", headers={"Origin": "http://example.invalid"})
+    with pytest.raises(urllib.error.HTTPError) as e:
+        urllib.request.urlopen(req, timeout=10.0)
+    assert e.value.code == 403
+    # a request addressed to another name (a rebound DNS name resolving to 127.0.0.1) is refused too
+    for path, data in (("api/info", None), ("api/command", b'{"command": "enable"}')):
+        req = urllib.request.Request(con.url + path, data=data, method="POST" if data else "GET")
+        req.add_header("Content-Type", "application/json")
+        req.add_header("Host", f"rebound.example.invalid:{con.port}")
+        with pytest.raises(urllib.error.HTTPError) as e:
+            urllib.request.urlopen(req, timeout=10.0)
+        assert e.value.code == 403 and "is refused" in json.loads(e.value.read())["error"]
     # a good one is accepted
     status, body = post("api/command", {"command": "enable"})
     assert status == 202 and body == {"sent": "enable"}
