@@ -89,7 +89,7 @@ def _read_recording(path: Path) -> tuple[list[tuple[str, str, dict, int, int]], 
 
 def test_recorded_session_validates_and_replays(process, client_of, tmp_path):
     p, endpoint = process
-    wrist = client_of(endpoint)
+    wrist = client_of(endpoint, reliable_stream=True)  # a sender that drops none of its own: every seq is a check
     wrist.enable()
     wrist.home()
     out = tmp_path / "session.mcap"
