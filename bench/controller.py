@@ -8,7 +8,9 @@
 A client process streams a 45-degree cone at 500 Hz to the controller during (1)-(3).
 Goals: late ticks and p99 lateness at most 1.5 x the bare loop's; end-to-end p50 at most the
 bare zenoh latency + 0.7 ms and p99 at most 3 ms; per-tick compute at most 150 us median.
-Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S] [--backend canopen]`.
+Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S] [--backend canopen]`;
+with canopen the emulated drives run in a process of their own on a bus of this host
+(`--drives process`, udp_multicast), or in lockstep in the loop's thread (`--drives lockstep`).
 
 `--load N --realtime` instead runs four runs side by side: the bare timer loop quiet and with N
 busy processes (bounded in time) on all cores, and the controller with the same load and a
@@ -22,6 +24,7 @@ from __future__ import annotations
 import argparse
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,8 +34,8 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
 from bench.common import machine  # noqa: E402
-from wristctl.config import load_config  # noqa: E402
-from wristctl.controller.launcher import free_port  # noqa: E402
+from wristctl.config import DEFAULT_DIR, load_config  # noqa: E402
+from wristctl.controller.launcher import DriveEmulatorProcess, config_on_host_bus, free_port  # noqa: E402
 from wristctl.controller.service import ControllerService  # noqa: E402
 from wristctl.controller.transport import Bus, session_config  # noqa: E402
 from wristctl.hal import create_backend  # noqa: E402
@@ -236,6 +239,14 @@ def main() -> int:
         "CiA 402 drives on the virtual bus); default: hal.toml's, sim",
     )
     ap.add_argument(
+        "--drives",
+        choices=("process", "lockstep"),
+        default="process",
+        help="canopen: the emulated drives in a process of their own on a bus of this host (udp_multicast), "
+        "as real drives stand beside the controller (default), or in lockstep on the virtual bus, their "
+        "work done in the loop's thread",
+    )
+    ap.add_argument(
         "--load",
         type=int,
         metavar="N",
@@ -279,7 +290,14 @@ def main() -> int:
     # (1b, 2b, 3) the controller under a 500 Hz stream from a client process
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    backend = create_backend(cfg.hal, cfg.wrist.limits, args.backend, emulate_drives=True)
+    drives = None
+    if args.backend == "canopen" and args.drives == "process":
+        folder = config_on_host_bus(DEFAULT_DIR, Path(tempfile.mkdtemp(prefix="wristctl-bench-")))
+        cfg = load_config(folder)
+        drives = DriveEmulatorProcess(folder, rt_priority=1)
+        backend = create_backend(cfg.hal, cfg.wrist.limits, args.backend)
+    else:
+        backend = create_backend(cfg.hal, cfg.wrist.limits, args.backend, emulate_drives=True)
     model = load_model(cfg.wrist, c.model)
     service = ControllerService(cfg, backend, model, session_config(c.zenoh, listen=[endpoint]))
     service.stats.keep_history()
@@ -288,6 +306,8 @@ def main() -> int:
     client.wait()
     service.stop()
     backend.close()
+    if drives is not None:
+        drives.stop()
     h = service.stats.history
     # the same number of ticks as the bare loop, from the end of the run (past start-up and homing)
     late = np.array(h["lateness"])[-len(bare) :]
@@ -298,7 +318,11 @@ def main() -> int:
     us = 1e6
     bare_late = int((bare > thr).sum())
     ctl_late = int((late > thr).sum())
-    print(f"backend: {type(backend).__name__}")
+    where = {
+        "process": "the emulated drives in their own process, udp_multicast on this host",
+        "lockstep": "the emulated drives in lockstep on the virtual bus, in the loop's thread",
+    }
+    print(f"backend: {type(backend).__name__}" + (f" ({where[args.drives]})" if args.backend == "canopen" else ""))
     print(f"(1) loop at {c.rate_hz:g} Hz, {args.seconds:g} s each; a tick is late beyond {thr * 1e3:g} ms")
     print(
         f"    bare timer loop : lateness p50 {pct(bare, 50) * us:7.1f} us  p99 {pct(bare, 99) * us:7.1f} us  "

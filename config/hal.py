@@ -3,7 +3,7 @@ and the CANopen CiA 402 drives' (``[canopen]``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -96,6 +96,9 @@ class CanOpenConfig:
         Longest the CiA 402 state machine may take to reach operation enabled.
     sdo_timeout_s : float
         Answer time of each SDO at configuration (outside the loop).
+    bus_options : dict
+        Further keyword arguments of python-can's bus (optional table ``[canopen.bus_options]``):
+        ``port`` of ``udp_multicast``, ``fd`` of ``pcan``, ...; python-can validates them.
     """
 
     interface: str
@@ -119,6 +122,7 @@ class CanOpenConfig:
     rpdo_timeout_s: float
     enable_timeout_s: float
     sdo_timeout_s: float
+    bus_options: dict[str, Any] = field(default_factory=dict)
 
     @property
     def counts_per_mm(self) -> float:
@@ -200,6 +204,7 @@ def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
         rpdo_timeout_s=s.number("rpdo_timeout_s", positive=True, maximum=65.535),
         enable_timeout_s=s.number("enable_timeout_s", positive=True),
         sdo_timeout_s=s.number("sdo_timeout_s", positive=True),
+        bus_options=s.raw_table("bus_options") if s.has("bus_options") else {},
     )
     if not cfg.heartbeat_timeout_s > cfg.heartbeat_period_s:
         raise ConfigError(

@@ -90,6 +90,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("backends", help="list the registered motor backends (entry points wristctl.backends)").set_defaults(
         func=lambda a: __import__("wristctl.hal.registry", fromlist=["print_backends"]).print_backends()
     )
+    emu = sub.add_parser(
+        "emulate-drives",
+        help="emulate the two CiA 402 drives of hal.toml's [canopen] on its bus, in this process, until a signal",
+    )
+    emu.add_argument("--config", metavar="DIR", help="configuration directory (default: the embedded one)")
+    emu.add_argument("--interface", help="python-can interface (default: [canopen]'s; udp_multicast between processes)")
+    emu.add_argument("--channel", help="bus channel (default: [canopen]'s)")
+    emu.add_argument("--rt-priority", type=int, default=0, metavar="P", help="run the drives under SCHED_FIFO P")
+    emu.set_defaults(func=lambda a: __import__("wristctl.hal.emulator", fromlist=["run_emulator"]).run_emulator(a))
     router = sub.add_parser("router", help="run a zenoh router for multi-host deployments")
     router.add_argument("--listen", action="append", metavar="EP", help="endpoint to listen on (repeatable)")
     router.add_argument(

@@ -85,6 +85,15 @@ _NMT_OPERATIONAL = 5
 _NMT_NAMES = {0: "boot-up", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
 
 
+def open_bus(cfg: CanOpenConfig) -> can.BusABC:
+    """The python-can bus of [canopen], with its bus_options. ``udp_multicast`` (a bus between processes,
+    for an emulator in its own) is kept on this host unless bus_options say otherwise: its datagrams
+    go out with a time to live of 0."""
+    extra: dict[str, Any] = {"hop_limit": 0} if cfg.interface == "udp_multicast" else {}
+    extra.update(cfg.bus_options)
+    return can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate, **extra)
+
+
 def _poll_for_responses(sdo: Any, poll: Any) -> None:
     """Make an SDO client wait for its answer by reading the bus itself (no receive thread)."""
     import time
@@ -203,7 +212,7 @@ class CanOpenBackend(MotorBackend):
             raise
 
     def _open_bus(self, cfg: CanOpenConfig) -> can.BusABC:
-        return can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
+        return open_bus(cfg)
 
     # ------------------------------------------------------------ set-up (SDO; outside the loop)
     def _configure(self, d: _Drive) -> None:

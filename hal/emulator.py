@@ -31,6 +31,12 @@ Two ways to receive, chosen at construction:
   that thread contends with the loop for the interpreter: on a loaded machine it was starved
   for more than `stale_syncs` SYNCs, which the master rightly reports as a dead drive.
 
+In a process of its own (`wristctl emulate-drives`, `serve`): the drives on a bus that crosses
+processes (python-can's ``udp_multicast`` on this host, or socketcan on a vcan), answering in
+real time in their own thread, as a device on a real bus would; the controller then drives them
+as it would real ones (`wristctl run --backend canopen`, no --emulate-drives), and its loop pays
+the backend's share of the bus work only. A virtual bus lives inside one process and is refused.
+
 Fault injection (the `FaultInjectable` protocol, plus a few CANopen ones): a stall, an encoder
 loss, a limit switch, bus silence (all drives, or one), a lost heartbeat, and any EMCY code.
 A level-sensitive cause (encoder, limit switch, an injected error) sends its EMCY the moment it
@@ -43,6 +49,7 @@ sends nothing, and sends its overdue heartbeat as soon as the bus is back.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import random
 import struct
@@ -548,7 +555,9 @@ class DriveEmulator:
             elif cfg.interface == "virtual":
                 bus = LightVirtualBus(channel=cfg.channel)
             else:
-                bus = can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate)
+                from wristctl.hal.canopen import open_bus
+
+                bus = open_bus(cfg)
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise HalError(f"drive emulator: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}") from e
         self.network = canopen.Network(bus)
@@ -682,3 +691,61 @@ class _Locked(can.Listener):
 
     def stop(self) -> None:
         pass
+
+
+def serve(hal: HalConfig, limits: JointLimits, stop: threading.Event, rt_priority: int = 0) -> None:
+    """Emulate the drives on the configured bus, in this process, until `stop` is set.
+
+    `rt_priority` > 0 runs the emulator's threads under SCHED_FIFO at that priority (a drive's
+    firmware answers in time whatever the host runs; where the system refuses, it says so and runs
+    in the normal policy).
+    """
+    cfg = hal.canopen
+    if cfg is None:
+        raise HalError("hal.toml: the drive emulator needs a [canopen] table")
+    if cfg.interface == "virtual":
+        raise HalError(
+            f"a virtual bus ({cfg.channel!r}) lives inside one process: emulate the drives there "
+            "(wristctl run --backend canopen --emulate-drives), or choose a bus between processes "
+            "(--interface udp_multicast, or socketcan on a vcan)"
+        )
+    if rt_priority > 0:
+        try:  # before the emulator's thread starts: it inherits the policy
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt_priority))
+        except (OSError, ValueError) as e:
+            log.warning(
+                "drive emulator: SCHED_FIFO %d refused (%s): normal policy (needs CAP_SYS_NICE or an rtprio limit)",
+                rt_priority,
+                e,
+            )
+    emu = DriveEmulator(hal, limits, lockstep=False)
+    try:
+        print(
+            f"emulating CiA 402 drives, nodes {cfg.node_ids[0]} and {cfg.node_ids[1]}, "
+            f"on {cfg.interface} {cfg.channel}",
+            flush=True,
+        )
+        stop.wait()
+    finally:
+        emu.close()
+
+
+def run_emulator(args: Any) -> int:
+    """`wristctl emulate-drives`: the drives of [canopen] on its bus (or --interface/--channel's), until a signal."""
+    import dataclasses
+    import signal
+
+    from wristctl.config import load_config
+
+    config = load_config(args.config)
+    hal = config.hal
+    if hal.canopen is None:
+        raise HalError("hal.toml: the drive emulator needs a [canopen] table")
+    changes = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
+    if changes:
+        hal = dataclasses.replace(hal, canopen=dataclasses.replace(hal.canopen, **changes))
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    serve(hal, config.wrist.limits, stop, args.rt_priority)
+    return 0

@@ -3,15 +3,23 @@
 test_closed_loop's tests, run again with canopen (its cone test is parametrised over both backends):
 `wristctl run --backend canopen --emulate-drives` as a process (the emulator in its own thread on the
 virtual bus, in real time), the controller service in this process; and one built-in scenario on
-simulated time whose tracking must be within 10 % of the sim's.
+simulated time whose tracking must be within 10 % of the sim's. Then the drives as a real bus has
+them, in a process of their own (`wristctl emulate-drives`, udp_multicast on this host): the same
+stream through both processes, and a drive process that dies.
 """
 
 from __future__ import annotations
+
+import signal
+import time
 
 import pytest
 
 from tests.sim import test_closed_loop as sim_tests
 from tests.sim.conftest import backend_on_simulated_time, run_process, service_in_process
+from wristctl.config import DEFAULT_DIR
+from wristctl.controller import protocol as P
+from wristctl.controller.launcher import DriveEmulatorProcess, config_on_host_bus
 
 
 @pytest.fixture()
@@ -74,3 +82,45 @@ def test_a_builtin_scenario_on_canopen_tracks_within_ten_percent_of_the_sim(tmp_
     assert not can["faults"], can["faults"]
     assert can["joints"]["limit_violations"] == 0 and not can["joints"]["motion_limit_exceeded"]
     assert can["watchdog_events"] == sim["watchdog_events"] and can["stopped_after_stream"]
+
+
+@pytest.fixture()
+def drives_apart(tmp_path):
+    """The emulated drives in a process of their own and `wristctl run --backend canopen` in another, on a
+    udp_multicast bus of this host; yields (drives, controller Popen, endpoint)."""
+    folder = config_on_host_bus(DEFAULT_DIR, tmp_path / "config")
+    # under SCHED_FIFO, as a drive's firmware answers each SYNC whatever the host runs (a Python process
+    # in the normal policy was starved here for more than stale_syncs, 20 ms, beside the test and the loop)
+    with (
+        DriveEmulatorProcess(folder, rt_priority=50) as drives,
+        run_process(tmp_path, "--backend", "canopen", "--config", str(folder)) as p,
+    ):
+        yield drives, p
+
+
+@pytest.mark.realtime
+@pytest.mark.slow
+def test_drives_in_their_own_process_are_driven_and_a_dead_drive_is_a_fault(drives_apart, client_of):
+    drives, (proc, endpoint) = drives_apart
+    sim_tests.test_process_streams_trips_the_watchdog_and_shuts_down_on_sigterm((proc, endpoint), client_of)
+    text = proc.log.read_text(errors="replace")
+    assert "backend CanOpenBackend" in text and "FAULT" not in text, text[-2000:]
+
+
+@pytest.mark.realtime
+@pytest.mark.slow
+def test_a_drive_process_that_dies_is_a_communication_fault_and_reset_is_refused(drives_apart, client_of):
+    drives, (proc, endpoint) = drives_apart
+    c = client_of(endpoint)
+    c.enable()
+    c.home()
+    c.move_jp([1.0, -0.5])
+    c.wait_for(P.MEASURED_JS, lambda m: abs(m["position"][0] - 1.0) < 0.01 and abs(m["position"][1] + 0.5) < 0.01, 10)
+    drives.process.send_signal(signal.SIGKILL)  # both drives gone from the bus at once, as a power cut would
+    drives.process.wait(timeout=10)
+    s = c.wait_for(P.OPERATING_STATE, lambda m: m["state"] == "FAULT", timeout=5.0).value
+    assert "communication" in s["fault"] and ("heartbeat" in s["fault"] or "no TPDO" in s["fault"]), s
+    sent = time.monotonic()
+    c.command("reset", wait=False)
+    c.wait_for(P.ERROR, lambda m: "reset refused" in m["message"], timeout=5.0, after=sent)
+    assert c.latest(P.OPERATING_STATE).value["state"] == "FAULT"  # the cause persists: the drives are silent
