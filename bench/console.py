@@ -23,7 +23,6 @@ import math
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -37,7 +36,7 @@ import numpy as np
 from wristctl.config import DEFAULT_DIR
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
-from wristctl.controller.launcher import free_port
+from wristctl.controller.launcher import free_port, terminate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.common import machine  # noqa: E402
@@ -70,13 +69,8 @@ def start_console(endpoint: str, log, *extra: str) -> tuple[subprocess.Popen, st
 
 
 def stop(p: subprocess.Popen | None) -> None:
-    if p is not None and p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    if p is not None:
+        terminate(p)
 
 
 def main() -> int:

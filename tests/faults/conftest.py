@@ -17,6 +17,7 @@ import pytest
 from tests.sim.conftest import WRISTCTL, Recorder, free_port
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
+from wristctl.controller.launcher import terminate
 from wristctl.controller.states import PUBLISHED_PAIRS
 
 MOTION = load_config().controller.motion
@@ -48,13 +49,7 @@ class ControllerProcess:
 
     def stop(self) -> int:
         assert self.proc is not None
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            return self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            return self.proc.wait()
+        return terminate(self.proc)
 
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None

@@ -11,7 +11,6 @@ import json
 import math
 import re
 import shutil
-import signal
 import subprocess
 import time
 import urllib.error
@@ -24,7 +23,7 @@ from tests.sim.conftest import WRISTCTL
 from wristctl.config import DEFAULT_DIR
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
-from wristctl.controller.launcher import free_port
+from wristctl.controller.launcher import free_port, terminate
 from wristctl.controller.security import init_secrets
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
@@ -86,15 +85,7 @@ class Console:
             return e.code, json.loads(e.read() or b"null")
 
     def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-                return -9
-        return self.proc.returncode
+        return terminate(self.proc)
 
 
 @pytest.fixture()
@@ -128,13 +119,7 @@ def _controller(tmp_path: Path, *args: str):
 
 
 def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
+    terminate(p)
 
 
 @pytest.fixture()

@@ -20,6 +20,7 @@ from tests.sim.conftest import WRISTCTL, Recorder, free_port
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
+from wristctl.controller.launcher import terminate
 
 pytestmark = pytest.mark.slow
 
@@ -68,13 +69,7 @@ def controller(tmp_path):
     try:
         yield p, f"tcp/127.0.0.1:{port}"
     finally:
-        if p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        terminate(p)
 
 
 def _reported(errors: list[dict]) -> dict[str, int]:

@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -18,6 +17,7 @@ import pytest
 from tests.sim.conftest import WRISTCTL, free_port
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
+from wristctl.controller.launcher import terminate
 
 SETPRIV = shutil.which("setpriv")
 # what an unprivileged account has: no capability to raise its priority or lock its memory, no rtprio limit
@@ -63,13 +63,7 @@ def _run(tmp_path: Path, prefix: list[str]) -> tuple[subprocess.Popen, str, Path
 
 
 def _stop(proc: subprocess.Popen) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-    try:
-        return proc.wait(timeout=15)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        return proc.wait()
+    return terminate(proc)
 
 
 def _can_raise_priority() -> bool:
