@@ -107,6 +107,33 @@ def _realtime(r: Section) -> RealtimeConfig:
 
 
 @dataclass(frozen=True)
+class TipFeedbackConfig:
+    """Closing the loop on a tip tracker (``[tip_feedback]``; controller.tip_feedback)."""
+
+    enabled: bool
+    gain: float
+    max_rate_deg_s: float
+    max_correction_deg: float
+    timeout_s: float
+    history_s: float
+    calibrate_wires: bool
+
+
+def _tip_feedback(t: Section) -> TipFeedbackConfig:
+    cfg = TipFeedbackConfig(
+        enabled=t.boolean("enabled"),
+        gain=t.number("gain", positive=True, maximum=1.0),
+        max_rate_deg_s=t.number("max_rate_deg_s", positive=True),
+        max_correction_deg=t.number("max_correction_deg", positive=True, maximum=30.0),
+        timeout_s=t.number("timeout_s", positive=True),
+        history_s=t.number("history_s", positive=True, maximum=10.0),
+        calibrate_wires=t.boolean("calibrate_wires"),
+    )
+    t.finish()
+    return cfg
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     """The controller's settings; see ``controller.toml`` for each one's meaning."""
 
@@ -125,6 +152,7 @@ class ControllerConfig:
     zenoh: ZenohSettings
     teleop: TeleopConfig
     realtime: RealtimeConfig
+    tip_feedback: TipFeedbackConfig
 
 
 def load_controller(path: Path) -> ControllerConfig:
@@ -176,6 +204,7 @@ def load_controller(path: Path) -> ControllerConfig:
         zenoh=zs,
         teleop=_teleop(top.section("teleop")),
         realtime=_realtime(top.section("realtime")),
+        tip_feedback=_tip_feedback(top.section("tip_feedback")),
     )
     top.finish()
     return cfg

@@ -24,10 +24,12 @@ from dataclasses import dataclass, field
 
 from wristctl.config import Config
 from wristctl.controller import protocol as P
+from wristctl.controller.backlash import BacklashCompensation, backlash_of
 from wristctl.controller.feedback import Feedback, Publish, Tracker
 from wristctl.controller.smoothing import JointSmoother, Setpoint
 from wristctl.controller.states import POWERED, TRANSITIONS, Event, OperatingState, needs
 from wristctl.controller.stream import StreamVelocity
+from wristctl.controller.tip_feedback import TipFeedback
 from wristctl.hal import FaultInjectable, Lifecycle, MotorBackend, MotorCommand, MotorState
 from wristctl.kinematics import KinematicsError, WristModel
 
@@ -142,6 +144,10 @@ class ControllerCore:
         self.times = TickTimes()
         self._spans: dict[str, int] = {}  # key of an ongoing altered-command span -> commands in it
         self._said_roll = False
+        self.backlash = BacklashCompensation(*backlash_of(cfg.hal), self.limits)
+        tf = self.c.tip_feedback
+        self.tip = TipFeedback(tf, model, self.c.rate_hz, self.limits) if tf.enabled else None
+        self._said_tip_off = False
 
     # ------------------------------------------------------------ helpers
     def error(self, name: str, message: str) -> None:
@@ -237,9 +243,14 @@ class ControllerCore:
     # --------------------------------------------------------------- tick
     def tick(self, now: float, dt: float, commands: list[Incoming]) -> None:
         """Run one control period ending at the loop time `now`, `dt` (s) after the previous one."""
-        st = self.backend.read(now, dt)
+        st = self.backlash.wires(self.backend.read(now, dt))
         self.measured = st
         self._follow_backend(now, st)
+        if self.tip is not None:
+            self.tip.record(self.feedback.stamp(now), st.position)
+            said = self.tip.tick(now, dt)
+            if said:
+                self.error(P.TRACKER_MEASURED_CP, said)
         if self.moving and not self.smoother.busy(now):
             self.moving = False  # checked before new commands: every accepted move is busy for a tick at least
         for inc in commands:
@@ -275,6 +286,7 @@ class ControllerCore:
             # the drive moves by itself (homing, or stopping it): the setpoint follows what it measures, so
             # that whatever comes next (pause, disable, the end of the homing) starts from where it really is
             self._hold_measured()
+            self.backlash.reset()
             sp = Setpoint(st.position, st.velocity, (0.0, 0.0))
             self.backend.write(now, dt, MotorCommand(st.position))
             self.setpoint = sp
@@ -287,7 +299,7 @@ class ControllerCore:
                 )
                 break
         else:
-            status = self.backend.write(now, dt, MotorCommand(sp.position, sp.velocity))
+            status = self.backend.write(now, dt, MotorCommand(*self.backlash.apply(sp.position, sp.velocity, dt)))
             self._span("drive refusing setpoints", "setpoint_js", not status.accepted, status.message)
         self.setpoint = sp
 
@@ -319,6 +331,9 @@ class ControllerCore:
             return
         if isinstance(cmd, P.InjectFault):
             self._inject(inc.name, cmd)
+            return
+        if isinstance(cmd, P.TrackerSample):
+            self._tracker_sample(now, inc.name, cmd)
             return
         if self.state is not S.ENABLED or not self.homed or self.homing or self.halting or self.disabling:
             why = (
@@ -370,6 +385,20 @@ class ControllerCore:
         else:
             self.times.latency.append(self.clock() - inc.received)
 
+    def _tracker_sample(self, now: float, name: str, s: P.TrackerSample) -> None:
+        if self.tip is None:
+            if not self._said_tip_off:
+                self._said_tip_off = True
+                self.error(
+                    name, "tip feedback is off (controller.toml [tip_feedback] enabled = false): tracker samples unused"
+                )
+            return
+        said = self.tip.observe(now, s.theta, s.phi, s.stamp)
+        unused = said is not None and said.startswith("tracker sample")
+        self._span("tracker samples not used", name, unused, said if unused else None)
+        if said and not unused:
+            self.error(name, said)
+
     def _stamp(self, name: str, stamp: float | None) -> float | None:
         """The command's stamp if it lies within STAMP_WINDOW_S of the wall clock; else None, reported once."""
         if stamp is None:
@@ -416,10 +445,18 @@ class ControllerCore:
             if cmd.note and not self._said_roll:
                 self._said_roll = True
                 self.error(name, cmd.note)
+            theta, phi = cmd.theta, cmd.phi
+            if self.tip is not None:  # the goal for the measured tip: the model's error added (tip feedback)
+                theta, phi = self.tip.corrected(theta, phi)
             t0 = time.perf_counter()
-            res = self.model.inverse_angles(cmd.theta, cmd.phi)
+            res = self.model.inverse_angles(theta, phi)
             self.times.ik.append(time.perf_counter() - t0)
             q = (float(res.q[0]), float(res.q[1]))
+            if self.tip is not None:  # and the drive positions at which the model's wires stand there
+                lim = self.limits
+                d = self.tip.drives(q)
+                q = (max(-lim[0], min(lim[0], d[0])), max(-lim[1], min(lim[1], d[1])))
+                self.tip.saturated = bool(res.saturated) or q != d
             if not (math.isfinite(q[0]) and math.isfinite(q[1])):
                 raise KinematicsError(f"the solution {q!r} is not finite")
             self._span(

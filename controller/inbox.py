@@ -29,7 +29,7 @@ from wristctl.controller import protocol as P
 from wristctl.controller.core import Incoming
 
 SERVO = (P.SERVO_CP, P.SERVO_JP)
-ORDER = (P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP)
+ORDER = (P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.TRACKER_MEASURED_CP, P.SERVO_CP, P.SERVO_JP)
 
 #: Default time budget of one take (s): a quarter of a 1 kHz period (controller.toml: parse_budget_s).
 BUDGET_S = 0.00025

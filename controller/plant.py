@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wristctl.config import ConfigError, HalConfig
+from wristctl.config.reader import Section
 from wristctl.kinematics import Pose
 from wristctl.kinematics.twin import Twin, TwinSolveError
 
@@ -35,6 +37,51 @@ log = logging.getLogger(__name__)
 
 #: At most one warning about failed solves in this many seconds (with the count held back).
 WARN_EVERY_S = 5.0
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """How the twin plant differs from every model, on purpose, and its tracker (hal.toml ``[plant]``).
+
+    Attributes
+    ----------
+    wire_offset : tuple of 2 float
+        A wire pair's pretension or slack (mm), added to where its drive has moved it.
+    wire_gain : tuple of 2 float
+        A wire pair's effective stroke per mm of its drive (its compliance under load).
+    tracker_rate_hz, tracker_latency_s : float
+        The simulated tip tracker's sample rate and latency (an electromagnetic tracker's: 40 Hz, 10 ms).
+    """
+
+    wire_offset: tuple[float, float] = (0.0, 0.0)
+    wire_gain: tuple[float, float] = (1.0, 1.0)
+    tracker_rate_hz: float = 40.0
+    tracker_latency_s: float = 0.010
+
+    def wires(self, q: tuple[float, float]) -> tuple[float, float]:
+        """Where the wires really are (mm) when the drives have moved them to q."""
+        return (
+            self.wire_gain[0] * q[0] + self.wire_offset[0],
+            self.wire_gain[1] * q[1] + self.wire_offset[1],
+        )
+
+
+def plant_settings(hal: HalConfig, source: str = "hal.toml") -> PlantSettings:
+    """hal.toml's ``[plant]`` table, validated (defaults: no difference, a 40 Hz tracker 10 ms late)."""
+    raw = hal.tables.get("plant")
+    if raw is None:
+        return PlantSettings()
+    s = Section(raw, source, "plant")
+    out = PlantSettings(
+        wire_offset=tuple(s.numbers("wire_offset", 2)),  # type: ignore[arg-type]
+        wire_gain=tuple(s.numbers("wire_gain", 2, positive=True)),  # type: ignore[arg-type]
+        tracker_rate_hz=s.number("tracker_rate_hz", positive=True, maximum=1000.0),
+        tracker_latency_s=s.number("tracker_latency_s", minimum=0.0, maximum=0.2),
+    )
+    s.finish()
+    if any(abs(o) > 0.5 for o in out.wire_offset):
+        raise ConfigError(f"{source}: plant.wire_offset: {list(out.wire_offset)!r} mm: more than 0.5 mm of slack")
+    return out
 
 
 @dataclass(frozen=True)
@@ -68,6 +115,9 @@ class TwinTracker:
         None: only the twin's bound in evaluations (deterministic, as simulated time needs).
     clock : callable
         The clock of `sampled` (default time.monotonic; simulated time passes its own).
+    plant : PlantSettings
+        How the wires really are placed for a drive position (`PlantSettings.wires`): the twin is
+        solved there. The sample names the drive positions it was given (`q`).
     """
 
     def __init__(
@@ -80,8 +130,10 @@ class TwinTracker:
         max_age_s: float = 0.1,
         time_budget_s: float | None = 1.0,
         clock: Callable[[], float] = time.monotonic,
+        plant: PlantSettings | None = None,
     ) -> None:
         self.twin = twin
+        self.plant = plant or PlantSettings()
         self.noise_mm = noise_mm
         self.noise_rad = math.radians(noise_deg)
         self.background = background
@@ -174,8 +226,11 @@ class TwinTracker:
 
     def _solve(self, q: tuple[float, float], sampled: float, token: object) -> TrackedPose | None:
         t0 = time.perf_counter()
+        lim = self.twin.dl_max
+        w = self.plant.wires(q)
+        wires = (max(-lim[0], min(lim[0], w[0])), max(-lim[1], min(lim[1], w[1])))
         try:
-            pose = self.twin.solve(q, time_budget_s=self.time_budget_s).pose
+            pose = self.twin.solve(wires, time_budget_s=self.time_budget_s).pose
         except TwinSolveError as e:
             self.failures += 1
             self._warn(str(e))
@@ -222,7 +277,7 @@ class LockstepTracker:
         what the twin solved before it.
     clock : callable
         The simulated clock (s).
-    noise_mm, noise_deg, seed, max_age_s
+    noise_mm, noise_deg, seed, max_age_s, plant
         As `TwinTracker`'s.
     """
 
@@ -234,10 +289,19 @@ class LockstepTracker:
         noise_deg: float = 0.0,
         seed: int = 0,
         max_age_s: float = 0.1,
+        plant: PlantSettings | None = None,
     ) -> None:
         twin.forget()
         self.tracker = TwinTracker(
-            twin, noise_mm, noise_deg, seed, background=False, max_age_s=max_age_s, time_budget_s=None, clock=clock
+            twin,
+            noise_mm,
+            noise_deg,
+            seed,
+            background=False,
+            max_age_s=max_age_s,
+            time_budget_s=None,
+            clock=clock,
+            plant=plant,
         )
         self.clock = clock
         self.max_age_s = max_age_s

@@ -37,7 +37,10 @@ SERVO_CP = "servo_cp"
 SERVO_JP = "servo_jp"
 MOVE_CP = "move_cp"
 MOVE_JP = "move_jp"
-COMMAND_KEYS = (STATE_COMMAND, SERVO_CP, SERVO_JP, MOVE_CP, MOVE_JP)
+#: Added to PROTOCOL.md: a tip tracker's samples (docs/protocol.md "Tip feedback"): {"stamp", and the
+#: direction as servo_cp gives it}; the controller closes its loop on them (controller.tip_feedback).
+TRACKER_MEASURED_CP = "tracker/measured_cp"
+COMMAND_KEYS = (STATE_COMMAND, SERVO_CP, SERVO_JP, MOVE_CP, MOVE_JP, TRACKER_MEASURED_CP)
 
 OPERATING_STATE = "operating_state"
 MEASURED_JS = "measured_js"
@@ -113,6 +116,15 @@ class CartesianGoal:
 
 
 @dataclass(frozen=True)
+class TrackerSample:
+    """A tracker's measurement of the tip direction (rad), taken at `stamp` (wall clock, s)."""
+
+    theta: float
+    phi: float
+    stamp: float
+
+
+@dataclass(frozen=True)
 class JointGoal:
     """Desired motor displacements (mm), not yet clamped."""
 
@@ -131,7 +143,7 @@ class InjectFault:
     counts: float
 
 
-Command = StateCommand | CartesianGoal | JointGoal | InjectFault
+Command = StateCommand | CartesianGoal | JointGoal | InjectFault | TrackerSample
 
 
 class BigInt:
@@ -234,7 +246,7 @@ def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
         raise ProtocolError(f"payload must be bytes, got {type(payload).__name__}: rejected")
     if len(payload) > max_bytes:
         raise ProtocolError(f"payload of {len(payload)} bytes exceeds {max_bytes}: rejected unread")
-    if name not in (STATE_COMMAND, SERVO_CP, SERVO_JP, MOVE_CP, MOVE_JP, SIM_INJECT):
+    if name not in (*COMMAND_KEYS, SIM_INJECT):
         raise ProtocolError(f"unknown command key {_short(name)}: rejected")
     obj = load_json(payload)
     if not isinstance(obj, dict):
@@ -243,9 +255,20 @@ def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
         return _state_command(obj)
     if name in (SERVO_CP, MOVE_CP):
         return _cartesian(obj)
+    if name == TRACKER_MEASURED_CP:
+        return _tracker(obj)
     if name in (SERVO_JP, MOVE_JP):
         return _joint(obj)
     return _inject(obj)
+
+
+def _tracker(obj: dict[str, Any]) -> TrackerSample:
+    if "seq" in obj:
+        raise ProtocolError("unknown field 'seq'; allowed: direction, theta, phi, orientation, stamp: rejected")
+    g = _cartesian(obj)
+    if g.stamp is None:
+        raise ProtocolError("missing field 'stamp' (when the tip was measured, s since the epoch): rejected")
+    return TrackerSample(g.theta, g.phi, g.stamp)
 
 
 def _json_type(v: Any) -> str:

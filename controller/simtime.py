@@ -152,14 +152,29 @@ class Lockstep:
         self.backend = create_backend(cfg.hal, cfg.wrist.limits)
         self.model = cached_model(cfg)
         self.tracker = None
+        self.em_tracker = None
         if plant == "twin":
-            from wristctl.controller.plant import LockstepTracker
+            from wristctl.controller.plant import LockstepTracker, TwinTracker, plant_settings
 
             if not hasattr(self.backend, "load_positions"):
                 raise ConfigError(f"plant twin needs a simulated backend, not {type(self.backend).__name__}")
-            self.tracker = LockstepTracker(
-                _cached_twin(cfg), self.clock, tracker_noise_mm, tracker_noise_deg, tracker_seed
+            self.plant = plant_settings(cfg.hal)
+            twin = _cached_twin(cfg)
+            # measured_cp: the twin's true tip (what the metrics judge); the tracker's samples, with its noise,
+            # rate and latency, go to tracker/measured_cp (what tip feedback closes its loop on)
+            self.tracker = LockstepTracker(twin, self.clock, plant=self.plant)
+            self.em_tracker = TwinTracker(
+                twin,
+                tracker_noise_mm,
+                tracker_noise_deg,
+                tracker_seed,
+                background=False,
+                time_budget_s=None,
+                clock=self.clock,
+                plant=self.plant,
             )
+            self._em_period = 1.0 / self.plant.tracker_rate_hz
+            self._next_em = self._em_period
         elif plant != "motors":
             raise ConfigError(f"plant: {plant!r} is neither motors nor twin")
         self.core = ControllerCore(
@@ -221,10 +236,21 @@ class Lockstep:
             items = [replace(i, received=now) for i in self.inbox.take()]
             self._queued = any(self._channels.values())
         self.core.tick(now, self.period, items)
+        if self.em_tracker is not None and now >= self._next_em - ARRIVAL_EPS_S:
+            self._next_em += self._em_period
+            self._track(now)
         self._window += 1
         if now >= self._next_stats - ARRIVAL_EPS_S:
             self._next_stats += self._stats_period
             self._publish_stats(now)
+
+    def _track(self, now: float) -> None:
+        """The simulated tip tracker: the twin at the wires' true positions now, sent latency later."""
+        assert self.em_tracker is not None
+        sample = self.em_tracker.measure(self.backend.load_positions())  # type: ignore[attr-defined]
+        if sample is not None:
+            msg = {"stamp": now, "theta": sample.theta, "phi": sample.phi}
+            self.send(P.TRACKER_MEASURED_CP, msg, at=now + self.plant.tracker_latency_s)
 
     def run_until(self, t: float) -> None:
         while self.now < t - ARRIVAL_EPS_S:
@@ -375,6 +401,8 @@ def simulate(
     ls.wait(lambda: ls.now >= end and ls._next_stats - ls._stats_period >= end, "stats after the stream", 2.0)
     rec = RunRecord(scenario=scenario, t0=start, commands=sent, feedback=list(recorder.feedback), limits=ls.describe())
     rec.sent_at = sent_at
+    if ls.tracker is not None:  # where the tip should stand for each command: the model's tip of it
+        rec.command_positions = _model_positions(ls.model, sent)
     rec.extra["clock"] = "simulated"
     rec.extra["simulated"] = {
         "ticks": ls.ticks,
@@ -386,8 +414,37 @@ def simulate(
     if ls.tracker is not None:
         rec.extra["simulated"]["tracker_solves"] = ls.tracker.solves
         rec.extra["simulated"]["tracker_failures"] = ls.tracker.failures
+    tip = ls.core.tip
+    rec.extra["tip_feedback"] = (
+        {"enabled": False}
+        if tip is None
+        else {"enabled": True, "samples": tip.samples, "closed": tip.closed, "correction_deg": tip.correction_deg}
+    )
     wall1 = time.perf_counter()
     return SimRun(rec, recorder, ls.now, wall1 - wall0, time.process_time() - cpu0, wall1 - stream0)
+
+
+def _model_positions(model: Any, commands: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
+    out, memo = [], {}  # type: ignore[var-annotated]
+    for _, theta, phi in commands:
+        key = (theta, phi)
+        if key not in memo:
+            p = model.forward(tuple(model.inverse_angles(theta, phi).q)).position
+            memo[key] = (float(p[0]), float(p[1]), float(p[2]))
+        out.append(memo[key])
+    return out
+
+
+def open_loop_beside(closed: SimRun, setup: Setup, prefix: str | None) -> None:
+    """With a tracker, the same run without tip feedback; its tip figures go beside the closed loop's."""
+    cfg = setup.cfg
+    if setup.plant != "twin" or not cfg.controller.tip_feedback.enabled:
+        return
+    c = cfg.controller
+    off = replace(cfg, controller=replace(c, tip_feedback=replace(c.tip_feedback, enabled=False)))
+    run = simulate(setup.scenario, off, setup.plant, prefix, setup.tracker_noise_mm, setup.tracker_noise_deg)
+    m = compute(run.record)
+    closed.record.extra["open_loop"] = {k: m[k] for k in ("tip_error", "tracking", "model_error")}
 
 
 def run_scenario_sim(
@@ -422,6 +479,7 @@ def run_scenario_sim(
         tracker_noise_deg=tracker_noise_deg,
     )
     run = simulate(setup.scenario, setup.cfg, setup.plant, prefix, setup.tracker_noise_mm, setup.tracker_noise_deg)
+    open_loop_beside(run, setup, prefix)
     if not write:
         return compute(run.record)
     return write_report(run.record, run.recorder, report or Path("reports") / scenario.name, source=name)
@@ -583,3 +641,43 @@ def parse_sets(items: list[str] | None) -> dict[str, str]:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE")
         out[key.strip()] = value.strip()
     return out
+
+
+# ------------------------------------------------------------------ the screws' hysteresis
+def measure_hysteresis(
+    cfg: Config,
+    theta_deg: float = 20.0,
+    amplitude_deg: float = 10.0,
+    period_s: float = 4.0,
+    periods: int = 2,
+) -> dict[str, Any]:
+    """A slow sinusoid of the commanded bending angle (phi 0, 200 Hz servo_cp), on simulated time: the loop of
+    the wires' bending angle (the model's, at where the wires really are: after the screws' dead band)
+    against the commanded one, over the last `periods` - 1 periods. Its area (deg^2) is the hysteresis."""
+    import numpy as np
+
+    ls = Lockstep(cfg)
+    ls.prepare()
+    start_theta = math.radians(theta_deg - amplitude_deg)
+    ls.move_cp(start_theta, 0.0)
+    t0, rate = ls.now, 200.0
+    n = int(periods * period_s * rate)
+    for k in range(n + 1):
+        t = k / rate
+        th = math.radians(theta_deg - amplitude_deg * math.cos(2 * math.pi * t / period_s))
+        ls.send(P.SERVO_CP, {"theta": th, "phi": 0.0, "stamp": t0 + t}, at=t0 + t)
+    commanded, measured = [], []
+    while ls.now < t0 + n / rate:
+        ls.step()
+        t = ls.now - t0
+        if t >= period_s:  # the first period brings the dead band to its steady state
+            load = ls.backend.load_positions()  # type: ignore[attr-defined]
+            commanded.append(theta_deg - amplitude_deg * math.cos(2 * math.pi * (t - 0.0) / period_s))
+            measured.append(math.degrees(ls.model.forward(load).theta))
+    c, m = np.array(commanded), np.array(measured)
+    area = 0.5 * abs(float(np.dot(c, np.roll(m, -1)) - np.dot(m, np.roll(c, -1))))  # shoelace
+    return {
+        "area_deg2": area / max(1, periods - 1),
+        "width_deg": float(np.max(np.abs(m - c))) if len(c) else math.nan,
+        "samples": len(c),
+    }

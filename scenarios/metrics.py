@@ -39,6 +39,8 @@ class RunRecord:
     limits: dict[str, Any]
     extra: dict[str, Any] = field(default_factory=dict)
     sent_at: list[float] = field(default_factory=list)  # when each command really went out (s from the start)
+    #: the model's tip position (mm) of each command, where the tip should stand for it (tip_error)
+    command_positions: list[tuple[float, float, float]] = field(default_factory=list)
 
     def stream_gaps(self, longer_than: float) -> list[tuple[float, float]]:
         """(start, length) of the gaps in what was really sent (scenario seconds), longer than `longer_than`."""
@@ -184,6 +186,41 @@ def model_error(rec: RunRecord) -> dict[str, Any] | None:
     }
 
 
+def tip_error(rec: RunRecord, settle: float = 0.25) -> dict[str, Any] | None:
+    """With a tracker of the true tip (the twin plant): the tip's steady-state error, in the scenario's still
+    spans (holds, dwells, `settle` s after each begins). Direction: the angle between the measured tip and
+    the command at the best-fitting lag; position: the distance from the measured tip to the model's tip
+    position of that command (`rec.command_positions`; omitted without them)."""
+    meas = [m for m in rec.of("measured_cp") if m.get("source") == "tracker"]
+    cmd = np.array(rec.commands)
+    still = rec.scenario.still_spans(settle)
+    if not meas or len(cmd) < 2 or not still:
+        return None
+    ct = cmd[:, 0] - rec.t0
+    mt = np.array([m["stamp"] for m in meas]) - rec.t0
+    keep = np.zeros(len(mt), dtype=bool)
+    for a, b in still:
+        keep |= (mt >= a) & (mt < b)
+    keep &= (mt <= ct[-1]) & ~_excluded(mt, rec.spans())
+    if not keep.any():
+        return None
+    md = np.array([m["direction"] for m in meas])[keep]
+    d = best_lag_error(ct, _direction(cmd[:, 1], cmd[:, 2]), mt[keep], md)
+    out: dict[str, Any] = {
+        "direction_rms_deg": d["rms_deg"],
+        "direction_max_deg": d["max_deg"],
+        "lag_ms": d["lag_ms"],
+        "samples": d["samples"],
+        "settle_s": settle,
+    }
+    if len(rec.command_positions) == len(cmd):
+        k = np.clip(np.searchsorted(ct, mt[keep] - d["lag_ms"] * 1e-3) - 1, 0, len(ct) - 1)
+        pos = np.array([m["position"] for m in meas])[keep]
+        err = np.linalg.norm(pos - np.array(rec.command_positions)[k], axis=1)
+        out.update(position_rms_mm=float(np.sqrt(np.mean(err**2))), position_max_mm=float(err.max()))
+    return out
+
+
 def compute(rec: RunRecord) -> dict[str, Any]:
     """All metrics of a run, as a JSON-ready dict."""
     errors = rec.of("error")
@@ -203,6 +240,7 @@ def compute(rec: RunRecord) -> dict[str, Any]:
         "commands_sent": len(rec.commands),
         "tracking": tracking(rec),
         "model_error": model_error(rec),
+        "tip_error": tip_error(rec),
         "joints": joint_peaks(rec),
         "time_saturated_s": sat_t,
         "saturation_reported": any("beyond reach" in e["message"] for e in errors),

@@ -154,6 +154,16 @@ class Scenario:
         v = d + op.tremor_amplitude * (math.sin(w + pa) * e_theta + math.sin(1.13 * w + pb) * e_phi)
         return v / np.linalg.norm(v)
 
+    def still_spans(self, settle: float = 0.25) -> list[tuple[float, float]]:
+        """Where the commanded direction stands still (holds, dwells, after a step), `settle` s after each
+        begins: the steady state, in which a tip error is the wrist's accuracy and not its lag."""
+        out, t = [], 0.0
+        for seg in self.segments:
+            if not seg.saturated:
+                out += [(t + a + settle, t + b) for a, b in seg.still() if b - a > settle]
+            t += seg.duration
+        return out
+
     def spans(self) -> list[Span]:
         """Spans that tracking metrics leave out."""
         out = []

@@ -20,7 +20,7 @@ from typing import Any
 Schema = dict[str, Any]
 
 #: The wire keys (without prefix), as in controller.protocol; repeated here so that this module stays pure.
-COMMAND_KEYS = ("state_command", "servo_cp", "servo_jp", "move_cp", "move_jp")
+COMMAND_KEYS = ("state_command", "servo_cp", "servo_jp", "move_cp", "move_jp", "tracker/measured_cp")
 FEEDBACK_KEYS = ("operating_state", "measured_js", "setpoint_js", "measured_cp", "setpoint_cp", "error", "stats")
 
 #: Channels wristctl derives from the wire for Foxglove (topic suffix -> schema title).
@@ -97,6 +97,18 @@ def _cartesian_command(title: str, description: str) -> Schema:
     return s
 
 
+def _tracker_sample() -> Schema:
+    """tracker/measured_cp: a tip tracker's sample, the direction as servo_cp gives it, and when it was measured."""
+    s = _cartesian_command(
+        "wristctl.tracker_measured_cp",
+        "a tip tracker's measurement of the tip (tracker -> controller), which tip feedback closes its loop on",
+    )
+    del s["properties"]["seq"]
+    s["properties"]["stamp"] = _num("the wall-clock time (s, Unix epoch) at which the tip was measured")
+    s["required"] = ["stamp"]
+    return s
+
+
 def _joint_command(title: str, description: str) -> Schema:
     props = {
         "position": _array(2, "desired lead-screw displacements [dl1, dl2] (mm)"),
@@ -150,6 +162,7 @@ WIRE: dict[str, Schema] = {
     "move_cp": _cartesian_command("wristctl.move_cp", "go to this orientation with a complete jerk-limited motion"),
     "servo_jp": _joint_command("wristctl.servo_jp", "one sample of a stream of desired lead-screw displacements"),
     "move_jp": _joint_command("wristctl.move_jp", "go to these displacements with a complete jerk-limited motion"),
+    "tracker/measured_cp": _tracker_sample(),
     # ---------------------------------------------------------------- feedback
     "operating_state": _obj(
         "wristctl.operating_state",

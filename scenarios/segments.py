@@ -48,6 +48,10 @@ class Segment:
     def end(self, start: Vec) -> Vec:
         return self.at(start, self.duration)
 
+    def still(self) -> list[tuple[float, float]]:
+        """The spans (s from the segment's start) in which the commanded direction stands still."""
+        return []
+
 
 @dataclass(frozen=True)
 class Hold(Segment):
@@ -55,6 +59,9 @@ class Hold(Segment):
 
     def at(self, start: Vec, t: float) -> Vec:
         return start
+
+    def still(self) -> list[tuple[float, float]]:
+        return [(0.0, self.duration)]
 
 
 @dataclass(frozen=True)
@@ -77,6 +84,9 @@ class Step(Segment):
 
     def at(self, start: Vec, t: float) -> Vec:
         return angles_to_direction(self.theta, self.phi)
+
+    def still(self) -> list[tuple[float, float]]:
+        return [(0.0, self.duration)]
 
 
 @dataclass(frozen=True)
@@ -156,6 +166,10 @@ class Dots(Segment):
         prev = start if k == 0 else angles_to_direction(self.theta, self.phi_from + 2 * math.pi * (k - 1) / self.count)
         target = angles_to_direction(self.theta, self.phi_from + 2 * math.pi * k / self.count)
         return slerp(prev, target, min_jerk((t - k * per) / self.move))
+
+    def still(self) -> list[tuple[float, float]]:
+        per = self.move + self.dwell
+        return [(k * per + self.move, min((k + 1) * per, self.duration)) for k in range(self.count)]
 
 
 KINDS = {
