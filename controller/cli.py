@@ -64,8 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--secure", action="store_true", help="the secured profile: TLS, user/password, access control")
     options.add_secrets(run, role="controller")
     options.add_plant(run)
-    run.add_argument("--tracker-noise-mm", type=float, default=0.0, help="tracker position noise (mm, std)")
-    run.add_argument("--tracker-noise-deg", type=float, default=0.0, help="tracker direction noise (deg, std)")
+    options.add_tracker_noise(run)
     run.add_argument(
         "--allow-insecure-permissions",
         action="store_true",

@@ -21,6 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from wristctl.config import Config
 from wristctl.controller import protocol as P
@@ -167,6 +168,14 @@ class ControllerCore:
         elif span in self._spans:
             n = self._spans.pop(span)
             self.error(name, f"{span} ended after {n} command(s)")
+
+    def tip_stats(self) -> dict[str, Any]:
+        """The tip feedback's mode and correction, for `stats`."""
+        tip = self.tip
+        return {
+            "tip_feedback": "off" if tip is None else "closed" if tip.closed else "open",
+            "tip_correction_deg": tip.correction_deg if tip is not None else 0.0,
+        }
 
     @property
     def busy(self) -> bool:

@@ -37,6 +37,12 @@ def add_secrets(parser: argparse.ArgumentParser, role: str = "operator") -> None
     )
 
 
+def add_tracker_noise(parser: argparse.ArgumentParser) -> None:
+    """--tracker-noise-mm, --tracker-noise-deg: the twin plant's tracker noise."""
+    parser.add_argument("--tracker-noise-mm", type=float, default=0.0, help="tracker position noise (mm, std)")
+    parser.add_argument("--tracker-noise-deg", type=float, default=0.0, help="tracker direction noise (deg, std)")
+
+
 def add_plant(parser: argparse.ArgumentParser, *, started: bool = False) -> None:
     """--plant motors|twin: what stands behind the simulated motors."""
     parser.add_argument(

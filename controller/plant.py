@@ -181,6 +181,11 @@ class TwinTracker:
             return None
         return result
 
+    def newest(self) -> TrackedPose | None:
+        """The newest solved sample (background), without handing over a new q."""
+        with self._cv:
+            return self._result
+
     def wait_idle(self, timeout: float = 5.0) -> bool:
         """Wait until the thread has solved every request handed to it (tests)."""
         end = time.monotonic() + timeout
@@ -259,6 +264,54 @@ class TwinTracker:
         theta = max(0.0, pose.theta + g(0, self.noise_rad))
         phi = pose.phi + (g(0, self.noise_rad) / max(math.sin(pose.theta), 1e-3) if pose.theta > 1e-6 else 0.0)
         return Pose(pos, _rotation(theta, phi), theta, phi)
+
+
+class TrackerPublisher:
+    """The twin plant's tracker on the wire, in real time (`wristctl run --plant twin`).
+
+    Every 1 / tracker_rate_hz s it takes the tracker's newest sample (the twin at where the wires
+    really were, with the tracker's noise) and, `tracker_latency_s` after that sample was measured,
+    publishes it with the wall-clock time it was measured: what an electromagnetic tracker's
+    program sends on ``{prefix}/tracker/measured_cp``, and tip feedback closes the loop on.
+    """
+
+    def __init__(self, tracker: TwinTracker, put: Callable[[bytes], None], settings: PlantSettings) -> None:
+        self.tracker = tracker
+        self.put = put
+        self.settings = settings
+        self.published = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="wristctl plant tracker", daemon=True)
+
+    def start(self) -> TrackerPublisher:
+        self._thread.start()
+        return self
+
+    def close(self, timeout: float = 1.0) -> None:
+        self._stop.set()
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        import json
+
+        period, latency = 1.0 / self.settings.tracker_rate_hz, self.settings.tracker_latency_s
+        last: float | None = None
+        due = time.monotonic()
+        while not self._stop.wait(max(0.0, due - time.monotonic())):
+            due += period
+            s = self.tracker.newest()
+            if s is None or s.sampled == last:
+                continue
+            last = s.sampled
+            if self._stop.wait(max(0.0, s.sampled + latency - time.monotonic())):
+                return
+            stamp = time.time() - (time.monotonic() - s.sampled)
+            try:
+                self.put(json.dumps({"stamp": stamp, "theta": s.theta, "phi": s.phi}).encode())
+                self.published += 1
+            except Exception as e:  # noqa: BLE001  (a closed session at shutdown: the thread ends)
+                log.warning("plant tracker: cannot publish: %s", e)
+                return
 
 
 class LockstepTracker:

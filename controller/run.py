@@ -10,6 +10,7 @@ import logging
 import signal
 import threading
 from pathlib import Path
+from typing import Any
 
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller.realtime import RealtimeSettings
@@ -72,12 +73,14 @@ def build_service(opts: RunOptions) -> ControllerService:
     zconf = zenoh_config(opts, cfg, "controller")
     tracker = None
     if opts.plant == "twin":
-        from wristctl.controller.plant import TwinTracker
+        from wristctl.controller.plant import TwinTracker, plant_settings
         from wristctl.kinematics.twin import Twin
 
         if not hasattr(backend, "load_positions"):
             raise ConfigError(f"--plant twin needs a simulated backend, not {type(backend).__name__}")
-        tracker = TwinTracker(Twin(cfg.wrist), opts.tracker_noise_mm, opts.tracker_noise_deg)
+        tracker = TwinTracker(
+            Twin(cfg.wrist), opts.tracker_noise_mm, opts.tracker_noise_deg, plant=plant_settings(cfg.hal)
+        )
     rt = cfg.controller.realtime
     realtime = RealtimeSettings(
         enabled=rt.enabled if opts.realtime is None else opts.realtime,
@@ -145,9 +148,12 @@ def run_service(args: argparse.Namespace) -> int:
     except ConnectionError as e:
         log.error("%s", e)
         return 1
+    plant_tracker = _plant_tracker(service)
     while not stop.wait(0.5):  # a bounded wait: the main thread wakes to run the signal handler
         pass
     log.info("received %s: stopping", signal.Signals(received[0]).name if received else "a stop request")
+    if plant_tracker is not None:
+        plant_tracker.close()
     service.stop()
     tracker = service.core.feedback.tracker
     close = getattr(tracker, "close", None)
@@ -158,6 +164,18 @@ def run_service(args: argparse.Namespace) -> int:
     gc.unfreeze()
     gc.collect()
     return 0
+
+
+def _plant_tracker(service: ControllerService) -> Any:
+    """With --plant twin: its tracker's samples published on {prefix}/tracker/measured_cp (tip feedback)."""
+    from wristctl.controller import protocol as P
+    from wristctl.controller.plant import TrackerPublisher, TwinTracker, plant_settings
+
+    tracker = service.core.feedback.tracker
+    if not isinstance(tracker, TwinTracker) or service.bus is None:
+        return None
+    pub = service.bus.publisher(P.key(service.prefix, P.TRACKER_MEASURED_CP), reliable=False)
+    return TrackerPublisher(tracker, pub.put, plant_settings(service.cfg.hal)).start()
 
 
 def run_router(args: argparse.Namespace) -> int:

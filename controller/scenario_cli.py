@@ -30,6 +30,7 @@ def add_parsers(sub: Any) -> None:
     run.add_argument("--no-start", action="store_true", help="never start a controller when none answers")
     options.add_secrets(run)
     options.add_plant(run, started=True)
+    options.add_tracker_noise(run)
     run.add_argument(
         "--sim-time",
         action="store_true",
@@ -85,6 +86,10 @@ def cmd_show(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if args.set and not args.sim_time:
         raise SystemExit("--set needs --sim-time")
+    if (args.tracker_noise_mm or args.tracker_noise_deg) and not args.sim_time:
+        raise SystemExit(
+            "--tracker-noise-mm/--tracker-noise-deg need --sim-time (or go to `wristctl run --plant twin`)"
+        )
     if args.sim_time:
         from wristctl.controller.simtime import parse_sets, run_scenario_sim
 
@@ -95,8 +100,20 @@ def cmd_run(args: argparse.Namespace) -> int:
             args.prefix,
             plant=args.plant,
             overrides=parse_sets(args.set),
+            tracker_noise_mm=args.tracker_noise_mm,
+            tracker_noise_deg=args.tracker_noise_deg,
         )
         print_metrics_table([m])
+        te, ol = m.get("tip_error"), (m.get("open_loop") or {}).get("tip_error")
+        for label, e in (
+            ("tip feedback" if m.get("tip_feedback", {}).get("enabled") else "open loop", te),
+            ("open loop", ol),
+        ):
+            if e:
+                print(
+                    f"true tip, steady state ({label}): direction RMS {e['direction_rms_deg']:.3f} deg, "
+                    f"position RMS {e.get('position_rms_mm', float('nan')):.3f} mm"
+                )
         sim = m.get("simulated", {})
         print(f"simulated time: {sim.get('seconds', 0.0):.2f} s in {sim.get('ticks', 0)} ticks")
         print("report: " + ", ".join(m["files"]))

@@ -310,6 +310,11 @@ class ControllerService:
         for th in self._pub_threads:
             th.start()
 
+    @property
+    def bus(self) -> Bus | None:
+        """The zenoh session while the service runs (None before `start` and after `stop`)."""
+        return self._bus
+
     def stop(self, timeout: float = 5.0) -> None:
         """Bring the motors to rest, disable them, flush the last messages and close the session."""
         self._stop.set()
@@ -442,6 +447,7 @@ class ControllerService:
             "servo_replaced": self.inbox.replaced if self.inbox else 0,
             "servo_backlog_ticks": self.inbox.backlog_ticks if self.inbox else 0,
             "plans_refused": self.core.smoother.refused,
+            **self.core.tip_stats(),
             **self.realtime_status.as_stats(),
         }
         for k, v in figures.items():  # whatever went into a figure, the message is published

@@ -322,6 +322,7 @@ class Lockstep:
             "commands_received": self.inbox.received,
             "servo_replaced": self.inbox.replaced,
             "plans_refused": core.smoother.refused,
+            **core.tip_stats(),
         }
         self._window = 0
         times.ik.clear()
@@ -425,7 +426,8 @@ def simulate(
 
 
 def _model_positions(model: Any, commands: list[tuple[float, float, float]]) -> list[tuple[float, float, float]]:
-    out, memo = [], {}  # type: ignore[var-annotated]
+    out: list[tuple[float, float, float]] = []
+    memo: dict[tuple[float, float], tuple[float, float, float]] = {}
     for _, theta, phi in commands:
         key = (theta, phi)
         if key not in memo:

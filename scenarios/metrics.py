@@ -295,6 +295,15 @@ def summary_markdown(m: dict[str, Any]) -> str:
                 f"{me['direction_rms_deg']:.2f} / {me['direction_max_deg']:.2f}",
             )
         )
+    te, ol = m.get("tip_error"), (m.get("open_loop") or {}).get("tip_error")
+    if te:
+        fb = m.get("tip_feedback") or {}
+        mode = "closed loop (tip feedback)" if fb.get("enabled") else "open loop"
+        pos = f", position RMS {te['position_rms_mm']:.3f} mm" if "position_rms_mm" in te else ""
+        rows.append((f"true tip, steady state, {mode}", f"direction RMS {te['direction_rms_deg']:.3f} deg{pos}"))
+        if ol:
+            pos = f", position RMS {ol['position_rms_mm']:.3f} mm" if "position_rms_mm" in ol else ""
+            rows.append(("true tip, steady state, open loop", f"direction RMS {ol['direction_rms_deg']:.3f} deg{pos}"))
     lines = [f"# {m['scenario']}", "", m["description"], "", "| metric | value |", "|---|---|"]
     lines += [f"| {a} | {b} |" for a, b in rows]
     return "\n".join(lines) + "\n"

@@ -233,6 +233,11 @@ WIRE: dict[str, Schema] = {
         {
             "stamp": _STAMP,
             **{k: (_int(v, minimum=0) if k in _INTEGER_STATS else _num(v)) for k, v in _STATS_FIELDS.items()},
+            "tip_feedback": _str(
+                "tip feedback: off (disabled), open (no tracker sample within timeout_s) or closed",
+                enum=["off", "open", "closed"],
+            ),
+            "tip_correction_deg": _num("the size of tip feedback's direction correction (deg)", minimum=0.0),
         },
         required=[
             "stamp",
