@@ -117,6 +117,8 @@ class TipFeedbackConfig:
     timeout_s: float
     history_s: float
     calibrate_wires: bool
+    calibration_forgetting: float
+    max_sample_rate_hz: float
 
 
 def _tip_feedback(t: Section) -> TipFeedbackConfig:
@@ -128,6 +130,8 @@ def _tip_feedback(t: Section) -> TipFeedbackConfig:
         timeout_s=t.number("timeout_s", positive=True),
         history_s=t.number("history_s", positive=True, maximum=10.0),
         calibrate_wires=t.boolean("calibrate_wires"),
+        calibration_forgetting=t.number("calibration_forgetting", positive=True, maximum=1.0),
+        max_sample_rate_hz=t.number("max_sample_rate_hz", positive=True, maximum=1000.0),
     )
     t.finish()
     return cfg

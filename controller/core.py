@@ -149,6 +149,7 @@ class ControllerCore:
         tf = self.c.tip_feedback
         self.tip = TipFeedback(tf, model, self.c.rate_hz, self.limits) if tf.enabled else None
         self._said_tip_off = False
+        self._tracker_flood_at = -math.inf  # the loop time a tracker sample was last superseded
 
     # ------------------------------------------------------------ helpers
     def error(self, name: str, message: str) -> None:
@@ -262,7 +263,11 @@ class ControllerCore:
                 self.error(P.TRACKER_MEASURED_CP, said)
         if self.moving and not self.smoother.busy(now):
             self.moving = False  # checked before new commands: every accepted move is busy for a tick at least
-        for inc in commands:
+        newest = self._newest_tracker_sample(commands)
+        for k, inc in enumerate(commands):
+            if k < newest and inc.name == P.TRACKER_MEASURED_CP and isinstance(inc.command, P.TrackerSample):
+                self._tracker_superseded(now, inc.name)  # a newer one came in the same tick: only it is used
+                continue
             try:
                 self._handle(now, inc)
             except Exception as e:  # a bug met by one message must not reach the tick or the next message
@@ -357,7 +362,7 @@ class ControllerCore:
             self.error(inc.name, f"{inc.name} rejected: {why} (motion needs ENABLED and homed)")
             return
         try:
-            goal = self._goal(inc.name, cmd)
+            goal = self._goal(now, inc.name, cmd)
         except KinematicsError as e:
             self.error(inc.name, f"{inc.name} rejected: inverse kinematics failed ({e}); the previous motion goes on")
             return
@@ -394,6 +399,27 @@ class ControllerCore:
         else:
             self.times.latency.append(self.clock() - inc.received)
 
+    @staticmethod
+    def _newest_tracker_sample(commands: list[Incoming]) -> int:
+        """The index of the tick's newest valid tracker sample (-1: none)."""
+        for k in range(len(commands) - 1, -1, -1):
+            inc = commands[k]
+            if inc.name == P.TRACKER_MEASURED_CP and isinstance(inc.command, P.TrackerSample):
+                return k
+        return -1
+
+    def _tracker_superseded(self, now: float, name: str) -> None:
+        if self.tip is not None:
+            self.tip.superseded += 1
+            self._tracker_flood_at = now
+            self._span(
+                "tracker samples superseded",
+                name,
+                True,
+                f"tracker samples arrive faster than max_sample_rate_hz ({self.tip.cfg.max_sample_rate_hz:g} Hz) "
+                "or several in one tick: only the newest is used",
+            )
+
     def _tracker_sample(self, now: float, name: str, s: P.TrackerSample) -> None:
         if self.tip is None:
             if not self._said_tip_off:
@@ -402,10 +428,14 @@ class ControllerCore:
                     name, "tip feedback is off (controller.toml [tip_feedback] enabled = false): tracker samples unused"
                 )
             return
-        said = self.tip.observe(now, s.theta, s.phi, s.stamp)
-        unused = said is not None and said.startswith("tracker sample")
-        self._span("tracker samples not used", name, unused, said if unused else None)
-        if said and not unused:
+        if not self.tip.due(now):
+            self._tracker_superseded(now, name)
+            return
+        if now - self._tracker_flood_at > 1.0:  # a second at the tracker's own pace: the flood is over
+            self._span("tracker samples superseded", name, False, None)
+        used, said = self.tip.observe(now, s.theta, s.phi, s.stamp)
+        self._span("tracker samples not used", name, not used, said if not used else None)
+        if used and said:
             self.error(name, said)
 
     def _stamp(self, name: str, stamp: float | None) -> float | None:
@@ -449,23 +479,20 @@ class ControllerCore:
             return
         log.warning("fault injection: %s on axis %d %s", f.fault, f.axis + 1, "on" if f.on else "off")
 
-    def _goal(self, name: str, cmd: P.CartesianGoal | P.JointGoal) -> Goal:
+    def _goal(self, now: float, name: str, cmd: P.CartesianGoal | P.JointGoal) -> Goal:
         if isinstance(cmd, P.CartesianGoal):
             if cmd.note and not self._said_roll:
                 self._said_roll = True
                 self.error(name, cmd.note)
             theta, phi = cmd.theta, cmd.phi
             if self.tip is not None:  # the goal for the measured tip: the model's error added (tip feedback)
-                theta, phi = self.tip.corrected(theta, phi)
+                theta, phi = self.tip.corrected(now, theta, phi)
             t0 = time.perf_counter()
             res = self.model.inverse_angles(theta, phi)
             self.times.ik.append(time.perf_counter() - t0)
             q = (float(res.q[0]), float(res.q[1]))
-            if self.tip is not None:  # and the drive positions at which the model's wires stand there
-                lim = self.limits
-                d = self.tip.drives(q)
-                q = (max(-lim[0], min(lim[0], d[0])), max(-lim[1], min(lim[1], d[1])))
-                self.tip.saturated = bool(res.saturated) or q != d
+            if self.tip is not None:
+                self.tip.saturated = bool(res.saturated)
             if not (math.isfinite(q[0]) and math.isfinite(q[1])):
                 raise KinematicsError(f"the solution {q!r} is not finite")
             self._span(

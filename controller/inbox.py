@@ -29,6 +29,9 @@ from wristctl.controller import protocol as P
 from wristctl.controller.core import Incoming
 
 SERVO = (P.SERVO_CP, P.SERVO_JP)
+#: Keys received into a ring (newest wins; a flood overwrites the oldest, said on the key): the streams
+#: and the tracker's samples.
+RINGS = (*SERVO, P.TRACKER_MEASURED_CP)
 ORDER = (P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.TRACKER_MEASURED_CP, P.SERVO_CP, P.SERVO_JP)
 
 #: Default time budget of one take (s): a quarter of a 1 kHz period (controller.toml: parse_budget_s).
@@ -140,7 +143,7 @@ class Inbox:
                     emptied = True
                 else:
                     self._carry[name] = more
-            if name in SERVO:
+            if name in RINGS:
                 note = self._backlog_note(name, emptied, taken)
                 if note is not None:
                     items.append(Incoming(name, P.ProtocolError(note), now))
@@ -149,7 +152,7 @@ class Inbox:
         return items
 
     def _backlog_note(self, name: str, emptied: bool, taken: int) -> str | None:
-        """Whether a servo ring may have overwritten samples unread: said once when that becomes possible and
+        """Whether a ring may have overwritten samples unread: said once when that becomes possible and
         once when the ring is emptied again.
 
         A ring of capacity C that overflowed holds C samples at that moment, all taken before it is next

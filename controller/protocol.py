@@ -263,8 +263,7 @@ def _parse(name: Any, payload: Any, max_bytes: int) -> Command:
 
 
 def _tracker(obj: dict[str, Any]) -> TrackerSample:
-    if "seq" in obj:
-        raise ProtocolError("unknown field 'seq'; allowed: direction, theta, phi, orientation, stamp: rejected")
+    _unknown(obj, ("direction", "theta", "phi", "orientation", "stamp"))
     g = _cartesian(obj)
     if g.stamp is None:
         raise ProtocolError("missing field 'stamp' (when the tip was measured, s since the epoch): rejected")

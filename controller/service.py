@@ -41,7 +41,7 @@ from wristctl.config import Config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore
 from wristctl.controller.feedback import Tracker
-from wristctl.controller.inbox import SERVO, Inbox
+from wristctl.controller.inbox import RINGS, Inbox
 from wristctl.controller.realtime import (
     MIN_SLEEP_FRACTION,
     ZENOH_OFFSET,
@@ -290,7 +290,7 @@ class ControllerService:
         self.inbox = Inbox(
             {
                 name: bus.channel(
-                    P.key(self.prefix, name), capacity, ring=name in SERVO, max_bytes=self.c.max_payload_bytes
+                    P.key(self.prefix, name), capacity, ring=name in RINGS, max_bytes=self.c.max_payload_bytes
                 )
                 for name in names
             },

@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore, Incoming
-from wristctl.controller.inbox import SERVO, Inbox
+from wristctl.controller.inbox import RINGS, Inbox
 from wristctl.controller.recorder import Recorder
 from wristctl.hal import create_backend
 from wristctl.kinematics import WristModel, load_model
@@ -190,7 +190,7 @@ class Lockstep:
         self.prefix = self.core.prefix
         names = P.COMMAND_KEYS + ((P.SIM_INJECT,) if fault_injection else ())
         capacity = channel_capacity(c.max_payload_bytes, len(names))
-        self._channels: dict[str, deque[bytes]] = {n: deque(maxlen=capacity if n in SERVO else None) for n in names}
+        self._channels: dict[str, deque[bytes]] = {n: deque(maxlen=capacity if n in RINGS else None) for n in names}
         # the service's Inbox, on channels that this loop fills; its time budget never runs out here
         # (the budget's clock stands still within a take), so what it takes does not depend on the machine
         self.inbox = Inbox(

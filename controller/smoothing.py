@@ -109,6 +109,12 @@ class JointSmoother:
         inp.target_acceleration = [0.0, 0.0]
         main, tail = self._spare_main, self._spare_tail
         result = self._calculate(main)
+        if result not in _OK and any(v != 0.0 for v in velocity):
+            # no profile arrives with that velocity (e.g. a tiny one at no distance): arriving at rest always
+            # exists within the limits, and the next sample of the stream plans on from there
+            inp.target_velocity = [0.0, 0.0]
+            velocity = (0.0, 0.0)
+            result = self._calculate(main)
         if result not in _OK:
             return self._refuse(f"ruckig could not plan ({result})")
         why = self._outside(main)

@@ -1,28 +1,29 @@
-"""Tip feedback: a tracker's samples of the tip correct the goals the controller sends to the drives.
+"""Tip feedback: a tracker's samples of the tip correct the goals the controller solves the IK for.
 
 A tip tracker (an electromagnetic tracker's program, or the twin plant's simulated one) publishes
 the measured tip direction with the time it was measured (`{prefix}/tracker/measured_cp`,
-docs/protocol.md "Tip feedback"). Each sample is set against the wire positions measured at the
+docs/protocol.md "Tip feedback"). Each sample is set against the drive positions measured at the
 sample's stamp (looked up in the history of the last `history_s` of measured positions, so that
-the tracker's latency does not count as error). Two corrections follow from it:
+the tracker's latency does not count as error). Two estimates follow from it:
 
 - a calibration of the transmission (`WireCalibration`): the wire positions the model needs to
   produce the measured tip (its IK of the measurement), against the drive positions, fit an
-  affine map by recursive least squares (per-wire gain, slack and coupling, as the model sees
-  them); the drives are then sent the positions at which the model's wires stand where the IK put
-  them;
-- an integral correction of what the calibrated model still gets wrong: a direction offset in the
-  base frame that takes the fraction `gain` of each sample's remaining error (it converges to the
-  model's bias near the current pose and averages the tracker's noise), changes no faster than
-  `max_rate_deg_s` and is never larger than `max_correction_deg`. A Cartesian goal g is solved by
-  the IK as g + offset, so that the measured tip, not the model's, reaches g.
+  affine map by recursive least squares with forgetting (the wires' gain, slack and coupling as
+  the model sees them, locally: the model's error field is not affine over the whole square);
+- an integral correction of what the calibrated model still gets wrong: a direction offset that
+  takes the fraction `gain` of each sample's remaining error.
 
-Anti-windup: while the corrected goal is beyond reach (the IK saturates, or the drives would
-leave their joint limits), a sample may shrink the offset but never grow it. When no sample has
-come for `timeout_s`, the loop is open again: said once, and both corrections are ramped out
-(the offset at `max_rate_deg_s`, the calibration over max_correction_deg / max_rate_deg_s
-seconds: each goal moves a little, and the smoother's jerk limits the rest, no jump); the next
-sample closes it again, said once too. Pure: no zenoh, no clock of its own (times are passed in).
+Both become one direction offset added to each Cartesian goal before its IK: the calibration's
+share is how far it would move the model's tip at that goal. That total offset is what is bounded
+and rate-limited: never larger than `max_correction_deg`, never changing faster than
+`max_rate_deg_s`, whatever the tracker says (a tracker that lies can move the goal by that much
+and no more). Anti-windup: while the corrected goal is beyond reach, a sample may shrink the
+integral correction but never grow it. At most one sample per 1 / max_sample_rate_hz is used
+(the newest): a flood of samples costs the loop no more than a fast tracker does.
+
+When no sample has come for `timeout_s`, the loop is open again: said once, and the corrections
+are ramped out (within the same rate limit: no jump; the smoother's jerk limits the rest); the
+next sample closes it again, said once too. Pure: no zenoh, no clock of its own.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ class WireCalibration:
     excitation) cannot wind it up.
     """
 
-    def __init__(self, forgetting: float = 0.995, p0: float = 1.0, p_max: float = 100.0) -> None:
+    def __init__(self, forgetting: float = 0.9, p0: float = 1.0, p_max: float = 100.0) -> None:
         self.theta = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])  # rows q1, q2, 1; columns apparent 1, 2
         self.P = np.eye(3) * p0
         self.lam = forgetting
@@ -77,14 +78,35 @@ class WireCalibration:
         return float(q[0]), float(q[1])
 
 
+def _turn(g: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """The angle (rad) between the directions g + a and g + b."""
+    u, v = g + a, g + b
+    c = float(np.dot(u, v)) / (float(np.linalg.norm(u)) * float(np.linalg.norm(v)))
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def _within(g: np.ndarray, start: np.ndarray, target: np.ndarray, limit: float) -> np.ndarray:
+    """The offset on the way from `start` to `target` whose direction g + offset turns at most `limit` (rad)
+    from g + start: `target` itself when it is within, else a point short of it (scaled until it is)."""
+    if _turn(g, start, target) <= limit:
+        return target
+    step, s = target - start, 1.0
+    for _ in range(8):  # the angle grows about linearly with s: a few rescalings reach the limit from below
+        s *= 0.999 * limit / max(_turn(g, start, start + s * step), 1e-300)
+        if _turn(g, start, start + s * step) <= limit:
+            break
+    out = start + s * step
+    return out if _turn(g, start, out) <= limit else start
+
+
 class TipFeedback:
-    """The corrections of the goals from a tracker's samples (see the module docstring).
+    """The correction of the goals from a tracker's samples (see the module docstring).
 
     Parameters
     ----------
     cfg : TipFeedbackConfig
     model : WristModel
-        The controller's model: its IK of the measured tip, its FK at the calibrated wire positions.
+        The controller's model: its IK of the measured tip and of the goals, its FK.
     rate_hz : float
         The loop rate at which `record` is called (sizes the history).
     limits : (float, float)
@@ -97,13 +119,16 @@ class TipFeedback:
         self.cfg = cfg
         self.model = model
         self.limits = limits
-        self._history: deque[tuple[float, float, float]] = deque(maxlen=int(cfg.history_s * rate_hz) + 2)
-        self.correction = np.zeros(3)
-        self.calibration = WireCalibration()
+        self._history: deque[tuple[float, float, float]] = deque(maxlen=int(cfg.history_s * rate_hz * 2) + 2)
+        self.correction = np.zeros(3)  # the integral correction (a direction offset)
+        self.applied = np.zeros(3)  # the total offset given to the newest goal: bounded, rate-limited
+        self._applied_at: float | None = None
+        self.calibration = WireCalibration(cfg.calibration_forgetting)
         self.weight = 0.0  # how much of the calibration is used: 1 while the loop is closed, ramped in and out
         self.closed = False  # a sample came within timeout_s
         self.saturated = False  # the last corrected goal was beyond reach
         self.samples = 0  # samples taken into the corrections
+        self.superseded = 0  # samples left out: a newer one came within 1 / max_sample_rate_hz
         self.last_error_deg = 0.0  # the newest sample's error against the calibrated model (deg)
         self._last_sample: float | None = None  # the loop time of the newest sample taken
         self._max_rate = math.radians(cfg.max_rate_deg_s)
@@ -112,16 +137,17 @@ class TipFeedback:
 
     @property
     def correction_deg(self) -> float:
-        return math.degrees(float(np.linalg.norm(self.correction)))
+        """The size of the total offset given to the newest goal (deg)."""
+        return math.degrees(float(np.linalg.norm(self.applied)))
 
     def record(self, stamp: float, q: tuple[float, float]) -> None:
         """The drive positions (mm) measured at the wall-clock `stamp` (s): once per tick."""
         self._history.append((stamp, q[0], q[1]))
 
     def q_at(self, stamp: float) -> tuple[float, float] | None:
-        """The measured drive positions at `stamp`, interpolated; None outside the history."""
+        """The measured drive positions at `stamp`, interpolated; None outside the last `history_s`."""
         h = self._history
-        if not h or stamp > h[-1][0] or stamp < h[0][0]:
+        if not h or stamp > h[-1][0] or stamp < max(h[0][0], h[-1][0] - self.cfg.history_s):
             return None
         later = h[-1]
         for earlier in reversed(h):
@@ -136,26 +162,31 @@ class TipFeedback:
         lim = self.limits
         return (max(-lim[0], min(lim[0], q[0])), max(-lim[1], min(lim[1], q[1])))
 
-    def observe(self, now: float, theta: float, phi: float, stamp: float) -> str | None:
+    def _direction(self, q: tuple[float, float]) -> np.ndarray:
+        return np.asarray(self.model.forward(self._clip(q)).rotation)[:, 2]
+
+    def due(self, now: float) -> bool:
+        """Whether a sample arriving now would be used (at most one per 1 / max_sample_rate_hz)."""
+        return self._last_sample is None or now - self._last_sample >= 1.0 / self.cfg.max_sample_rate_hz - 1e-9
+
+    def observe(self, now: float, theta: float, phi: float, stamp: float) -> tuple[bool, str | None]:
         """Take a sample of the tip (theta, phi, rad) measured at the wall-clock `stamp`, at loop time
-        `now`. Returns what to say: why the sample was not used, or that the loop is closed again."""
+        `now`. Returns whether it was used, and what to say: why not, or that the loop is closed again."""
         q = self.q_at(stamp)
         if q is None:
             h = self._history
             where = (
                 "no wire positions measured yet"
                 if not h
-                else f"{h[-1][0] - stamp:.3f} s old, beyond the {self.cfg.history_s:g} s of measured positions kept"
-                if stamp < h[0][0]
                 else f"{stamp - h[-1][0]:.3f} s ahead of the newest measured positions"
+                if stamp > h[-1][0]
+                else f"{h[-1][0] - stamp:.3f} s old, beyond the {self.cfg.history_s:g} s of measured positions kept"
             )
-            return f"tracker sample at stamp {stamp!r} not used: {where} (tip feedback: history_s)"
+            return False, f"tracker sample at stamp {stamp!r} not used: {where} (tip feedback: history_s)"
         seen = self.model.inverse_angles(theta, phi)  # the wires the model needs for the measured tip
         if self.cfg.calibrate_wires and not seen.saturated:
             self.calibration.update(q, (float(seen.q[0]), float(seen.q[1])))
-        pose = self.model.forward(self._clip(self.calibration.apparent(q)))
-        model_dir = np.asarray(pose.rotation)[:, 2]
-        error = model_dir - angles_to_direction(theta, phi)  # what the calibrated model still gets wrong
+        error = self._direction(self.calibration.apparent(q)) - angles_to_direction(theta, phi)
         self.last_error_deg = math.degrees(float(np.linalg.norm(error)))
         dt = now - self._last_sample if self._last_sample is not None else self.cfg.timeout_s
         step = self.cfg.gain * (error - self.correction)
@@ -173,8 +204,8 @@ class TipFeedback:
         self._last_sample = now
         if not self.closed:
             self.closed = True
-            return "tracker samples arriving: tip feedback closes the loop on them"
-        return None
+            return True, "tracker samples arriving: tip feedback closes the loop on them"
+        return True, None
 
     def tick(self, now: float, dt: float) -> str | None:
         """Once per tick: the loop opens when the tracker falls silent, and the corrections ramp out."""
@@ -183,7 +214,7 @@ class TipFeedback:
             self.closed = False
             said = (
                 f"tracker silent for {self.cfg.timeout_s:g} s: open loop, the correction of "
-                f"{self.correction_deg:.2f} deg and the wire calibration ramped out over {self._ramp_s:g} s"
+                f"{self.correction_deg:.2f} deg ramped out at {self.cfg.max_rate_deg_s:g} deg/s"
             )
         if not self.closed:
             size = float(np.linalg.norm(self.correction))
@@ -193,20 +224,26 @@ class TipFeedback:
         self.weight = min(1.0, self.weight + step) if self.closed else max(0.0, self.weight - step)
         return said
 
-    def corrected(self, theta: float, phi: float) -> tuple[float, float]:
-        """The goal (theta, phi, rad) to solve the IK for, so that the measured tip reaches (theta, phi)."""
-        if not self.correction.any():
+    def corrected(self, now: float, theta: float, phi: float) -> tuple[float, float]:
+        """The goal (theta, phi, rad) to solve the IK for, so that the measured tip reaches (theta, phi):
+        the goal plus the total offset, bounded by max_correction_deg and changed by at most
+        max_rate_deg_s since the previous goal."""
+        g = angles_to_direction(theta, phi)
+        want = self.correction.copy()
+        if self.weight > 0.0:  # the calibration's share: how far it moves the model's tip at this goal
+            q = tuple(float(v) for v in self.model.inverse_angles(theta, phi).q)
+            moved = self._direction(self.calibration.drives(q)) - self._direction(q)  # type: ignore[arg-type]
+            want += self.weight * moved
+        # both limits in angles at this goal: the offset turns g by at most max_correction_deg, and the goal
+        # turns by at most max_rate_deg_s x dt against the previous offset applied to this goal
+        want = _within(g, np.zeros(3), want, self._max)
+        dt = now - self._applied_at if self._applied_at is not None else self._ramp_s
+        self.applied = _within(g, self.applied, want, self._max_rate * max(dt, 0.0))
+        self._applied_at = now
+        if not self.applied.any():
             return theta, phi
-        d = angles_to_direction(theta, phi) + self.correction
+        d = g + self.applied
         t, p = direction_to_angles(d / np.linalg.norm(d))
         if t < 1e-9:
             p = phi  # straight: the bending plane is any; keep the goal's
         return float(t), float(p)
-
-    def drives(self, q_model: tuple[float, float]) -> tuple[float, float]:
-        """The drive positions (mm) for the model's wire positions `q_model`, through the calibration."""
-        w = self.weight
-        if w == 0.0:
-            return q_model
-        c = self.calibration.drives(q_model)
-        return ((1 - w) * q_model[0] + w * c[0], (1 - w) * q_model[1] + w * c[1])

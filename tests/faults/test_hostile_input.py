@@ -16,7 +16,7 @@ from tests.faults.conftest import ControllerProcess, check_invariants
 from tests.sim.conftest import Recorder, free_port
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
-from wristctl.controller.inbox import SERVO
+from wristctl.controller.inbox import RINGS
 
 pytestmark = pytest.mark.slow
 
@@ -64,7 +64,7 @@ def _wait_all_reported(c: WristClient, timeout: float = 15.0) -> None:
         missing = {
             k: n - rep.get(f"wrist/{k}", 0)
             for k, n in c.sent.items()
-            if rep.get(f"wrist/{k}", 0) < n and not (k in SERVO and f"wrist/{k}" in overflowed)
+            if rep.get(f"wrist/{k}", 0) < n and not (k in RINGS and f"wrist/{k}" in overflowed)
         }
         if not missing:
             return

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from wristctl.config import load_config
@@ -132,3 +132,20 @@ def test_targets_on_the_limit_are_reached_exactly_and_never_passed(target):
     samples = _samples(s, 0.0, 2.0)
     _within_limits(samples)
     np.testing.assert_allclose(s.sample(2.0).position, target, atol=1e-12)
+
+
+@settings(max_examples=80, deadline=None, derandomize=True)
+@given(
+    at=st.tuples(st.floats(-2.9, 2.9), st.floats(-2.9, 2.9)),
+    d=st.tuples(st.floats(-1e-6, 1e-6), st.floats(-1e-6, 1e-6)),
+    v=st.tuples(st.floats(-1e-3, 1e-3), st.floats(-1e-3, 1e-3)),
+)
+@example(at=(0.4, 0.2), d=(5e-8, 4e-8), v=(-0.0003, -0.0002))  # a tip-feedback hold met it
+def test_a_stream_sample_a_hair_away_with_a_tiny_velocity_is_planned_not_refused(at, d, v):
+    """Holding still, a stream's goal can move by a rounding and its velocity estimate be a hair off zero; no
+    profile may reach that velocity in that distance, and the plan then arrives at rest instead of being refused."""
+    s = _smoother()
+    s.hold(at)
+    r = s.plan(1.0, (at[0] + d[0], at[1] + d[1]), v)
+    assert r.accepted, r.reason
+    _within_limits(_samples(s, 1.0, 1.2))
