@@ -18,6 +18,8 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from tests.sim.conftest import WRISTCTL
 from wristctl.config import DEFAULT_DIR
@@ -312,6 +314,44 @@ def test_a_monitors_page_shows_no_controls(secured, console, browser):
         text_is(page, "state", "ENABLED")
     assert foreign == []
     page.close()
+
+
+_FIELDS = st.sampled_from(["command", "theta", "phi", "direction", "orientation", "seq", "stamp", "rate_hz", "x", ""])
+_VALUES = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=12),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+    max_leaves=10,
+)
+_BODIES = st.one_of(
+    st.binary(max_size=300),
+    st.dictionaries(_FIELDS, _VALUES, max_size=4).map(lambda d: json.dumps(d).encode()),
+    st.sampled_from([b"NaN", b"[1e999]", b'{"theta": -Infinity, "phi": 0}', b"{}", b"null", b'"x"']),
+)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
+@given(
+    path=st.sampled_from(["api/command", "api/move_cp", "api/servo_cp", "api/servo_cp/stop", "api/scenarios/x/run"]),
+    body=_BODIES,
+)
+def test_any_body_is_answered_with_an_accept_or_an_error_that_names_what_was_wrong(served_console, path, body):
+    """The README's promise, searched by hypothesis: whatever a request's body, the answer is 202 or a 4xx whose
+    JSON names what was wrong, never a server error and never a dropped connection."""
+    status, answer = served_console.request("POST", path, body)
+    assert status in (200, 202, 400, 404, 409, 413, 415), (status, answer, body)
+    if status >= 400:
+        assert isinstance(answer, dict) and isinstance(answer.get("error"), str) and answer["error"], answer
+
+
+@pytest.fixture(scope="module")
+def served_console(tmp_path_factory):
+    """A controller in this process and `wristctl console` on it, shared by the examples of the property test."""
+    from tests.sim.conftest import service_in_process
+
+    with service_in_process() as (_, endpoint):
+        con = Console(tmp_path_factory.mktemp("console"), endpoint)
+        yield con
+        assert con.stop() == 0
 
 
 def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
