@@ -410,7 +410,6 @@ class ControllerCore:
 
     def _tracker_superseded(self, now: float, name: str) -> None:
         if self.tip is not None:
-            self.tip.superseded += 1
             self._tracker_flood_at = now
             self._span(
                 "tracker samples superseded",

@@ -292,7 +292,7 @@ class TrackerPublisher:
         self._thread.join(timeout)
 
     def _run(self) -> None:
-        import json
+        from wristctl.controller import protocol as P
 
         period, latency = 1.0 / self.settings.tracker_rate_hz, self.settings.tracker_latency_s
         last: float | None = None
@@ -307,7 +307,7 @@ class TrackerPublisher:
                 return
             stamp = time.time() - (time.monotonic() - s.sampled)
             try:
-                self.put(json.dumps({"stamp": stamp, "theta": s.theta, "phi": s.phi}).encode())
+                self.put(P.encode({"stamp": stamp, "theta": s.theta, "phi": s.phi}))
                 self.published += 1
             except Exception as e:  # noqa: BLE001  (a closed session at shutdown: the thread ends)
                 log.warning("plant tracker: cannot publish: %s", e)

@@ -72,8 +72,11 @@ class WireCalibration:
         return float(a[0]), float(a[1])
 
     def drives(self, q_model: tuple[float, float]) -> tuple[float, float]:
-        """The drive positions at which the model sees its wires at `q_model`."""
+        """The drive positions at which the model sees its wires at `q_model`; `q_model` itself where the map
+        cannot be inverted (a fit driven singular, or not finite, by samples that lie)."""
         A, b = self.theta[:2].T, self.theta[2]
+        if not (np.isfinite(self.theta).all() and abs(np.linalg.det(A)) > 1e-6):
+            return q_model
         q = np.linalg.solve(A, np.asarray(q_model) - b)
         return float(q[0]), float(q[1])
 
@@ -128,8 +131,6 @@ class TipFeedback:
         self.closed = False  # a sample came within timeout_s
         self.saturated = False  # the last corrected goal was beyond reach
         self.samples = 0  # samples taken into the corrections
-        self.superseded = 0  # samples left out: a newer one came within 1 / max_sample_rate_hz
-        self.last_error_deg = 0.0  # the newest sample's error against the calibrated model (deg)
         self._last_sample: float | None = None  # the loop time of the newest sample taken
         self._max_rate = math.radians(cfg.max_rate_deg_s)
         self._max = math.radians(cfg.max_correction_deg)
@@ -187,7 +188,6 @@ class TipFeedback:
         if self.cfg.calibrate_wires and not seen.saturated:
             self.calibration.update(q, (float(seen.q[0]), float(seen.q[1])))
         error = self._direction(self.calibration.apparent(q)) - angles_to_direction(theta, phi)
-        self.last_error_deg = math.degrees(float(np.linalg.norm(error)))
         dt = now - self._last_sample if self._last_sample is not None else self.cfg.timeout_s
         step = self.cfg.gain * (error - self.correction)
         bound = self._max_rate * max(dt, 0.0)
@@ -209,6 +209,8 @@ class TipFeedback:
 
     def tick(self, now: float, dt: float) -> str | None:
         """Once per tick: the loop opens when the tracker falls silent, and the corrections ramp out."""
+        if not self.closed and self.weight == 0.0 and not self.correction.any():
+            return None  # no tracker, or its corrections all ramped out: nothing to do on this tick
         said = None
         if self.closed and self._last_sample is not None and now - self._last_sample > self.cfg.timeout_s:
             self.closed = False

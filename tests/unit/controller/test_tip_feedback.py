@@ -183,3 +183,21 @@ def test_the_wire_calibration_learns_a_gain_and_a_slack():
         q = _drive(fb, t + 0.005 * k, (goal.theta, goal.phi))
     reached = MODEL.forward((0.95 * q[0] + 0.05, 0.95 * q[1] + 0.05))
     assert _angle_deg(reached.rotation[:, 2], goal.rotation[:, 2]) < 0.05
+
+
+def test_a_calibration_driven_singular_or_not_finite_by_lying_samples_leaves_the_goal_within_the_bound():
+    fb = _fb()
+    q = (1.0, 0.5)
+    for k in range(20):
+        fb.record(0.025 * k, q)
+        fb.observe(0.025 * k, *_true_angles(q), stamp=0.025 * k)
+        fb.tick(0.025 * k, 0.025)
+    goal = (0.6, 0.5)
+    for bad in (
+        [[0.0, 0.0], [0.0, 0.0], [0.1, 0.1]],
+        [[1.0, 1.0], [1.0, 1.0], [0.0, 0.0]],
+        [[np.nan, 0], [0, 1], [0, 0]],
+    ):
+        fb.calibration.theta = np.array(bad, dtype=float)
+        d = angles_to_direction(*fb.corrected(1.0, *goal))
+        assert np.isfinite(d).all() and _angle_deg(d, angles_to_direction(*goal)) <= TF.max_correction_deg + 1e-6
