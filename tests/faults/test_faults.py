@@ -178,6 +178,10 @@ def test_drive_fault_leads_to_fault_stops_the_motors_and_reset_recovers(controll
     t_enable = time.time()
     monitor.command("enable", wait=False)
     monitor.wait_for(P.ERROR, lambda m: "reset first" in m["message"] and m["stamp"] >= t_enable - 0.5, timeout=3.0)
+    t_off = time.monotonic()
     monitor.inject(fault, axis, on=False)
+    if fault != "stall":  # a level cause: reset only once the controller says it has gone (the injection and the
+        # reset travel on different keys, so the reset may otherwise arrive first and be refused, rightly)
+        monitor.wait_for(P.OPERATING_STATE, lambda s: "(gone since)" in (s["fault"] or ""), timeout=5.0, after=t_off)
     assert monitor.reset()["fault"] is None
     assert monitor.enable()["state"] == "ENABLED"
