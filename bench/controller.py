@@ -97,8 +97,8 @@ def bare_loop(seconds: float, rate: float, late_s: float) -> np.ndarray:
 
 # The operator's console: with a priority (argv[3] > 0, --operator-priority) it runs under SCHED_FIFO, set
 # before its zenoh session so that zenoh's threads inherit it; by default it is one more normal process
-# beside the busy ones. It reports the watchdog errors it saw
-# and its own longest gap between two sends (a stream with a gap beyond command_timeout_s is not healthy).
+# beside the busy ones. It reports the watchdog errors it saw (its stream ends with a move, so that the end is not
+# one) and its own longest gap between two sends (a stream with a gap beyond command_timeout_s is not healthy).
 OPERATOR_200HZ = r"""
 import math, os, sys, time
 from wristctl.controller.client import WristClient
@@ -118,11 +118,16 @@ with WristClient(connect=[endpoint], on_message=on_message) as c:
         t = start + k / 200.0
         d = t - time.monotonic()
         if d > 0: time.sleep(d)
-        c.servo_cp(theta=math.radians(40), phi=2 * math.pi * 0.25 * (t - start)); k += 1
+        phi = 2 * math.pi * 0.25 * (t - start)
+        c.servo_cp(theta=math.radians(40), phi=phi); k += 1
         now = time.monotonic()
         if last is not None: gap = max(gap, now - last)
         last = now
-    time.sleep(0.5)
+    # the stream ends with a move to where it was heading, sent one stream period after its last sample:
+    # a stream that just stops is what the watchdog is for, and its stop would count as a trip
+    time.sleep(0.005)
+    c.move_cp(theta=math.radians(40), phi=phi, wait=True)
+    time.sleep(0.2)
 print(f"GAP {gap * 1e3:.1f}", flush=True)
 print(f"WATCHDOG {trips}", flush=True)
 """
