@@ -14,11 +14,9 @@ the tip and the holds are the wires' (the encoder minus the motor's lead over it
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 from wristctl.config import ConfigError, HalConfig
 from wristctl.config.reader import Section
-from wristctl.hal import MotorState
+from wristctl.hal import AxisState, MotorState
 
 #: Below this setpoint speed (mm/s) an axis is not moving: its last direction is kept.
 MOVING_MM_S = 1e-3
@@ -58,8 +56,7 @@ class BacklashCompensation:
         o = self.offset
         if o[0] == 0.0 and o[1] == 0.0:
             return state
-        a, b = state.axes
-        return replace(state, axes=(replace(a, position=a.position - o[0]), replace(b, position=b.position - o[1])))
+        return MotorState(state.t, state.lifecycle, (_less(state.axes[0], o[0]), _less(state.axes[1], o[1])))
 
     def apply(
         self, position: tuple[float, float], velocity: tuple[float, float] | None, dt: float
@@ -82,3 +79,8 @@ class BacklashCompensation:
             pos[i] = max(-lim, min(lim, position[i] + self.offset[i]))
             vel[i] = v[i] + (step / dt if dt > 0 else 0.0)
         return (pos[0], pos[1]), ((vel[0], vel[1]) if velocity is not None else None)
+
+
+def _less(a: AxisState, lead: float) -> AxisState:
+    """`a` with its position less `lead` (built directly: dataclasses.replace costs a tick's share)."""
+    return AxisState(a.position - lead, a.velocity, a.enabled, a.homed, a.homing, a.at_limit, a.fault, a.fault_text)

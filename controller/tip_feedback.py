@@ -230,6 +230,9 @@ class TipFeedback:
         """The goal (theta, phi, rad) to solve the IK for, so that the measured tip reaches (theta, phi):
         the goal plus the total offset, bounded by max_correction_deg and changed by at most
         max_rate_deg_s since the previous goal."""
+        if self.weight == 0.0 and not self.applied.any() and not self.correction.any():
+            self._applied_at = now  # no tracker, or its corrections all ramped out: the goal as it is
+            return theta, phi
         g = angles_to_direction(theta, phi)
         want = self.correction.copy()
         if self.weight > 0.0:  # the calibration's share: how far it moves the model's tip at this goal

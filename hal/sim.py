@@ -340,17 +340,10 @@ class SimBackend(MotorBackend):
 
     def _state(self) -> MotorState:
         enabled = self.lifecycle is Lifecycle.ENABLED
-        axes = tuple(
-            AxisState(
-                position=a.reading,
-                velocity=a.v,
-                enabled=enabled,
-                homed=a.homed,
-                homing=a.homing != 0,
-                at_limit=a.switch,
-                fault=a.causes.fault,
-                fault_text=a.causes.text(functools.partial(self._persists, a)) if a.causes else None,
-            )
-            for a in self._axes
-        )
-        return MotorState(self.t, self.lifecycle, axes)  # type: ignore[arg-type]
+        a, b = self._axes
+        return MotorState(self.t, self.lifecycle, (self._axis_state(a, enabled), self._axis_state(b, enabled)))
+
+    def _axis_state(self, a: _Axis, enabled: bool) -> AxisState:
+        causes = a.causes
+        text = causes.text(functools.partial(self._persists, a)) if causes else None
+        return AxisState(a.reading, a.v, enabled, a.homed, a.homing != 0, a.switch, causes.fault, text)
