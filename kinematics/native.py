@@ -7,7 +7,8 @@ happens once per machine and model), and called through ctypes with preallocated
 The numbers are those of the CasADi virtual machine (IEEE arithmetic: no fast-math, no
 contraction into fused multiply-adds; only errno is not set), as the tests check.
 Buffers are reused between calls: one `NativeFunction` must not be called from two threads
-at once.
+at once. A call holds the interpreter's lock (the library is loaded with ctypes.PyDLL): it is
+short, and a control loop calling it must not wait for the lock to come back.
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class NativeFunction:
     (overwritten on the next call).
     """
 
-    def __init__(self, lib: ctypes.CDLL, f: ca.Function) -> None:
+    def __init__(self, lib: ctypes.PyDLL, f: ca.Function) -> None:
         self.name = f.name()
         self._fn = getattr(lib, self.name)
         self._fn.restype = ctypes.c_int
@@ -139,5 +140,8 @@ def compile_functions(functions: list[ca.Function], tag: str) -> dict[str, Nativ
         except OSError as e:
             log.warning("cannot build %s in %s (%s): using the CasADi virtual machine", tag, directory, e)
             return None
-    lib = ctypes.CDLL(str(lib_path))
+    # PyDLL, not CDLL: the call keeps the interpreter's lock. A call takes microseconds; releasing the
+    # lock around it would let any other thread take it, and the caller (the control loop) would wait
+    # up to the interpreter's switch interval (5 ms by default) to get it back, on every call.
+    lib = ctypes.PyDLL(str(lib_path))
     return {f.name(): NativeFunction(lib, f) for f in functions}
