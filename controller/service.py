@@ -195,8 +195,12 @@ class ControllerService:
         self.backend = backend
         self.model = model
         self._zconf = zenoh_config
-        self._streams: queue.SimpleQueue[Any] = queue.SimpleQueue()  # (name, message), or _STOP
-        self._reliable: queue.SimpleQueue[Any] = queue.SimpleQueue()  # (name, message), or _STOP
+        self._streams: queue.SimpleQueue[Any] = queue.SimpleQueue()  # a list of (name, message), or _STOP
+        self._reliable: queue.SimpleQueue[Any] = queue.SimpleQueue()  # a list of (name, message), or _STOP
+        # what the loop's thread publishes during a tick, handed over when the tick is done (see _enqueue)
+        self._tick_streams: list[tuple[str, dict[str, Any]]] = []
+        self._tick_reliable: list[tuple[str, dict[str, Any]]] = []
+        self._loop_ident: int | None = None
         self.core = ControllerCore(cfg, backend, model, self._enqueue, tracker=tracker, prefix=self.prefix)
         self.inbox: Inbox | None = None
         self.stats = LoopStats()
@@ -362,6 +366,14 @@ class ControllerService:
 
     # ---------------------------------------------------------------- loop
     def _loop(self) -> None:
+        self._loop_ident = threading.get_ident()
+        try:
+            self._run_loop()
+        finally:
+            self._loop_ident = None
+            self._hand_over()
+
+    def _run_loop(self) -> None:
         self.realtime_status = enter_realtime(self.realtime)
         self._loop_ready.set()
         self._go.wait()
@@ -423,6 +435,7 @@ class ControllerService:
             if now >= next_stats:
                 next_stats += 1.0 / self.c.stats_rate_hz
                 self._publish_stats(now)
+            self._hand_over()
 
     def _publish_stats(self, now: float) -> None:
         st, times = self.stats, self.core.times
@@ -476,15 +489,36 @@ class ControllerService:
 
     # ------------------------------------------------------------ publisher
     def _enqueue(self, name: str, message: dict[str, Any]) -> None:
-        """Hand a message to its publisher (on the loop's thread). Errors beyond the rate limit are only
-        counted here, so a flood of bad commands costs the publisher (and the interpreter) nothing."""
+        """Hand a message to its publisher. Errors beyond the rate limit are only counted here, so a flood
+        of bad commands costs the publisher (and the interpreter) nothing.
+
+        On the loop's thread the messages of a tick are collected and handed over together when the tick
+        is done (`_hand_over`): a publisher woken in the middle of a tick would take the interpreter's
+        lock from the loop to encode; woken after it, it encodes while the loop sleeps."""
         if name == P.ERROR and not self._limiter.admit(message["key"]):
             return
-        (self._reliable if name in _RELIABLE else self._streams).put((name, message))
+        self._enqueue_admitted(name, message)
+
+    def _hand_over(self) -> None:
+        """Give the publishers what the loop's thread published since the last hand-over, in its order."""
+        if self._tick_streams:
+            self._streams.put(self._tick_streams)
+            self._tick_streams = []
+        if self._tick_reliable:
+            self._reliable.put(self._tick_reliable)
+            self._tick_reliable = []
 
     def _summaries(self, messages: list[dict[str, Any]]) -> None:
         for m in messages:
-            self._reliable.put((P.ERROR, m))
+            self._enqueue_admitted(P.ERROR, m)
+
+    def _enqueue_admitted(self, name: str, message: dict[str, Any]) -> None:
+        """`_enqueue` past the rate limiter (its own summaries, and what it admitted)."""
+        reliable = name in _RELIABLE
+        if threading.get_ident() == self._loop_ident:
+            (self._tick_reliable if reliable else self._tick_streams).append((name, message))
+        else:
+            (self._reliable if reliable else self._streams).put([(name, message)])
 
     def _stream_publisher(self) -> None:
         """Sends the streams; when it has fallen behind, only the newest message of each stream."""
@@ -502,9 +536,10 @@ class ControllerService:
             for item in items:
                 if item is _STOP:
                     stop = True
-                else:
-                    newest.pop(item[0], None)
-                    newest[item[0]] = item[1]
+                    continue
+                for name, message in item:
+                    newest.pop(name, None)
+                    newest[name] = message
             for name, message in newest.items():
                 self._send(name, message)
             if stop:
@@ -517,8 +552,8 @@ class ControllerService:
             item = self._reliable.get()
             if item is _STOP:
                 return
-            name, message = item
-            self._send(name, message)
+            for name, message in item:
+                self._send(name, message)
 
     def _send(self, name: str, message: dict[str, Any]) -> None:
         try:
