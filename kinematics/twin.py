@@ -39,6 +39,8 @@ MX = ca.MX
 #: A warm start is taken from the previous solution only within this distance in q (mm); beyond it,
 #: Newton may land on another equilibrium branch, so the solve continues from the straight pose.
 WARM_RADIUS = 0.3
+#: How many times at least a chord step (the last Jacobian reused) must shrink the residual to be kept.
+CHORD_CONTRACTION = 4.0
 
 
 class TwinSolveError(KinematicsError):
@@ -80,11 +82,13 @@ class _Budget:
         self.start = time.perf_counter()
         self.deadline = None if seconds is None else self.start + seconds
         self.residual = math.inf  # the last residual norm reached
+        self.jacobians = 0  # how many of the evaluations included the Jacobian
 
-    def charge(self) -> None:
+    def charge(self, jacobian: bool = False) -> None:
         if self.evals >= self.max_evals or (self.deadline is not None and time.perf_counter() > self.deadline):
             raise _OverBudget
         self.evals += 1
+        self.jacobians += jacobian
 
     def elapsed_ms(self) -> float:
         return (time.perf_counter() - self.start) * 1e3
@@ -92,14 +96,16 @@ class _Budget:
 
 @dataclass(frozen=True)
 class TwinSolution:
-    """A solved configuration: pose of the tool, the 30 unknowns, the residual norm, Newton iterations,
-    and the evaluations of the equations the solve spent."""
+    """A solved configuration: pose of the tool, the 30 unknowns, the residual norm, the iterations
+    (Newton and chord steps), the evaluations of the equations the solve spent and how many of them
+    included the Jacobian (the costly part)."""
 
     pose: Pose
     x: np.ndarray
     residual: float
     iterations: int
     evaluations: int = 0
+    jacobians: int = 0
 
 
 def _hat(v: SX) -> SX:
@@ -143,11 +149,14 @@ class Twin:
         self.holes = [np.array([self.r * math.cos(a), self.r * math.sin(a), 0.0]) for a in g.wire_angles]
         self._build()
         self._native = None
+        self._native_residual = None
         if fast:
-            compiled = native.compile_functions([self.newton_function], "wristctl_twin")
+            compiled = native.compile_functions([self.newton_function, self.residual_function], "wristctl_twin")
             if compiled is not None:
                 self._native = compiled["twin_newton"]
+                self._native_residual = compiled["twin_residual"]
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (q, wext, x) of the last solution
+        self._chord: np.ndarray | None = None  # the inverse of the last Jacobian evaluated (see `newton`)
 
     # ------------------------------------------------------------ equations
     def _build(self) -> None:
@@ -217,9 +226,10 @@ class Twin:
         res.append(M_tot / self.m_scale)
         r = ca.vertcat(*res)
         J = ca.jacobian(r, x)
-        self.newton_function = ca.Function(
-            "twin_newton", [x, q, wext], [r, ca.densify(J), ca.vertcat(tool, ca.reshape(Rd, 9, 1))]
-        )
+        pose = ca.vertcat(tool, ca.reshape(Rd, 9, 1))
+        self.newton_function = ca.Function("twin_newton", [x, q, wext], [r, ca.densify(J), pose])
+        #: The residual and the pose without the Jacobian (a fifth of the cost): the steps that reuse one.
+        self.residual_function = ca.Function("twin_residual", [x, q, wext], [r, pose])
         self.shape_function = ca.Function(
             "twin_shape", [x, q], [ca.vertcat(*[ca.reshape(s, 3 * (N + 1), 1) for s in shapes])]
         )
@@ -230,6 +240,13 @@ class Twin:
             return r.copy(), J.reshape(30, 30, order="F").copy(), pose.copy()
         r, J, pose = self.newton_function(x, q, wext)
         return np.asarray(r).ravel(), np.asarray(J), np.asarray(pose).ravel()
+
+    def _residual(self, x: np.ndarray, q: np.ndarray, wext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self._native_residual is not None:
+            r, pose = self._native_residual(x, q, wext)
+            return r.copy(), pose.copy()
+        r, pose = self.residual_function(x, q, wext)
+        return np.asarray(r).ravel(), np.asarray(pose).ravel()
 
     @property
     def fast(self) -> bool:
@@ -246,34 +263,60 @@ class Twin:
         self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None, budget: _Budget | None = None
     ) -> tuple[np.ndarray, float, int]:
         """Newton's method with backtracking from x0; returns (x, |r|, iterations) (not checked).
-        With a `budget`, every evaluation is charged to it (`_OverBudget` once it is spent)."""
+        With a `budget`, every evaluation is charged to it (`_OverBudget` once it is spent).
+
+        The Jacobian is evaluated only when it is needed: a step is first tried with the inverse of
+        the last one evaluated (a chord step, the residual alone evaluated: a fifteenth of the cost),
+        and a step that does not shrink the residual `CHORD_CONTRACTION` times is taken again with
+        the Jacobian at the present point (a Newton step, with backtracking). Near a warm start the
+        chord steps converge about as fast as Newton's; far from it every step is Newton's. The
+        solution is the same either way: each step is judged by the residual itself."""
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
-        charge = budget.charge if budget is not None else (lambda: None)
+        charge = budget.charge if budget is not None else (lambda jacobian=False: None)
         x = x0.copy()
         charge()
-        r, J, _ = self._eval(x, q, w)
+        r, _ = self._residual(x, q, w)
         norm = float(np.linalg.norm(r))
+        fresh = False  # whether the chord is the inverse Jacobian at x itself
         if budget is not None:
             budget.residual = norm
         for it in range(1, self.params.max_iter + 1):
             if norm < self.params.tol:
                 return x, norm, it - 1
+            if self._chord is not None and not fresh:
+                xn = x - self._chord @ r
+                charge()
+                rn, _ = self._residual(xn, q, w)
+                nn = float(np.linalg.norm(rn))
+                if np.isfinite(nn) and nn * CHORD_CONTRACTION <= norm:
+                    x, r, norm = xn, rn, nn
+                    if budget is not None:
+                        budget.residual = norm
+                    continue
+            charge(jacobian=True)
+            r, J, _ = self._eval(x, q, w)
             try:
                 dx = np.linalg.solve(J, -r)
+                self._chord = np.linalg.inv(J)
             except np.linalg.LinAlgError:
+                self._chord = None
                 return x, norm, it
+            if not (np.isfinite(dx).all() and np.isfinite(self._chord).all()):
+                self._chord = None
+                return x, norm, it
+            fresh = True
             t = 1.0
             while t > 1e-4:
                 xn = x + t * dx
                 charge()
-                rn, Jn, _ = self._eval(xn, q, w)
+                rn, _ = self._residual(xn, q, w)
                 nn = float(np.linalg.norm(rn))
                 if np.isfinite(nn) and nn < norm:
                     break
                 t *= 0.5
             else:
                 return x, norm, it
-            x, r, J, norm = xn, rn, Jn, nn
+            x, r, norm, fresh = xn, rn, nn, False
             if budget is not None:
                 budget.residual = norm
         return x, norm, self.params.max_iter
@@ -281,6 +324,7 @@ class Twin:
     def forget(self) -> None:
         """Drop the warm start: the next solve starts from the straight pose."""
         self._last = None
+        self._chord = None
 
     def solve(
         self,
@@ -328,7 +372,7 @@ class Twin:
             x, norm, it = self.newton(qa, start, w, budget)
             total += it
             if norm < tol:
-                return self._done(qa, x, norm, total, w, budget.evals)
+                return self._done(qa, x, norm, total, w, budget)
         if last is not None:
             # continuation along the segment from the previous solution, in steps a warm start
             # follows, when that takes fewer steps than from the straight pose
@@ -341,7 +385,7 @@ class Twin:
                     if norm >= tol:
                         break
                 else:
-                    return self._done(qa, x, norm, total, w, budget.evals)
+                    return self._done(qa, x, norm, total, w, budget)
         # continuation from the straight pose
         x = self.straight()
         for k in range(1, K + 1):
@@ -353,17 +397,18 @@ class Twin:
                 )
         if norm >= tol:
             raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {tol:.0e})", norm)
-        return self._done(qa, x, norm, total, w, budget.evals)
+        return self._done(qa, x, norm, total, w, budget)
 
     def _done(
-        self, q: np.ndarray, x: np.ndarray, norm: float, iterations: int, w: np.ndarray, evals: int
+        self, q: np.ndarray, x: np.ndarray, norm: float, iterations: int, w: np.ndarray, budget: _Budget
     ) -> TwinSolution:
-        _, _, pose = self._eval(x, q, w)
+        _, pose = self._residual(x, q, w)
         R = pose[3:12].reshape(3, 3, order="F")
         d = R[:, 2]
         theta, phi = direction_to_angles(d)
         self._last = (q.copy(), w.copy(), x.copy())
-        return TwinSolution(Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations, evals)
+        pose_ = Pose(pose[0:3].copy(), R.copy(), theta, phi)
+        return TwinSolution(pose_, x.copy(), norm, iterations, budget.evals, budget.jacobians)
 
     def forward(self, q: Sequence[float] | np.ndarray) -> Pose:
         """Pose of the tool at motor displacements q (mm), as the other models give it."""

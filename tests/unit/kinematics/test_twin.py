@@ -85,7 +85,8 @@ def test_continuation_converges_over_the_whole_square(cfg):
 def test_warm_start_follows_small_steps(twin):
     twin.solve([1.0, 0.5])
     s = twin.solve([1.01, 0.51])
-    assert s.iterations <= 4 and s.residual < 1e-10
+    # a step this small is followed by chord steps: the Jacobian is evaluated once at most
+    assert s.residual < 1e-10 and s.evaluations <= 8 and s.jacobians <= 1
 
 
 def test_external_load_and_failure_is_reported_with_its_residual(cfg):
