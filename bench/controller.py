@@ -173,6 +173,7 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool, opera
     mode = service.realtime_status.describe()
     service.stop()
     late = np.array(service.stats.history["lateness"][n0:])
+    compute = np.array(service.stats.history["compute"][n0:])
     trips = int(out.split("WATCHDOG")[-1]) if "WATCHDOG" in out else -1
     gap = float(out.split("GAP")[-1].split()[0]) if "GAP" in out else float("nan")
     return {
@@ -180,6 +181,8 @@ def _controller_under_load(cfg, seconds: float, load: int, realtime: bool, opera
         "p99": pct(late, 99),
         "late": int((late > c.late_tick_s).sum()),
         "skipped": skipped1 - skipped0,
+        "compute_p50": pct(compute, 50),
+        "compute_p99": pct(compute, 99),
         "trips": trips,
         "gap_ms": gap,
         "mode": mode,
@@ -215,6 +218,8 @@ def realtime_comparison(seconds: float, load: int, operator_priority: int = 0) -
             f"{name:34s} {r['rate']:10.1f} {r['p99'] * us:14.1f} {r['late']:11d} {r['skipped']:8d} {r['trips']:9d}"
             f" {r['gap_ms']:16.1f}"
         )
+    for name, r in (("controller, loaded", normal), ("controller, loaded, --realtime", rt)):
+        print(f"    {name}: tick compute p50 {r['compute_p50'] * us:.0f} us, p99 {r['compute_p99'] * us:.0f} us")
     console = f"SCHED_FIFO {operator_priority}" if operator_priority > 0 else "the normal policy"
     print(f"    --realtime ran in: {rt['mode']}; its operator console under {console}")
     print("    stream gap: the operator's own longest time between two sends")
