@@ -31,7 +31,7 @@ def main() -> int:
         f"{twin.params.steps} RK4 steps per rod"
     )
     # warm: a 500 Hz stream along a cone (q moves about 0.01 mm between solves)
-    warm, iters = [], []
+    warm, iters, jacobians = [], [], []
     for k in range(2000):
         a = 2 * math.pi * k / 1000
         q = [1.5 * math.cos(a), 1.5 * math.sin(a)]
@@ -39,10 +39,11 @@ def main() -> int:
         s = twin.solve(q)
         warm.append(time.perf_counter() - t)
         iters.append(s.iterations)
+        jacobians.append(s.jacobians)
     warm_ms = np.array(warm[10:]) * 1e3
     print(
         f"warm solve: p50 {np.median(warm_ms):.3f} ms, p99 {np.percentile(warm_ms, 99):.3f} ms "
-        f"({np.median(iters):.0f} Newton iterations median)"
+        f"({np.median(iters):.0f} steps median, Newton and chord; {np.mean(jacobians):.2f} Jacobians per solve)"
     )
     cold = []
     for a in np.linspace(-3, 3, 7):

@@ -228,7 +228,7 @@ class Twin:
         J = ca.jacobian(r, x)
         pose = ca.vertcat(tool, ca.reshape(Rd, 9, 1))
         self.newton_function = ca.Function("twin_newton", [x, q, wext], [r, ca.densify(J), pose])
-        #: The residual and the pose without the Jacobian (a fifth of the cost): the steps that reuse one.
+        #: The residual and the pose without the Jacobian (a fifteenth of the cost): the steps that reuse one.
         self.residual_function = ca.Function("twin_residual", [x, q, wext], [r, pose])
         self.shape_function = ca.Function(
             "twin_shape", [x, q], [ca.vertcat(*[ca.reshape(s, 3 * (N + 1), 1) for s in shapes])]
@@ -267,10 +267,11 @@ class Twin:
 
         The Jacobian is evaluated only when it is needed: a step is first tried with the inverse of
         the last one evaluated (a chord step, the residual alone evaluated: a fifteenth of the cost),
-        and a step that does not shrink the residual `CHORD_CONTRACTION` times is taken again with
-        the Jacobian at the present point (a Newton step, with backtracking). Near a warm start the
-        chord steps converge about as fast as Newton's; far from it every step is Newton's. The
-        solution is the same either way: each step is judged by the residual itself."""
+        and a step that neither shrinks the residual `CHORD_CONTRACTION` times nor meets the
+        tolerance is taken again with the Jacobian at the present point (a Newton step, with
+        backtracking). Near a warm start the chord steps converge about as fast as Newton's; far
+        from it every step is Newton's. The solution is the same either way: each step is judged by
+        the residual itself."""
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
         charge = budget.charge if budget is not None else (lambda jacobian=False: None)
         x = x0.copy()
@@ -288,7 +289,7 @@ class Twin:
                 charge()
                 rn, _ = self._residual(xn, q, w)
                 nn = float(np.linalg.norm(rn))
-                if np.isfinite(nn) and nn * CHORD_CONTRACTION <= norm:
+                if np.isfinite(nn) and (nn * CHORD_CONTRACTION <= norm or nn < self.params.tol):
                     x, r, norm = xn, rn, nn
                     if budget is not None:
                         budget.residual = norm
