@@ -74,17 +74,18 @@ class WireCalibration:
     def drives(self, q_model: tuple[float, float]) -> tuple[float, float]:
         """The drive positions at which the model sees its wires at `q_model`; `q_model` itself where the map
         cannot be inverted (a fit driven singular, or not finite, by samples that lie)."""
-        A, b = self.theta[:2].T, self.theta[2]
-        if not (np.isfinite(self.theta).all() and abs(np.linalg.det(A)) > 1e-6):
+        (a00, a10), (a01, a11), (b0, b1) = self.theta.tolist()  # apparent = A q + b, A = theta[:2].T
+        det = a00 * a11 - a01 * a10
+        if not (math.isfinite(det) and abs(det) > 1e-6 and math.isfinite(b0) and math.isfinite(b1)):
             return q_model
-        q = np.linalg.solve(A, np.asarray(q_model) - b)
-        return float(q[0]), float(q[1])
+        y0, y1 = q_model[0] - b0, q_model[1] - b1
+        return (a11 * y0 - a01 * y1) / det, (a00 * y1 - a10 * y0) / det
 
 
 def _turn(g: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     """The angle (rad) between the directions g + a and g + b."""
     u, v = g + a, g + b
-    c = float(np.dot(u, v)) / (float(np.linalg.norm(u)) * float(np.linalg.norm(v)))
+    c = float(u @ v) / math.sqrt(float(u @ u) * float(v @ v))
     return math.acos(max(-1.0, min(1.0, c)))
 
 
