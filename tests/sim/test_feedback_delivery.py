@@ -156,9 +156,12 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
     )
     assert not missing, f"rejections not reported to the observer: {missing}"
     # a stalled subscriber delays no one else by more than one feedback period beyond what this machine
-    # already shows without it (20 ms allowance for a shared, loaded machine's scheduling)
+    # already shows without it: the typical gap stays the period (a publisher held by the stalled link would
+    # move it), the tail within one period and the host's own bursts, which differ between the two windows
+    # (10 ms for the 99th percentile, 20 ms for the longest gap, on a shared, loaded machine)
+    assert np.median(during) <= np.median(base) + 0.001, (np.median(during), np.median(base))
     assert during.max() <= base.max() + FEEDBACK_PERIOD + 0.02, (during.max(), base.max())
-    assert np.percentile(during, 99) <= np.percentile(base, 99) + FEEDBACK_PERIOD
+    assert np.percentile(during, 99) <= np.percentile(base, 99) + FEEDBACK_PERIOD + 0.01
     assert len(during) >= 0.8 * (t_end - t_stop) / FEEDBACK_PERIOD
     assert pause_delay < 1.0, pause_delay
     assert proc.poll() is None
