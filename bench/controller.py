@@ -16,7 +16,11 @@ with canopen the emulated drives run in a process of their own on a bus of this 
 busy processes (bounded in time) on all cores, and the controller with the same load and a
 200 Hz operator stream from another process, without and with real-time scheduling; it prints
 rate, p99 lateness, late ticks, skipped deadlines and watchdog trips. Goals with --realtime and
-the load: rate >= 999 Hz, p99 lateness <= 2 x the quiet bare loop's, no watchdog trip.
+the load: rate >= 999 Hz, p99 lateness <= 2 x the quiet bare loop's, no watchdog trip from a
+healthy stream. The operator console of the --realtime run runs under SCHED_FIFO 50
+(`--operator-priority`, 0 for the normal policy): at the normal policy beside two busy processes
+its own sends can pause for longer than the watchdog's timeout, and the trip is then the
+watchdog doing its job. The operator's longest gap between two sends is printed beside the trips.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.append(str(_HERE.parent))
-from bench.common import machine  # noqa: E402
+from bench.common import Steal, machine  # noqa: E402
 from wristctl.config import DEFAULT_DIR, load_config  # noqa: E402
 from wristctl.controller.launcher import DriveEmulatorProcess, config_on_host_bus, free_port  # noqa: E402
 from wristctl.controller.service import ControllerService  # noqa: E402
@@ -198,13 +202,19 @@ def realtime_comparison(seconds: float, load: int, operator_priority: int = 0) -
         f"load: {load} busy process(es) on all cores, {seconds:g} s each run; a 200 Hz operator stream "
         "from another process during the controller runs"
     )
+    steal: dict[str, float] = {}
+    s = Steal()
     quiet = bare_loop(seconds, c.rate_hz, c.late_tick_s)
+    steal["bare loop, quiet"], s = s.percent(), Steal()
     hogs = _busy(load, seconds)
     loaded = bare_loop(seconds, c.rate_hz, c.late_tick_s)
     for h in hogs:
         h.wait()
+    steal["bare loop, loaded"], s = s.percent(), Steal()
     normal = _controller_under_load(cfg, seconds, load, realtime=False)
+    steal["controller, loaded"], s = s.percent(), Steal()
     rt = _controller_under_load(cfg, seconds, load, realtime=True, operator_priority=operator_priority)
+    steal["controller, loaded, --realtime"] = s.percent()
     us = 1e6
     print(
         f"{'run':34s} {'rate (Hz)':>10s} {'p99 late (us)':>14s} {'late ticks':>11s} {'skipped':>8s} {'watchdog':>9s}"
@@ -222,6 +232,10 @@ def realtime_comparison(seconds: float, load: int, operator_priority: int = 0) -
         print(f"    {name}: tick compute p50 {r['compute_p50'] * us:.0f} us, p99 {r['compute_p99'] * us:.0f} us")
     console = f"SCHED_FIFO {operator_priority}" if operator_priority > 0 else "the normal policy"
     print(f"    --realtime ran in: {rt['mode']}; its operator console under {console}")
+    print(
+        "    the hypervisor's steal (no thread of this machine runs, whatever its priority), % of the CPUs' time: "
+        + ", ".join(f"{name} {v:.1f}" for name, v in steal.items())
+    )
     print("    stream gap: the operator's own longest time between two sends")
     healthy = rt["gap_ms"] < c.command_timeout_s * 1e3
     goals = [
@@ -271,9 +285,10 @@ def main() -> int:
     ap.add_argument(
         "--operator-priority",
         type=int,
-        default=0,
+        default=50,
         metavar="P",
-        help="with --load: the operator console of the --realtime run under SCHED_FIFO P (default 0: the normal policy)",
+        help="with --load: the operator console of the --realtime run under SCHED_FIFO P, below the loop's 80 "
+        "(default 50: a healthy stream beside busy processes needs it; 0: the normal policy)",
     )
     args = ap.parse_args()
     if args.load is not None:
