@@ -7,8 +7,8 @@ happens once per machine and model), and called through ctypes with preallocated
 The numbers are those of the CasADi virtual machine (IEEE arithmetic: no fast-math, no
 contraction into fused multiply-adds; only errno is not set), as the tests check.
 Buffers are reused between calls: one `NativeFunction` must not be called from two threads
-at once. A call holds the interpreter's lock (the library is loaded with ctypes.PyDLL): it is
-short, and a control loop calling it must not wait for the lock to come back.
+at once. A call holds the interpreter's lock (ctypes.PyDLL) unless the functions are long enough
+to run beside the loop on another thread (`compile_functions(..., hold_lock=False)`).
 """
 
 from __future__ import annotations
@@ -54,7 +54,7 @@ class NativeFunction:
     (overwritten on the next call).
     """
 
-    def __init__(self, lib: ctypes.PyDLL, f: ca.Function) -> None:
+    def __init__(self, lib: ctypes.CDLL, f: ca.Function) -> None:
         self.name = f.name()
         self._fn = getattr(lib, self.name)
         self._fn.restype = ctypes.c_int
@@ -89,7 +89,9 @@ class NativeFunction:
             raise RuntimeError(f"native function {self.name} failed")
 
 
-def compile_functions(functions: list[ca.Function], tag: str) -> dict[str, NativeFunction] | None:
+def compile_functions(
+    functions: list[ca.Function], tag: str, hold_lock: bool = True
+) -> dict[str, NativeFunction] | None:
     """Generate, compile (or reuse from the cache) and load `functions`; None if no compiler works.
 
     Parameters
@@ -98,6 +100,11 @@ def compile_functions(functions: list[ca.Function], tag: str) -> dict[str, Nativ
         SX or MX functions that CasADi can generate code for; their names become C symbols.
     tag : str
         A readable prefix for the cached file name.
+    hold_lock : bool
+        Keep the interpreter's lock through a call (ctypes.PyDLL): for functions of microseconds that
+        the control loop calls, which would otherwise wait up to the interpreter's switch interval (5 ms
+        by default) to get the lock back after each. False releases it (ctypes.CDLL): for functions
+        long enough to run beside the loop on another thread (the twin's equations).
     """
     cc = compiler()
     if cc is None:
@@ -140,8 +147,5 @@ def compile_functions(functions: list[ca.Function], tag: str) -> dict[str, Nativ
         except OSError as e:
             log.warning("cannot build %s in %s (%s): using the CasADi virtual machine", tag, directory, e)
             return None
-    # PyDLL, not CDLL: the call keeps the interpreter's lock. A call takes microseconds; releasing the
-    # lock around it would let any other thread take it, and the caller (the control loop) would wait
-    # up to the interpreter's switch interval (5 ms by default) to get it back, on every call.
-    lib = ctypes.PyDLL(str(lib_path))
+    lib = ctypes.PyDLL(str(lib_path)) if hold_lock else ctypes.CDLL(str(lib_path))
     return {f.name(): NativeFunction(lib, f) for f in functions}

@@ -151,7 +151,10 @@ class Twin:
         self._native = None
         self._native_residual = None
         if fast:
-            compiled = native.compile_functions([self.newton_function, self.residual_function], "wristctl_twin")
+            # the twin's equations take up to 0.2 ms: the lock is released, for the loop beside its tracker thread
+            compiled = native.compile_functions(
+                [self.newton_function, self.residual_function], "wristctl_twin", hold_lock=False
+            )
             if compiled is not None:
                 self._native = compiled["twin_newton"]
                 self._native_residual = compiled["twin_residual"]
