@@ -8,7 +8,8 @@
 
 State commands wait for the state they lead to (or raise `ClientError` naming the last
 state and the controller's recent errors). Every feedback message is kept as the latest of
-its key, with its arrival time; errors are all kept; `on_message` sees everything.
+its key, with its arrival time; errors are all kept (or the newest, with `keep_errors`);
+`on_message` sees everything.
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ from typing import Any
 from wristctl.config import WristctlError, load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.transport import Bus, query_replies, session_config
+
+#: The errors a client that runs for days keeps (`keep_errors` of the consoles and teleoperation).
+ERRORS_KEPT = 500
 
 
 class ClientError(WristctlError, RuntimeError):
@@ -80,6 +84,10 @@ class WristClient:
         Send servo_cp and servo_jp with blocking puts, as the state commands are: none is dropped at
         this end when this process is starved, at the cost of waiting behind a congested link. By
         default a stream's puts drop (a stale goal is worth less than the next one).
+    keep_errors : int, optional
+        Bound `errors` to the newest `keep_errors` (trimmed to them once twice as many are held), for
+        a client that runs for days (the consoles, teleoperation). By default every error is kept, in
+        order, so that a script or a test can index them.
 
     The answer on `config` is taken only when every reply comes from one replier and says the
     same; otherwise `ClientError` names the repliers and what each said (in the secured profile
@@ -97,6 +105,7 @@ class WristClient:
         principal: str | None = None,
         allow_insecure_permissions: bool = False,
         reliable_stream: bool = False,
+        keep_errors: int | None = None,
     ) -> None:
         settings = load_config().controller.zenoh
         self.prefix = prefix or settings.prefix
@@ -129,7 +138,10 @@ class WristClient:
         self._latest: dict[str, Feedback] = {}
         self._state_gen = 0
         self._last_busy = -1.0  # arrival (monotonic) of the last operating_state with is_busy
-        self.errors: list[dict[str, Any]] = []
+        self.errors: list[dict[str, Any]] = []  # oldest first (see keep_errors)
+        if keep_errors is not None and keep_errors < 1:
+            raise ClientError(f"keep_errors must be at least 1 (or None: keep every error), got {keep_errors!r}")
+        self._keep_errors = keep_errors
         self._on_message = on_message
         self._seq = 0
         self._servo_pub = {
@@ -171,6 +183,9 @@ class WristClient:
                     self._last_busy = now
             elif name == P.ERROR:
                 self.errors.append(msg)
+                keep = self._keep_errors
+                if keep is not None and len(self.errors) >= 2 * keep:
+                    del self.errors[: len(self.errors) - keep]
             self._cond.notify_all()
         if self._on_message is not None:
             self._on_message(name, msg, now)

@@ -54,7 +54,7 @@ import numpy as np
 from wristctl.config import WristctlError, load_config
 from wristctl.controller import options
 from wristctl.controller import protocol as P
-from wristctl.controller.client import ClientError, WristClient, angle_between
+from wristctl.controller.client import ERRORS_KEPT, ClientError, WristClient, angle_between
 
 log = logging.getLogger(__name__)
 
@@ -73,8 +73,6 @@ LOOP_KEPT = 120
 #: Log entries kept; entries of one source beyond LOG_PER_SECOND in a second are counted, then summarised.
 LOG_KEPT = 200
 LOG_PER_SECOND = 5
-#: Errors the console's client keeps (the log has its own ring).
-ERRORS_KEPT = 500
 #: Largest request body (bytes) and most browsers at once.
 MAX_BODY = 4096
 MAX_BROWSERS = 16
@@ -467,6 +465,7 @@ class ConsoleServer:
                 secrets=self.secrets,
                 principal=None if self.user == "operator" or self.secrets is None else "monitor",
                 allow_insecure_permissions=self.allow_insecure_permissions,
+                keep_errors=ERRORS_KEPT,  # a console runs for days
             )
         except Exception as e:  # zenoh refuses the configuration or the session
             raise WristctlError(f"console: cannot join zenoh at {self.connect}: {e}") from None
@@ -800,9 +799,6 @@ class ConsoleServer:
                 nxt = loop.time() + period
             await asyncio.sleep(max(0.0, nxt - loop.time()))
             self.book.flush()
-            errors = self.client.errors if self.client is not None else []
-            if len(errors) > 2 * ERRORS_KEPT:  # the client keeps every error; a console runs for days
-                del errors[: len(errors) - ERRORS_KEPT]
             if self._browsers == 0:
                 continue
             try:

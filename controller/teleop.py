@@ -30,7 +30,7 @@ from wristctl.config import load_config
 from wristctl.config.controller import TeleopConfig
 from wristctl.controller import options
 from wristctl.controller import protocol as P
-from wristctl.controller.client import WristClient
+from wristctl.controller.client import ERRORS_KEPT, WristClient
 from wristctl.controller.clutch import MasterMapping, TeleopState
 from wristctl.controller.masters import (
     TELEOP_STATUS,
@@ -287,7 +287,7 @@ def _drive(args: argparse.Namespace, source: str, attach: Callable[[TeleopRunner
         return 2
     settings = load_config().controller.zenoh
     status_prefix = args.status_prefix or source
-    with WristClient(connect=[args.connect], prefix=args.prefix) as client:
+    with WristClient(connect=[args.connect], prefix=args.prefix, keep_errors=ERRORS_KEPT) as client:
         client.wait_connected(15.0)
         if args.enable:
             st = client.latest(P.OPERATING_STATE)
@@ -393,7 +393,9 @@ def cmd_simulate_master(args: argparse.Namespace) -> int:
 
 
 def cmd_keyboard(args: argparse.Namespace) -> int:
-    with WristClient(connect=[args.connect], prefix=args.prefix, secrets=args.secrets) as client:
+    with WristClient(
+        connect=[args.connect], prefix=args.prefix, secrets=args.secrets, keep_errors=ERRORS_KEPT
+    ) as client:
         client.wait_connected(15.0)
         curses.wrapper(run, client)
     return 0
