@@ -73,6 +73,12 @@ LOOP_KEPT = 120
 #: Log entries kept; entries of one source beyond LOG_PER_SECOND in a second are counted, then summarised.
 LOG_KEPT = 200
 LOG_PER_SECOND = 5
+#: The report files a browser shows as text (Python's mimetypes knows none of .md, and .csv as a download).
+_TEXT_TYPES = {
+    ".md": "text/plain; charset=utf-8",
+    ".csv": "text/plain; charset=utf-8",
+    ".log": "text/plain; charset=utf-8",
+}
 #: Largest request body (bytes) and most browsers at once.
 MAX_BODY = 4096
 MAX_BROWSERS = 16
@@ -1031,7 +1037,8 @@ class ConsoleServer:
         name = request.match_info["file"]
         for f in run.files:
             if Path(f).name == name:
-                return web.FileResponse(f)
+                text = _TEXT_TYPES.get(Path(f).suffix)  # shown in the browser, not downloaded
+                return web.FileResponse(f, headers={"Content-Type": text} if text else None)
         raise RequestError(404, f"no file {name!r} in the report of {run.id}")
 
     @staticmethod

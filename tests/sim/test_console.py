@@ -271,6 +271,9 @@ def test_a_scenario_runs_from_the_page_and_its_report_is_linked(controller, cons
     assert "tremor-hold" in body and '<img src="tracking.png"' in body
     image = page.context.request.get(con.url.rstrip("/") + href + "tracking.png")
     assert image.status == 200 and image.body()[:4] == b"\x89PNG"
+    summary = page.context.request.get(con.url.rstrip("/") + href + "summary.md")  # shown, not downloaded
+    assert summary.status == 200 and summary.headers["content-type"].startswith("text/plain")
+    assert "tremor-hold" in summary.text()
     log_has(page, "tremor-hold: done")
     status, body = con.request("POST", "api/scenarios/tremor-hold/run", b"{}")
     assert status == 202 and body["state"] == "running"
