@@ -105,13 +105,21 @@ class MasterSide:
             self.flag("operator_present", True)
             self.wait_status(lambda m: m["message"].startswith("operator present"), t)
 
-    def engage(self) -> tuple[float, dict]:
-        """Clutch out then in; returns the FOLLOWING status (with what was captured)."""
+    def engage(self, tries: int = 20) -> tuple[float, dict]:
+        """Clutch out then in; returns the FOLLOWING status (with what was captured). A press the teleoperation
+        ignores (the controller not ready yet, e.g. no measurement newer than its last state change) is
+        pressed again, as an operator would, once the status says it was ignored."""
         self.present()
-        t = time.monotonic()
-        self.flag("clutch", False)
-        self.flag("clutch", True)
-        return self.wait_status(lambda m: m["state"] == "FOLLOWING" and "engaged" in m["message"], t)
+        for _ in range(tries):
+            t = time.monotonic()
+            self.flag("clutch", False)
+            self.flag("clutch", True)
+            t_s, m = self.wait_status(
+                lambda m: (m["state"] == "FOLLOWING" and "engaged" in m["message"]) or "ignored" in m["message"], t
+            )
+            if "ignored" not in m["message"]:
+                return t_s, m
+        raise AssertionError(f"the clutch was ignored {tries} times: {m['message']}")
 
     def close(self) -> None:
         self.stop.set()
