@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -108,6 +108,11 @@ class TwinSolution:
     jacobians: int = 0
 
 
+def _norm(r: np.ndarray) -> float:
+    """The 2-norm of a vector, as np.linalg.norm computes it, without its overhead (a solve takes several)."""
+    return math.sqrt(float(r @ r))
+
+
 def _hat(v: SX) -> SX:
     return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
 
@@ -158,7 +163,8 @@ class Twin:
             if compiled is not None:
                 self._native = compiled["twin_newton"]
                 self._native_residual = compiled["twin_residual"]
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (q, wext, x) of the last solution
+        #: (q, wext, x, solution) of the last solve that converged
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, TwinSolution] | None = None
         self._chord: np.ndarray | None = None  # the inverse of the last Jacobian evaluated (see `newton`)
 
     # ------------------------------------------------------------ equations
@@ -264,8 +270,9 @@ class Twin:
     # ---------------------------------------------------------------- solve
     def newton(
         self, q: np.ndarray, x0: np.ndarray, wext: np.ndarray | None = None, budget: _Budget | None = None
-    ) -> tuple[np.ndarray, float, int]:
-        """Newton's method with backtracking from x0; returns (x, |r|, iterations) (not checked).
+    ) -> tuple[np.ndarray, float, int, np.ndarray]:
+        """Newton's method with backtracking from x0; returns (x, |r|, iterations, pose at x) (not
+        checked; the pose is the tool's position and rotation, column-major, as `residual_function`'s).
         With a `budget`, every evaluation is charged to it (`_OverBudget` once it is spent).
 
         The Jacobian is evaluated only when it is needed: a step is first tried with the inverse of
@@ -277,53 +284,54 @@ class Twin:
         the residual itself."""
         w = np.zeros(6) if wext is None else np.asarray(wext, dtype=float)
         charge = budget.charge if budget is not None else (lambda jacobian=False: None)
+        tol = self.params.tol
         x = x0.copy()
         charge()
-        r, _ = self._residual(x, q, w)
-        norm = float(np.linalg.norm(r))
+        r, pose = self._residual(x, q, w)
+        norm = _norm(r)
         fresh = False  # whether the chord is the inverse Jacobian at x itself
         if budget is not None:
             budget.residual = norm
         for it in range(1, self.params.max_iter + 1):
-            if norm < self.params.tol:
-                return x, norm, it - 1
+            if norm < tol:
+                return x, norm, it - 1, pose
             if self._chord is not None and not fresh:
                 xn = x - self._chord @ r
                 charge()
-                rn, _ = self._residual(xn, q, w)
-                nn = float(np.linalg.norm(rn))
-                if np.isfinite(nn) and (nn * CHORD_CONTRACTION <= norm or nn < self.params.tol):
-                    x, r, norm = xn, rn, nn
+                rn, pn = self._residual(xn, q, w)
+                nn = _norm(rn)
+                if math.isfinite(nn) and (nn * CHORD_CONTRACTION <= norm or nn < tol):
+                    x, r, norm, pose = xn, rn, nn, pn
                     if budget is not None:
                         budget.residual = norm
                     continue
             charge(jacobian=True)
-            r, J, _ = self._eval(x, q, w)
+            r, J, pose = self._eval(x, q, w)
             try:
                 dx = np.linalg.solve(J, -r)
                 self._chord = np.linalg.inv(J)
             except np.linalg.LinAlgError:
                 self._chord = None
-                return x, norm, it
+                return x, norm, it, pose
             if not (np.isfinite(dx).all() and np.isfinite(self._chord).all()):
                 self._chord = None
-                return x, norm, it
+                return x, norm, it, pose
             fresh = True
             t = 1.0
             while t > 1e-4:
                 xn = x + t * dx
                 charge()
-                rn, _ = self._residual(xn, q, w)
-                nn = float(np.linalg.norm(rn))
-                if np.isfinite(nn) and nn < norm:
+                rn, pn = self._residual(xn, q, w)
+                nn = _norm(rn)
+                if math.isfinite(nn) and nn < norm:
                     break
                 t *= 0.5
             else:
-                return x, norm, it
-            x, r, norm, fresh = xn, rn, nn, False
+                return x, norm, it, pose
+            x, r, norm, pose, fresh = xn, rn, nn, pn, False
             if budget is not None:
                 budget.residual = norm
-        return x, norm, self.params.max_iter
+        return x, norm, self.params.max_iter, pose
 
     def forget(self) -> None:
         """Drop the warm start: the next solve starts from the straight pose."""
@@ -368,32 +376,36 @@ class Twin:
         K = self.params.continuation
         total = 0
         last = self._last if x0 is None else None
+        if last is not None and np.array_equal(qa, last[0]) and np.array_equal(w, last[1]):
+            # the same q and load as the last solve (the wrist at rest, or two trackers in one tick): the
+            # same equilibrium, spending nothing
+            return replace(last[3], iterations=0, evaluations=0, jacobians=0)
         start = x0
         if last is not None and max(np.abs(qa - last[0]).max(), np.abs(w - last[1]).max()) <= WARM_RADIUS:
             start = last[2]  # nearby: the previous equilibrium is on the same branch
             last = None
         if start is not None:
-            x, norm, it = self.newton(qa, start, w, budget)
+            x, norm, it, pose = self.newton(qa, start, w, budget)
             total += it
             if norm < tol:
-                return self._done(qa, x, norm, total, w, budget)
+                return self._done(qa, x, norm, total, w, budget, pose)
         if last is not None:
             # continuation along the segment from the previous solution, in steps a warm start
             # follows, when that takes fewer steps than from the straight pose
-            q0, w0, x = last
+            q0, w0, x, _ = last
             n = max(1, math.ceil(max(np.abs(qa - q0).max(), np.abs(w - w0).max()) / WARM_RADIUS))
             if n <= K:
                 for k in range(1, n + 1):
-                    x, norm, it = self.newton(q0 + (qa - q0) * k / n, x, w0 + (w - w0) * k / n, budget)
+                    x, norm, it, pose = self.newton(q0 + (qa - q0) * k / n, x, w0 + (w - w0) * k / n, budget)
                     total += it
                     if norm >= tol:
                         break
                 else:
-                    return self._done(qa, x, norm, total, w, budget)
+                    return self._done(qa, x, norm, total, w, budget, pose)
         # continuation from the straight pose
         x = self.straight()
         for k in range(1, K + 1):
-            x, norm, it = self.newton(qa * k / K, x, w * k / K, budget)
+            x, norm, it, pose = self.newton(qa * k / K, x, w * k / K, budget)
             total += it
             if norm > 1e-6 and k < K:
                 raise TwinSolveError(
@@ -401,18 +413,26 @@ class Twin:
                 )
         if norm >= tol:
             raise TwinSolveError(f"twin: no solution at q = {qa.tolist()} (residual {norm:.2e} >= {tol:.0e})", norm)
-        return self._done(qa, x, norm, total, w, budget)
+        return self._done(qa, x, norm, total, w, budget, pose)
 
     def _done(
-        self, q: np.ndarray, x: np.ndarray, norm: float, iterations: int, w: np.ndarray, budget: _Budget
+        self,
+        q: np.ndarray,
+        x: np.ndarray,
+        norm: float,
+        iterations: int,
+        w: np.ndarray,
+        budget: _Budget,
+        pose: np.ndarray,
     ) -> TwinSolution:
-        _, pose = self._residual(x, q, w)
         R = pose[3:12].reshape(3, 3, order="F")
         d = R[:, 2]
         theta, phi = direction_to_angles(d)
-        self._last = (q.copy(), w.copy(), x.copy())
-        pose_ = Pose(pose[0:3].copy(), R.copy(), theta, phi)
-        return TwinSolution(pose_, x.copy(), norm, iterations, budget.evals, budget.jacobians)
+        out = TwinSolution(
+            Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations, budget.evals, budget.jacobians
+        )
+        self._last = (q.copy(), w.copy(), x.copy(), out)
+        return out
 
     def forward(self, q: Sequence[float] | np.ndarray) -> Pose:
         """Pose of the tool at motor displacements q (mm), as the other models give it."""

@@ -98,3 +98,20 @@ def test_external_load_and_failure_is_reported_with_its_residual(cfg):
     with pytest.raises(TwinSolveError) as e:
         t2.solve([3.0, 3.0])
     assert e.value.residual > 1e-10 and "residual" in str(e.value)
+
+
+def test_the_same_q_again_is_the_same_solution_without_evaluations(twin):
+    twin.forget()
+    first = twin.solve([0.8, -1.2])
+    again = twin.solve([0.8, -1.2])
+    assert first.evaluations > 0 and again.evaluations == 0 and again.jacobians == 0
+    np.testing.assert_array_equal(again.x, first.x)
+    np.testing.assert_array_equal(again.pose.rotation, first.pose.rotation)
+    # another load at the same q is another equilibrium: solved, not repeated
+    loaded = twin.solve([0.8, -1.2], wext=np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0]))
+    assert loaded.evaluations > 0 and np.abs(loaded.pose.position - first.pose.position).max() > 1e-6
+    # after forget() nothing is repeated: a cold solve finds the same equilibrium
+    twin.forget()
+    cold = twin.solve([0.8, -1.2])
+    assert cold.evaluations > 0
+    np.testing.assert_allclose(cold.x, first.x, atol=1e-8)
