@@ -9,6 +9,7 @@ A client process streams a 45-degree cone at 500 Hz to the controller during (1)
 Goals: late ticks and p99 lateness at most 1.5 x the bare loop's; end-to-end p50 at most the
 bare zenoh latency + 0.7 ms and p99 at most 3 ms; per-tick compute at most 150 us median.
 Run with `make bench` or `.venv/bin/python bench/controller.py [--seconds S] [--backend canopen]`;
+`--realtime` runs both loops under SCHED_FIFO 80 with memory locked (as `wristctl run --realtime`);
 with canopen the emulated drives run in a process of their own on a bus of this host
 (`--drives process`, udp_multicast), or in lockstep in the loop's thread (`--drives lockstep`).
 
@@ -26,6 +27,7 @@ watchdog doing its job. The operator's longest gap between two sends is printed 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -40,6 +42,7 @@ sys.path.append(str(_HERE.parent))
 from bench.common import Steal, machine  # noqa: E402
 from wristctl.config import DEFAULT_DIR, load_config  # noqa: E402
 from wristctl.controller.launcher import DriveEmulatorProcess, config_on_host_bus, free_port  # noqa: E402
+from wristctl.controller.realtime import RealtimeSettings, enter_realtime  # noqa: E402
 from wristctl.controller.service import ControllerService  # noqa: E402
 from wristctl.controller.transport import Bus, session_config  # noqa: E402
 from wristctl.hal import create_backend  # noqa: E402
@@ -280,7 +283,9 @@ def main() -> int:
     ap.add_argument(
         "--realtime",
         action="store_true",
-        help="with --load: the comparison includes --realtime (always on; kept for the command line of the README)",
+        help="with --load: the comparison includes --realtime (always on; kept for the command line of the README); "
+        "without: the bare loop and the controller's loop both under SCHED_FIFO 80 with memory locked, as "
+        "`wristctl run --realtime` runs it",
     )
     ap.add_argument(
         "--operator-priority",
@@ -310,7 +315,15 @@ def main() -> int:
     bare_lat_a = np.array(bare_lat[100:])
 
     # (1a) bare timer loop
+    rt = RealtimeSettings(enabled=args.realtime, priority=80, lock_memory=args.realtime)
+    if args.realtime:
+        status = enter_realtime(rt)  # this thread, for the bare loop; the service's loop enters it itself
+        if status.problems:
+            print("--realtime refused: " + "; ".join(status.problems))
+            return 1
     bare = bare_loop(args.seconds, c.rate_hz, c.late_tick_s)
+    if args.realtime:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
     # (1b, 2b, 3) the controller under a 500 Hz stream from a client process
     port = free_port()
@@ -324,11 +337,12 @@ def main() -> int:
     else:
         backend = create_backend(cfg.hal, cfg.wrist.limits, args.backend, emulate_drives=True)
     model = load_model(cfg.wrist, c.model)
-    service = ControllerService(cfg, backend, model, session_config(c.zenoh, listen=[endpoint]))
+    service = ControllerService(cfg, backend, model, session_config(c.zenoh, listen=[endpoint]), realtime=rt)
     service.stats.keep_history()
     service.start()
     client = subprocess.Popen([sys.executable, "-c", CLIENT, endpoint, str(args.seconds), "servo"])
     client.wait()
+    granted = service.realtime_status.describe()
     service.stop()
     backend.close()
     if drives is not None:
@@ -348,6 +362,9 @@ def main() -> int:
         "lockstep": "the emulated drives in lockstep on the virtual bus, in the loop's thread",
     }
     print(f"backend: {type(backend).__name__}" + (f" ({where[args.drives]})" if args.backend == "canopen" else ""))
+    print(
+        f"scheduling: {'SCHED_FIFO 80, memory locked, both loops' if args.realtime else 'the normal policy'}; the service: {granted}"
+    )
     print(f"(1) loop at {c.rate_hz:g} Hz, {args.seconds:g} s each; a tick is late beyond {thr * 1e3:g} ms")
     print(
         f"    bare timer loop : lateness p50 {pct(bare, 50) * us:7.1f} us  p99 {pct(bare, 99) * us:7.1f} us  "

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import normal_policy
 from tests.sim.conftest import WRISTCTL, Recorder, free_port
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
@@ -29,8 +30,9 @@ TRANSITIONS = PUBLISHED_PAIRS  # the pairs of successive published states the st
 class ControllerProcess:
     """`wristctl run --fault-injection` on a fixed loopback port; can be killed and started again."""
 
-    def __init__(self, port: int, log: Path | None = None) -> None:
+    def __init__(self, port: int, log: Path | None = None, normal: bool = False) -> None:
         self.port = port
+        self.normal = normal  # at the normal policy, whatever the test run's (tests/conftest.py)
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.proc: subprocess.Popen | None = None
         self.log = log or Path(tempfile.gettempdir()) / f"wristctl-faults-{port}.log"
@@ -38,7 +40,10 @@ class ControllerProcess:
     def start(self) -> ControllerProcess:
         with open(self.log, "ab") as f:  # a file, never an unread pipe that could fill and block the process
             self.proc = subprocess.Popen(
-                [WRISTCTL, "run", "--fault-injection", "--listen", self.endpoint], stdout=f, stderr=f
+                [WRISTCTL, "run", "--fault-injection", "--listen", self.endpoint],
+                stdout=f,
+                stderr=f,
+                preexec_fn=normal_policy if self.normal else None,
             )
         return self
 
@@ -56,8 +61,9 @@ class ControllerProcess:
 
 
 @pytest.fixture()
-def controller():
-    c = ControllerProcess(free_port()).start()
+def controller(request):
+    """`wristctl run --fault-injection`; at the normal policy for a test marked `normal_policy`."""
+    c = ControllerProcess(free_port(), normal=request.node.get_closest_marker("normal_policy") is not None).start()
     yield c
     if c.alive():
         assert c.stop() == 0
@@ -75,7 +81,9 @@ def monitor(controller):
     check_invariants(rec)
 
 
-def operator_process(endpoint: str, seconds: float, rate: float = 500.0, seq0: int = 1) -> subprocess.Popen:
+def operator_process(
+    endpoint: str, seconds: float, rate: float = 500.0, seq0: int = 1, normal: bool = False
+) -> subprocess.Popen:
     """A separate operator process streaming a cone over zenoh (prints STREAMING when it has begun)."""
     code = textwrap.dedent(f"""
         import math, sys, time
@@ -91,7 +99,9 @@ def operator_process(endpoint: str, seconds: float, rate: float = 500.0, seq0: i
                 if k == 50: print("STREAMING", flush=True)
                 k += 1
     """)
-    return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, preexec_fn=normal_policy if normal else None
+    )
 
 
 def check_invariants(rec: Recorder) -> None:

@@ -4,12 +4,14 @@ limits, stops in a controlled way, says what happened, and comes back without a 
 from __future__ import annotations
 
 import signal
+import statistics
 import subprocess
 import sys
 import time
 
 import pytest
 
+from tests.conftest import normal_policy
 from tests.faults.conftest import MOTION, operator_process
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
@@ -117,14 +119,37 @@ def test_link_drop_and_return_resumes_without_applying_anything_stale(controller
     second.close()
 
 
+def _busy_elsewhere() -> int:
+    """How many processes are running on this machine now besides the caller (the median of 50 samples of
+    the kernel's count of runnable tasks over 0.1 s)."""
+
+    def running() -> int:
+        with open("/proc/stat") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("procs_running"))
+
+    samples = []
+    for _ in range(50):
+        samples.append(running() - 1)
+        time.sleep(0.002)
+    return int(statistics.median(samples))
+
+
+@pytest.mark.normal_policy
 def test_loaded_machine_keeps_the_loop_running_and_reports_late_ticks(controller, monitor):
+    """The controller and the operator at the normal policy (not --realtime), sharing the two cores as equals
+    with two busy processes: the test starts as many as the machine does not run already."""
     _ready(monitor)
     t_end = time.time() + 6.0
+    n = max(0, 2 - _busy_elsewhere())
+    print(f"busy processes started: {n} (beside {2 - n} already running)")
     hogs = [
-        subprocess.Popen([sys.executable, "-c", f"import time\nwhile time.time() < {t_end}: pass"]) for _ in range(2)
+        subprocess.Popen(
+            [sys.executable, "-c", f"import time\nwhile time.time() < {t_end}: pass"], preexec_fn=normal_policy
+        )
+        for _ in range(n)
     ]
     try:
-        op = operator_process(controller.endpoint, 5.0)
+        op = operator_process(controller.endpoint, 5.0, normal=True)
         assert op.stdout.readline().strip() == "STREAMING"
         t0 = time.monotonic()
         op.wait(timeout=30)
