@@ -1,21 +1,25 @@
 """Shared fixtures: the embedded configuration, a copy of its folder to edit, and the models built from it;
-and the scheduling policy of the test run.
+and the priority of the test run.
 
 Where the system permits it, the test run, and everything it starts (the controllers, clients, drive
-emulators, bridges and browsers of the real-time tests, the sweep's workers), runs under SCHED_RR at
-priority 1, the lowest real-time priority: set on pytest's main thread before any other thread or
-process exists, and inherited by each one started later. The real-time tests then measure the
-controller's logic and timing over real zenoh, not how much of the machine other programs leave
-them, as a lab runs the controller with `--realtime` on a PC that does other work. SCHED_RR shares
-the cores among the run's own busy threads in slices, and the kernel's real-time throttling
-(`sched_rt_runtime_us`) leaves at least 5 % of each second to everything else. A test about the
-normal policy starts its processes with `normal_policy` (see test_faults.py).
-`WRISTCTL_TEST_POLICY=normal` runs the suite at the normal policy; where the system refuses SCHED_RR,
-the suite runs at the normal policy and says so in its header.
+emulators, bridges and browsers of the real-time tests, the sweep's workers), runs at nice
+`TEST_NICE`: set on pytest's main thread before any other thread or process exists, and inherited by
+each one started later; with the kernel's autogroups, the run's session gets that nice too (put back
+when the run ends), so the run also outweighs busy programs of other sessions. Beside two busy
+processes, each of the run's threads then gets its turn about 28 times as often as they do, and the
+real-time tests measure the controller's logic and timing over real zenoh rather than what the other
+programs leave them, as a lab runs the controller with `--realtime` on a PC that does other work.
+Among its own threads the run shares the cores as the normal policy does, in fine slices (SCHED_RR
+was tried: a thread waited a whole 100 ms slice behind two of the run's own busy ones, a process
+starting up, and the drive watchdog tripped).
+A test about the normal priority starts its processes with `normal_policy` (see test_faults.py).
+`WRISTCTL_TEST_POLICY=normal` runs the suite at the normal priority; where the system refuses it, the
+suite runs at the normal priority, and its header says which it got.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from pathlib import Path
@@ -24,21 +28,45 @@ import pytest
 
 from wristctl.config import DEFAULT_DIR, load_config
 
-#: SCHED_RR priority of the test run (the lowest real-time one), unless WRISTCTL_TEST_POLICY=normal
-TEST_RR_PRIORITY = 1
-_policy = "the normal policy"
+#: Nice of the test run, unless WRISTCTL_TEST_POLICY=normal (a weight of 29154 against the 1024 of nice 0)
+TEST_NICE = -15
+_AUTOGROUP = Path("/proc/self/autogroup")
+_policy = "the normal priority"
+_autogroup_before: str | None = None
+
+
+def _autogroup_nice() -> str | None:
+    try:
+        return _AUTOGROUP.read_text().split("nice")[1].strip()  # "/autogroup-12 nice 0"
+    except (OSError, IndexError):
+        return None
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    global _policy
+    global _policy, _autogroup_before
     if os.environ.get("WRISTCTL_TEST_POLICY", "") == "normal":
-        _policy = "the normal policy (WRISTCTL_TEST_POLICY=normal)"
+        _policy = "the normal priority (WRISTCTL_TEST_POLICY=normal)"
         return
     try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(TEST_RR_PRIORITY))
-        _policy = f"SCHED_RR {TEST_RR_PRIORITY}, inherited by every thread and process the tests start"
-    except (PermissionError, AttributeError) as e:
-        _policy = f"the normal policy (SCHED_RR refused: {e}); the real-time tests share the machine with its load"
+        os.setpriority(os.PRIO_PROCESS, 0, TEST_NICE)  # this thread: the main one, before any other
+    except PermissionError as e:
+        _policy = f"the normal priority (nice {TEST_NICE} refused: {e}); the real-time tests share the machine"
+        return
+    _policy = f"nice {TEST_NICE}, inherited by every thread and process the tests start"
+    before = _autogroup_nice()
+    if before is not None:
+        try:
+            _AUTOGROUP.write_text(str(TEST_NICE))
+            _autogroup_before = before
+            _policy += f"; this session's autogroup at nice {TEST_NICE} (was {before})"
+        except OSError as e:
+            _policy += f"; this session's autogroup left at nice {before} ({e})"
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _autogroup_before is not None:
+        with contextlib.suppress(OSError):  # the session outlives the run: at worst it keeps the run's priority
+            _AUTOGROUP.write_text(_autogroup_before)
 
 
 def pytest_report_header(config: pytest.Config) -> str:
@@ -46,8 +74,10 @@ def pytest_report_header(config: pytest.Config) -> str:
 
 
 def normal_policy() -> None:
-    """`preexec_fn` of a process that must run at the normal policy (a test about it, a busy process)."""
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    """`preexec_fn` of a process that must run at the normal priority (a test about it, a busy process): nice 0,
+    in a session of its own (its own autogroup, at nice 0), as a program started beside the run would be."""
+    os.setsid()
+    os.setpriority(os.PRIO_PROCESS, 0, 0)
 
 
 def copy_config(to: Path) -> Path:

@@ -1,4 +1,4 @@
-"""The test run's scheduling policy (tests/conftest.py): SCHED_RR 1 where permitted, inherited by what it starts."""
+"""The test run's priority (tests/conftest.py): nice TEST_NICE where permitted, inherited by what it starts."""
 
 from __future__ import annotations
 
@@ -9,28 +9,28 @@ import threading
 
 import pytest
 
-from tests.conftest import TEST_RR_PRIORITY, normal_policy
+from tests.conftest import TEST_NICE, normal_policy
 
 pytestmark = pytest.mark.skipif(
-    os.environ.get("WRISTCTL_TEST_POLICY", "") == "normal" or os.sched_getscheduler(0) != os.SCHED_RR,
-    reason="the test run is at the normal policy (asked for, or SCHED_RR refused)",
+    os.environ.get("WRISTCTL_TEST_POLICY", "") == "normal" or os.getpriority(os.PRIO_PROCESS, 0) != TEST_NICE,
+    reason="the test run is at the normal priority (asked for, or refused)",
 )
 
-CHILD = "import os; print(os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)"
+CHILD = "import os; print(os.getpriority(os.PRIO_PROCESS, 0), os.getsid(0) == os.getpid())"
 
 
-def test_threads_and_processes_started_by_a_test_inherit_the_run_policy():
+def test_threads_and_processes_started_by_a_test_inherit_the_run_priority():
     seen = []
-    t = threading.Thread(target=lambda: seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)))
+    t = threading.Thread(target=lambda: seen.append(os.getpriority(os.PRIO_PROCESS, 0)))
     t.start()
     t.join()
-    assert seen == [(os.SCHED_RR, TEST_RR_PRIORITY)]
+    assert seen == [TEST_NICE]
     child = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, check=True)
-    assert child.stdout.split() == [str(os.SCHED_RR), str(TEST_RR_PRIORITY)]
+    assert child.stdout.split() == [str(TEST_NICE), "False"]
 
 
-def test_normal_policy_starts_a_process_at_the_normal_policy():
+def test_normal_policy_starts_a_process_at_nice_0_in_a_session_of_its_own():
     child = subprocess.run(
         [sys.executable, "-c", CHILD], capture_output=True, text=True, check=True, preexec_fn=normal_policy
     )
-    assert child.stdout.split() == [str(os.SCHED_OTHER), "0"]
+    assert child.stdout.split() == ["0", "True"]
