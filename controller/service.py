@@ -225,20 +225,17 @@ class ControllerService:
     def start(self) -> ControllerService:
         """Open the session, declare every key, start the publisher and the loop.
 
-        The loop thread is made first; then, with `demote_helpers`, the calling thread lowers its
-        own priority by HELPER_NICE before it opens the zenoh session and starts the publishers,
-        so that zenoh's threads and the publishers (which inherit it) run below the loop.
+        The loop thread is made first. With `demote_helpers` or real-time operation, the session is
+        opened and the publishers started from a thread of their own, which first lowers its
+        priority by HELPER_NICE (or enters SCHED_FIFO ZENOH_OFFSET below the loop), so that
+        zenoh's threads and the publishers, which inherit it, run below the loop; the calling
+        thread's own priority is left as it was.
         """
         self._loop_thread = threading.Thread(target=self._loop, name="wristctl loop", daemon=True)
         self._loop_thread.start()
-        if self.demote_helpers:
-            try:
-                os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + HELPER_NICE)  # this thread
-            except OSError as e:
-                log.warning("could not lower the priority of zenoh's threads and the publishers: %s", e)
         try:
-            if self.realtime.enabled:
-                self._open_in_realtime_thread()
+            if self.realtime.enabled or self.demote_helpers:
+                self._open_in_thread()
             else:
                 self._open()
         finally:
@@ -259,13 +256,19 @@ class ControllerService:
         )
         return self
 
-    def _open_in_realtime_thread(self) -> None:
-        """`_open` from a thread under SCHED_FIFO ZENOH_OFFSET below the loop, so that the threads zenoh
-        starts inherit it (see controller.realtime); its exception, if any, is raised here."""
+    def _open_in_thread(self) -> None:
+        """`_open` from a thread HELPER_NICE nicer than the caller (`demote_helpers`) and under SCHED_FIFO
+        ZENOH_OFFSET below the loop (real-time operation), so that the threads zenoh and `_open` start
+        inherit it (see controller.realtime); its exception, if any, is raised here."""
         failure: list[BaseException] = []
 
         def run() -> None:
-            if not enter_helper_realtime(self.realtime, ZENOH_OFFSET):
+            if self.demote_helpers:
+                try:  # lowering one's own priority is always permitted
+                    os.setpriority(os.PRIO_PROCESS, 0, os.getpriority(os.PRIO_PROCESS, 0) + HELPER_NICE)
+                except OSError as e:
+                    log.warning("could not lower the priority of zenoh's threads and the publishers: %s", e)
+            if self.realtime.enabled and not enter_helper_realtime(self.realtime, ZENOH_OFFSET):
                 log.warning("zenoh's threads run at the normal policy (SCHED_FIFO refused for them)")
             try:
                 self._open()

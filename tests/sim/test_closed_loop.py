@@ -162,12 +162,19 @@ BAD = [
 ]
 
 
+def _setpoint_after_state(c) -> dict:
+    """The first setpoint_js sampled after the latest operating_state: by the controller's stamps, since a
+    setpoint_js sampled before the state changed may arrive after it (another key, another publisher)."""
+    st = c.latest(P.OPERATING_STATE)
+    return c.wait_for(P.SETPOINT_JS, lambda m: m["stamp"] >= st.value["stamp"], after=st.received).value
+
+
 def test_bad_input_over_zenoh_is_rejected_with_an_error_and_no_motion(inproc, client_of):
     service, endpoint = inproc
     c = client_of(endpoint)
     c.enable()
     c.home()
-    held = c.wait_for(P.SETPOINT_JS, after=c.latest(P.OPERATING_STATE).received).value["position"]  # after homing
+    held = _setpoint_after_state(c)["position"]  # after homing
     for name, payload, expected in BAD:
         start = len(c.errors)
         c.put_raw(name, payload)
@@ -180,7 +187,7 @@ def test_bad_input_over_zenoh_is_rejected_with_an_error_and_no_motion(inproc, cl
     errs = c.wait_errors(1, timeout=3.0, start=start)
     assert "servo_jp rejected: state is PAUSED" in errs[0]["message"]
     c.resume()
-    sp = c.wait_for(P.SETPOINT_JS, after=c.latest(P.OPERATING_STATE).received).value
+    sp = _setpoint_after_state(c)
     assert sp["position"] == pytest.approx(held, abs=1e-9)
     assert service.core.state == "ENABLED"
 

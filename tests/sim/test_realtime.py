@@ -154,3 +154,24 @@ def test_the_program_threads_raised_with_the_loop_are_put_back_at_stop():
         done.set()
         th.join()
     assert after == before == os.sched_getscheduler(0)
+
+
+def test_without_realtime_zenohs_threads_run_nicer_than_the_loop_and_the_main_thread_is_left_as_it_was(tmp_path):
+    """`wristctl run` (normal mode): zenoh's threads, those of a client's link too, HELPER_NICE nicer than the
+    process started; the main thread, which opened the session, keeps its priority."""
+    from wristctl.controller.service import HELPER_NICE
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "run.log"
+    with open(log, "wb") as f:
+        proc = subprocess.Popen([WRISTCTL, "run", "--listen", ep], stdout=f, stderr=f)
+    started = os.getpriority(os.PRIO_PROCESS, 0)  # the child's, inherited from this thread
+    try:
+        with WristClient(connect=[ep]) as c:
+            c.wait_connected(30.0)
+            zt = {n: os.getpriority(os.PRIO_PROCESS, int(n.split("/")[1])) for n in _zenoh_threads(proc.pid)}
+            assert any(n.startswith("rx-") for n in zt), zt
+            assert set(zt.values()) == {started + HELPER_NICE}, zt
+            assert os.getpriority(os.PRIO_PROCESS, proc.pid) == started
+    finally:
+        assert _stop(proc) == 0
