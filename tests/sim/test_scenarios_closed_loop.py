@@ -163,5 +163,8 @@ def test_real_time_and_simulated_time_agree(shared, sim_reports, name):
     # the sending process itself (counted from the real send times)
     gaps = rt["stream_gaps"]
     assert sim["watchdog_events"] == WATCHDOG.get(name, 0)
-    assert gaps["over_timeout"] <= rt["watchdog_events"] <= gaps["over_timeout"] + gaps["near_timeout"]
+    # the watchdog's own messages say how long the controller saw no command: a trip beyond the sender's gaps
+    # shows where the time went (the sender's stalls are counted; a delivery stall is not)
+    said = [m for m in rt["error_messages"] if "watchdog" in m]
+    assert gaps["over_timeout"] <= rt["watchdog_events"] <= gaps["over_timeout"] + gaps["near_timeout"], (gaps, said)
     assert rt["watchdog_events"] >= sim["watchdog_events"]
