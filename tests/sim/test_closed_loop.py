@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -135,9 +136,12 @@ def test_process_streams_trips_the_watchdog_and_shuts_down_on_sigterm(process, c
     stream = Stream(c, 500.0)
     stream.run(1.0, lambda t: (CONE_THETA, 2 * math.pi * CONE_HZ * t))
     t_stop = stream.sent[-1][0]
+    wall_stop = t_stop + (time.time() - time.monotonic())  # the last send on the wall clock of the stamps
     err = c.wait_for(P.ERROR, lambda m: "watchdog" in m["message"], timeout=2.0, after=t_stop)
-    # the error arrives the timeout after the last command, plus a tick, plus delivery and the jitter
-    assert err.received - t_stop <= 0.05 + 0.001 + 0.02 + 5 * jitter, (err.received - t_stop, jitter)
+    # the watchdog trips (its error's stamp, the controller's clock) the timeout after the last command, plus a
+    # tick, plus the command's delivery and the jitter; the error's own way back to this client is not counted
+    late = err.value["stamp"] - wall_stop
+    assert late <= 0.05 + 0.001 + 0.02 + 5 * jitter, (late, err.received - t_stop, jitter)
     sent = np.array(stream.sent)
     stalls_near_timeout = int((np.diff(sent[:, 0]) > 0.035).sum())  # a stalled sender may trip it too
     n_wd = len([m for _, m in rec.of(P.ERROR) if "watchdog" in m["message"]])

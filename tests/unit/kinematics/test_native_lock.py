@@ -11,12 +11,14 @@ import pytest
 
 from wristctl.kinematics.twin import Twin
 
-SWITCH_S = 0.05  # a long switch interval: each hand-over of the lock to the busy thread costs up to this
+SWITCH_S = 0.5  # a long switch interval: a lock held through the calls goes to the busy thread only after this
 
 
-def _calls_beside_a_busy_thread(call, n: int) -> tuple[float, int]:
-    """Time n calls while another Python thread spins; and how far the busy thread got meanwhile (held
-    through the calls, the lock goes to it only at the switch interval, longer than the n calls take)."""
+def _busy_thread_runs_beside(call, n: int) -> bool:
+    """Up to n calls while another Python thread spins: whether it ran meanwhile. n calls take much less than
+    the switch interval: held through them, the lock never goes to the busy thread; released in them, the
+    busy thread takes it (the calls stop at the first time it did: on a loaded machine it may wait for a core
+    through a few of them)."""
     stop = False
     count = 0
 
@@ -31,17 +33,19 @@ def _calls_beside_a_busy_thread(call, n: int) -> tuple[float, int]:
     try:
         th.start()
         time.sleep(0.01)  # let the busy thread run first (it then holds the lock between our calls)
-        c0 = count
+        c0 = count  # taken once the lock came back to this thread
         t0 = time.perf_counter()
         for _ in range(n):
             call()
-        elapsed = time.perf_counter() - t0
-        ran = count - c0
+            if count != c0:
+                break
+        ran = count != c0
+        assert ran or time.perf_counter() - t0 < SWITCH_S, "the calls took longer than the switch interval"
     finally:
         stop = True
         th.join()
         sys.setswitchinterval(old)
-    return elapsed, ran
+    return ran
 
 
 def test_the_twin_releases_the_lock_through_its_equations(cfg):
@@ -51,5 +55,17 @@ def test_the_twin_releases_the_lock_through_its_equations(cfg):
         pytest.skip("no C compiler: the twin runs on the CasADi virtual machine")
     x = twin.solve([1.0, 0.5]).x
     q, w = np.array([1.0, 0.5]), np.zeros(6)
-    _, ran = _calls_beside_a_busy_thread(lambda: twin._native(x, q, w), 20)
-    assert ran > 0, "the busy thread never ran during 20 evaluations of the twin's equations"
+    assert _busy_thread_runs_beside(lambda: twin._native(x, q, w), 500), (
+        "the busy thread never ran during 500 evaluations of the twin's equations"
+    )
+
+
+def test_a_call_that_holds_the_lock_keeps_the_busy_thread_out():
+    """The check itself can fail: a pure-Python call of the same length never lets the busy thread in."""
+
+    def spin() -> None:
+        t = time.perf_counter() + 2e-4
+        while time.perf_counter() < t:
+            pass
+
+    assert not _busy_thread_runs_beside(spin, 500)
