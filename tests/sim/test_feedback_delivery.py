@@ -25,6 +25,7 @@ from wristctl.controller.launcher import terminate
 pytestmark = pytest.mark.slow
 
 FEEDBACK_PERIOD = 1.0 / load_config().controller.feedback_rate_hz
+STALL_S = 4.0  # how long the subscriber stays stopped (s); the baseline is as long
 _HELD = re.compile(r"^(\d+) more error\(s\) on (\S+) held back")
 
 #: A subscriber to every feedback key that reads into a tiny socket buffer, so that once it is
@@ -98,9 +99,10 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
         )
         assert stalled.stdout.readline().strip() == "READY"
 
-        # baseline: the gaps between measured_js arrivals at the healthy observer, this run, this machine
+        # baseline: the gaps between measured_js arrivals at the healthy observer, this run, this machine, over
+        # as long a window as the stall's (the longest gap of a window grows with its length)
         t0 = time.monotonic()
-        obs.wait_for(P.MEASURED_JS, lambda m: True, timeout=5.0, after=t0 + 2.0)
+        obs.wait_for(P.MEASURED_JS, lambda m: True, timeout=10.0, after=t0 + STALL_S)
         base = _gaps([t for t, _ in rec.of(P.MEASURED_JS, t0)])
 
         os.kill(stalled.pid, signal.SIGSTOP)
@@ -124,7 +126,7 @@ def test_a_stopped_subscriber_does_not_delay_feedback_to_the_others(controller):
         seen = obs.wait_for(P.OPERATING_STATE, lambda m: m["state"] == expect, timeout=10.0, after=t_pause)
         pause_delay = seen.received - t_pause
         # the stall goes on; then the first measured_js after its end closes the window
-        while time.monotonic() - t_stop < 4.0:
+        while time.monotonic() - t_stop < STALL_S:
             time.sleep(0.05)  # the stall's duration, not synchronisation
         t_end = time.monotonic()
         obs.wait_for(P.MEASURED_JS, lambda m: True, timeout=10.0, after=t_end)
