@@ -10,7 +10,8 @@ disk pose (centre and rotation vector). Residuals (30): each wire's end meets it
 position and orientation (24), and the disk is in equilibrium under the wires and an optional
 external force and moment on the tool (6). RK4 integrates each rod (one step function applied
 N times); Newton's method on the exact CasADi Jacobian, compiled to native code, solves the
-system, warm-started from the previous solution; farther from it, by continuation along the
+system, warm-started from the previous solution moved along the secants of the last three (the
+path the wrist is on); farther from it, by continuation along the
 segment from the previous solution (the same equilibrium branch), else from the straight pose.
 Every solve is bounded, whatever the input: at most `max_evals` evaluations of the equations and,
 when one is set, `time_budget_s` of wall time. A failed solve raises `TwinSolveError` with its residual; it is
@@ -41,6 +42,8 @@ MX = ca.MX
 WARM_RADIUS = 0.3
 #: How many times at least a chord step (the last Jacobian reused) must shrink the residual to be kept.
 CHORD_CONTRACTION = 4.0
+#: `Twin._predict` estimates dx/dq from two steps in q when the sine of the angle between them is above this.
+SECANT_SIN = 0.1
 
 
 class TwinSolveError(KinematicsError):
@@ -165,6 +168,8 @@ class Twin:
                 self._native_residual = compiled["twin_residual"]
         #: (q, wext, x, solution) of the last solve that converged
         self._last: tuple[np.ndarray, np.ndarray, np.ndarray, TwinSolution] | None = None
+        #: (q, x) of the solutions before the last one, at the last one's load (newest last; see `_predict`)
+        self._before: list[tuple[np.ndarray, np.ndarray]] = []
         self._chord: np.ndarray | None = None  # the inverse of the last Jacobian evaluated (see `newton`)
 
     # ------------------------------------------------------------ equations
@@ -308,8 +313,8 @@ class Twin:
             charge(jacobian=True)
             r, J, pose = self._eval(x, q, w)
             try:
-                dx = np.linalg.solve(J, -r)
                 self._chord = np.linalg.inv(J)
+                dx = -(self._chord @ r)
             except np.linalg.LinAlgError:
                 self._chord = None
                 return x, norm, it, pose
@@ -336,6 +341,7 @@ class Twin:
     def forget(self) -> None:
         """Drop the warm start: the next solve starts from the straight pose."""
         self._last = None
+        self._before = []
         self._chord = None
 
     def solve(
@@ -382,7 +388,15 @@ class Twin:
             return replace(last[3], iterations=0, evaluations=0, jacobians=0)
         start = x0
         if last is not None and max(np.abs(qa - last[0]).max(), np.abs(w - last[1]).max()) <= WARM_RADIUS:
-            start = last[2]  # nearby: the previous equilibrium is on the same branch
+            # nearby: the previous equilibrium is on the same branch; Newton starts from it, moved along
+            # the path of the last solutions
+            predicted = self._predict(qa, w, last)
+            if predicted is not None:
+                x, norm, it, pose = self.newton(qa, predicted, w, budget)
+                total += it
+                if norm < tol:
+                    return self._done(qa, x, norm, total, w, budget, pose)
+            start = last[2]
             last = None
         if start is not None:
             x, norm, it, pose = self.newton(qa, start, w, budget)
@@ -431,7 +445,41 @@ class Twin:
         out = TwinSolution(
             Pose(pose[0:3].copy(), R.copy(), theta, phi), x.copy(), norm, iterations, budget.evals, budget.jacobians
         )
+        last = self._last
+        if last is not None and np.array_equal(w, last[1]):
+            self._before = [*self._before[-1:], (last[0], last[2])]
+        else:
+            self._before = []
         self._last = (q.copy(), w.copy(), x.copy(), out)
+        return out
+
+    def _predict(
+        self, q: np.ndarray, w: np.ndarray, last: tuple[np.ndarray, np.ndarray, np.ndarray, TwinSolution]
+    ) -> np.ndarray | None:
+        """A start for Newton at q from the last solutions at the same load (None without one): the last
+        solution moved by the secant estimate of dx/dq from the last three solutions when their two steps
+        in q span both directions, else along the line through the last two, as far along it as q is."""
+        before = self._before
+        if not before or not np.array_equal(w, last[1]):
+            return None
+        q1, x1 = last[0], last[2]
+        dq = q - q1
+        qb, xb = before[-1]
+        d1 = q1 - qb
+        h1 = math.hypot(*d1)
+        if h1 == 0.0:
+            return None
+        if len(before) == 2:
+            qa, xa = before[0]
+            d2 = qb - qa
+            det = d1[0] * d2[1] - d1[1] * d2[0]
+            if abs(det) > SECANT_SIN * h1 * math.hypot(*d2):
+                # dq = a d1 + b d2, and x moves as much along both secants
+                a = float((dq[0] * d2[1] - dq[1] * d2[0]) / det)
+                b = float((d1[0] * dq[1] - d1[1] * dq[0]) / det)
+                out: np.ndarray = x1 + a * (x1 - xb) + b * (xb - xa)
+                return out
+        out = x1 + (float(dq @ d1) / (h1 * h1)) * (x1 - xb)
         return out
 
     def forward(self, q: Sequence[float] | np.ndarray) -> Pose:

@@ -89,6 +89,33 @@ def test_warm_start_follows_small_steps(twin):
     assert s.residual < 1e-10 and s.evaluations <= 8 and s.jacobians <= 1
 
 
+def test_a_path_is_followed_from_the_secant_prediction_with_fewer_evaluations_and_the_same_solutions(cfg, monkeypatch):
+    """Along a path that turns (circles of 30 um radius in q around a point, 5 um apart: a tremor as the
+    feedback samples it), each solve starts from the last solution moved along the secants of the last
+    three; the solutions are those of the plain warm start, with fewer evaluations and no more Jacobians."""
+    predicted, plain = Twin(cfg.wrist), Twin(cfg.wrist)
+    monkeypatch.setattr(plain, "_predict", lambda q, w, last: None)
+    a = np.linspace(0.0, 4 * math.pi, 150)
+    path = np.stack([1.0 + 0.03 * np.cos(a), 0.5 + 0.03 * np.sin(a)], axis=1)
+    counts = {"predicted": [0, 0], "plain": [0, 0]}
+    for q in path:
+        s, p = predicted.solve(q), plain.solve(q)
+        assert s.residual < 1e-10 and p.residual < 1e-10
+        np.testing.assert_allclose(s.x, p.x, atol=1e-8)
+        counts["predicted"][0] += s.evaluations
+        counts["predicted"][1] += s.jacobians
+        counts["plain"][0] += p.evaluations
+        counts["plain"][1] += p.jacobians
+    print(counts)
+    assert counts["predicted"][0] < 0.9 * counts["plain"][0]
+    assert counts["predicted"][1] <= counts["plain"][1]
+    # a change of load is another path: no prediction across it, and the solve is still right
+    loaded = predicted.solve(path[-1] + 0.005, wext=np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0]))
+    cold = Twin(cfg.wrist).solve(path[-1] + 0.005, wext=np.array([0.0, 0.0, -0.05, 0.0, 0.0, 0.0]))
+    assert loaded.residual < 1e-10
+    np.testing.assert_allclose(loaded.x, cold.x, atol=1e-8)
+
+
 def test_external_load_and_failure_is_reported_with_its_residual(cfg):
     t = Twin(cfg.wrist)
     free = t.solve([1.0, 0.0]).pose
