@@ -47,6 +47,26 @@ class RunRecord:
         t = self.sent_at
         return [(a, b - a) for a, b in zip(t, t[1:]) if b - a > longer_than]
 
+    def input_gaps(self, longer_than: float) -> list[tuple[float, float]]:
+        """(start, length) of the gaps in what the controller applied while the stream ran (stamps on its
+        clock): between the measured_js samples at which the `seq` of its last servo command changed,
+        longer than `longer_than`. A sample's seq is of a command taken within its feedback period."""
+        end = self.commands[-1][0] if self.commands else self.t0
+        changes: list[float] = []
+        seq = None
+        for m in sorted(self.of("measured_js"), key=lambda m: m["stamp"]):
+            if m["stamp"] > end:
+                break
+            if m.get("seq") is not None and m["seq"] != seq:
+                seq = m["seq"]
+                changes.append(m["stamp"])
+        return [(a, b - a) for a, b in zip(changes, changes[1:]) if b - a > longer_than]
+
+    def feedback_period(self) -> float:
+        """The median interval of the measured_js samples (s; 0 with fewer than two)."""
+        t = np.diff(sorted(m["stamp"] for m in self.of("measured_js")))
+        return float(np.median(t)) if len(t) else 0.0
+
     def spans(self) -> list[Span]:
         """The scenario's own spans, plus the stream's unplanned gaps (a stalled sender) and their recovery."""
         planned = self.scenario.spans()
@@ -251,6 +271,9 @@ def compute(rec: RunRecord) -> dict[str, Any]:
             "over_timeout": len(rec.stream_gaps(timeout + 0.015)),
             "near_timeout": len(rec.stream_gaps(timeout - 0.015)) - len(rec.stream_gaps(timeout + 0.015)),
         },
+        # gaps the controller saw in the commands it applied: each watchdog event in the stream is one of
+        # them (its feedback samples the seq once per period, so a gap of the timeout shows as one period less)
+        "input_gaps_over_timeout": len(rec.input_gaps(timeout - rec.feedback_period() - 1e-9)),
         "stopped_after_stream": any("watchdog" in e["message"] and e["stamp"] > end for e in errors),
         "errors": len(errors),
         "error_messages": sorted({e["message"] for e in errors})[:20],

@@ -159,12 +159,13 @@ def test_real_time_and_simulated_time_agree(shared, sim_reports, name):
     assert 0.85 * peak_sim <= peak_rt <= max(rt["joints"]["max_velocity"]) * (1 + 1e-9)
     assert not rt["joints"]["motion_limit_exceeded"] and not sim["joints"]["motion_limit_exceeded"]
     assert rt["joints"]["limit_violations"] == 0 == sim["joints"]["limit_violations"]
-    # the watchdog: exactly the declared gaps on simulated time; in real time those, plus any stall of
-    # the sending process itself (counted from the real send times)
+    # the watchdog: exactly the declared gaps on simulated time; in real time at least those and every stall
+    # of the sending process (counted from the real send times), and never a trip without a gap in what the
+    # controller applied (the seq of its feedback): a stall of the delivery trips it too, rightly
     gaps = rt["stream_gaps"]
-    assert sim["watchdog_events"] == WATCHDOG.get(name, 0)
-    # the watchdog's own messages say how long the controller saw no command: a trip beyond the sender's gaps
-    # shows where the time went (the sender's stalls are counted; a delivery stall is not)
+    assert sim["watchdog_events"] == WATCHDOG.get(name, 0) == sim["input_gaps_over_timeout"]
     said = [m for m in rt["error_messages"] if "watchdog" in m]
-    assert gaps["over_timeout"] <= rt["watchdog_events"] <= gaps["over_timeout"] + gaps["near_timeout"], (gaps, said)
+    assert gaps["over_timeout"] <= rt["watchdog_events"] <= rt["input_gaps_over_timeout"], (gaps, said)
+    if rt["watchdog_events"] > gaps["over_timeout"] + gaps["near_timeout"]:
+        print(f"{name}: {rt['watchdog_events']} watchdog trips, the sender's gaps {gaps}: delivery stalled ({said})")
     assert rt["watchdog_events"] >= sim["watchdog_events"]

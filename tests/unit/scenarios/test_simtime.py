@@ -56,6 +56,30 @@ def test_a_run_is_bit_for_bit_the_same_for_a_seed_and_differs_for_another(short)
     assert other.record.feedback != a.record.feedback
 
 
+def test_a_stall_of_the_delivery_is_a_gap_in_the_input_and_not_in_the_stream(short):
+    """Commands sent without a gap but delivered together after 120 ms (a stalled transport): the watchdog
+    trips once; the sender's gaps say 0 and the gaps in what the controller applied (its feedback's seq) 1."""
+    from wristctl.scenarios import RunRecord
+
+    sc = load_scenario(short)
+    ls = Lockstep(load_config())
+    rec = RunRecord(sc, 0.0, [], [], ls.describe())
+    ls.on_publish = lambda name, msg, received: rec.feedback.append((name, msg))
+    ls.prepare()
+    ls.move_cp(0.2, 0.0)
+    start = ls.now
+    for k in range(200):  # 250 Hz for 0.8 s; those sent in [0.3, 0.42) arrive at 0.42
+        t = start + k * 0.004
+        msg = {"theta": 0.2 + 0.05 * k / 200, "phi": 0.0, "seq": k + 1, "stamp": t}
+        ls.send(P.SERVO_CP, msg, at=start + 0.42 if start + 0.3 <= t < start + 0.42 else t)
+        rec.commands.append((t, msg["theta"], 0.0))
+        rec.sent_at.append(t - start)
+    ls.run_until(start + 0.8)
+    m = compute(rec)
+    assert m["stream_gaps"] == {"over_timeout": 0, "near_timeout": 0}
+    assert m["watchdog_events"] == 1 and m["input_gaps_over_timeout"] == 1
+
+
 def test_the_run_has_the_real_time_runners_record_with_exact_counts(short):
     sc = load_scenario(short)
     run = simulate(sc)
@@ -63,6 +87,7 @@ def test_the_run_has_the_real_time_runners_record_with_exact_counts(short):
     assert m["commands_sent"] == len(sc.commands())
     assert m["clock"] == "simulated" and m["loop"]["late_ticks"] == 0 and m["loop"]["rate_hz"] == 1000.0
     assert m["watchdog_events"] == 1 and m["stream_gaps"] == {"over_timeout": 1, "near_timeout": 0}
+    assert m["input_gaps_over_timeout"] == 1  # the controller saw the same gap in what it applied
     assert m["stopped_after_stream"]
     assert m["joints"]["limit_violations"] == 0 and not m["joints"]["motion_limit_exceeded"]
     assert m["tracking"]["samples"] > 150 and m["tracking"]["max_deg"] < 2.0
