@@ -48,19 +48,9 @@ class RunRecord:
         return [(a, b - a) for a, b in zip(t, t[1:]) if b - a > longer_than]
 
     def input_gaps(self, longer_than: float) -> list[tuple[float, float]]:
-        """(start, length) of the gaps in what the controller applied while the stream ran (stamps on its
-        clock): between the measured_js samples at which the `seq` of its last servo command changed,
-        longer than `longer_than`. A sample's seq is of a command taken within its feedback period."""
+        """`input_gaps` of this run's measured_js while the stream ran."""
         end = self.commands[-1][0] if self.commands else self.t0
-        changes: list[float] = []
-        seq = None
-        for m in sorted(self.of("measured_js"), key=lambda m: m["stamp"]):
-            if m["stamp"] > end:
-                break
-            if m.get("seq") is not None and m["seq"] != seq:
-                seq = m["seq"]
-                changes.append(m["stamp"])
-        return [(a, b - a) for a, b in zip(changes, changes[1:]) if b - a > longer_than]
+        return input_gaps(self.of("measured_js"), longer_than, end)
 
     def feedback_period(self) -> float:
         """The median interval of the measured_js samples (s; 0 with fewer than two)."""
@@ -80,6 +70,24 @@ class RunRecord:
 
     def of(self, name: str) -> list[dict[str, Any]]:
         return [m for n, m in self.feedback if n == name]
+
+
+def input_gaps(
+    measured_js: list[dict[str, Any]], longer_than: float, end: float = math.inf
+) -> list[tuple[float, float]]:
+    """(start, length) of the gaps in what the controller applied up to `end` (stamps on its clock):
+    between the measured_js samples at which the `seq` of its last servo command changed, longer than
+    `longer_than`. A sample's seq is of a command taken within its feedback period, so a gap the
+    controller saw shows up to one feedback period shorter or longer."""
+    changes: list[float] = []
+    seq = None
+    for m in sorted(measured_js, key=lambda m: m["stamp"]):
+        if m["stamp"] > end:
+            break
+        if m.get("seq") is not None and m["seq"] != seq:
+            seq = m["seq"]
+            changes.append(m["stamp"])
+    return [(a, b - a) for a, b in zip(changes, changes[1:]) if b - a > longer_than]
 
 
 def _direction(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:

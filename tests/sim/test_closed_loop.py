@@ -16,6 +16,7 @@ from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import angle_between
 from wristctl.controller.simtime import Lockstep
+from wristctl.scenarios.metrics import input_gaps
 
 _M = load_config().controller.motion
 VMAX, AMAX, JMAX = _M.max_velocity[0], _M.max_acceleration[0], _M.max_jerk[0]
@@ -142,10 +143,11 @@ def test_process_streams_trips_the_watchdog_and_shuts_down_on_sigterm(process, c
     # tick, plus the command's delivery and the jitter; the error's own way back to this client is not counted
     late = err.value["stamp"] - wall_stop
     assert late <= 0.05 + 0.001 + 0.02 + 5 * jitter, (late, err.received - t_stop, jitter)
-    sent = np.array(stream.sent)
-    stalls_near_timeout = int((np.diff(sent[:, 0]) > 0.035).sum())  # a stalled sender may trip it too
+    # a stalled sender or delivery may trip it during the stream too, never without a gap in what the
+    # controller applied (the seq of its feedback, sampled every 5 ms)
     n_wd = len([m for _, m in rec.of(P.ERROR) if "watchdog" in m["message"]])
-    assert 1 <= n_wd <= 1 + stalls_near_timeout
+    gaps = input_gaps([m for _, m in rec.of(P.MEASURED_JS)], 0.05 - 0.005 - 1e-9, end=wall_stop)
+    assert 1 <= n_wd <= 1 + len(gaps), (n_wd, gaps)
     _check_setpoint_limits(rec.of(P.SETPOINT_JS))
 
     proc.send_signal(signal.SIGTERM)
