@@ -210,7 +210,7 @@ class TipFeedback:
 
     def tick(self, now: float, dt: float) -> str | None:
         """Once per tick: the loop opens when the tracker falls silent, and the corrections ramp out."""
-        if not self.closed and self.weight == 0.0 and not self.correction.any():
+        if not self.closed and self.weight == 0.0 and not any(self.correction.tolist()):
             return None  # no tracker, or its corrections all ramped out: nothing to do on this tick
         said = None
         if self.closed and self._last_sample is not None and now - self._last_sample > self.cfg.timeout_s:
@@ -231,7 +231,7 @@ class TipFeedback:
         """The goal (theta, phi, rad) to solve the IK for, so that the measured tip reaches (theta, phi):
         the goal plus the total offset, bounded by max_correction_deg and changed by at most
         max_rate_deg_s since the previous goal."""
-        if self.weight == 0.0 and not self.applied.any() and not self.correction.any():
+        if self.weight == 0.0 and not any(self.applied.tolist()) and not any(self.correction.tolist()):
             self._applied_at = now  # no tracker, or its corrections all ramped out: the goal as it is
             return theta, phi
         g = angles_to_direction(theta, phi)

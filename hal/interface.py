@@ -89,6 +89,30 @@ class AxisState:
     fault: FaultCode
     fault_text: str | None
 
+    def __init__(
+        self,
+        position: float,
+        velocity: float,
+        enabled: bool,
+        homed: bool,
+        homing: bool,
+        at_limit: bool,
+        fault: FaultCode,
+        fault_text: str | None,
+    ) -> None:
+        # the dataclass's frozen __init__ sets each field with object.__setattr__ (4 us for these eight, twice
+        # a tick); the instance's dict is filled at once instead, and it stays frozen to assignment
+        self.__dict__.update(
+            position=position,
+            velocity=velocity,
+            enabled=enabled,
+            homed=homed,
+            homing=homing,
+            at_limit=at_limit,
+            fault=fault,
+            fault_text=fault_text,
+        )
+
 
 @dataclass(frozen=True)
 class MotorState:
@@ -97,6 +121,9 @@ class MotorState:
     t: float
     lifecycle: Lifecycle
     axes: tuple[AxisState, AxisState]
+
+    def __init__(self, t: float, lifecycle: Lifecycle, axes: tuple[AxisState, AxisState]) -> None:
+        self.__dict__.update(t=t, lifecycle=lifecycle, axes=axes)  # as AxisState's
 
     @property
     def position(self) -> tuple[float, float]:
@@ -135,6 +162,10 @@ class WriteStatus:
     accepted: bool
     clamped: tuple[bool, bool] = (False, False)
     message: str | None = None
+
+
+#: The status of a setpoint accepted as it was (one object: it is frozen).
+ACCEPTED = WriteStatus(True)
 
 
 @dataclass(frozen=True)

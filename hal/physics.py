@@ -162,11 +162,41 @@ class AxisModel:
         """
         h = dt / n
         p0, p1, m0, m1 = self.sp0, self.sp, self.ff0 * dt, self.ff * dt
+        if powered and not self.homing and not self.braking and not self.stalled:
+            self._follow(h, dt, n, p0, p1, m0, m1)
+            return
         for b00, b10, b01, b11, d00, d10, d01, d11 in hermite_basis(n):
             self.sp_now = b00 * p0 + b10 * m0 + b01 * p1 + b11 * m1
             self.ff_now = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / dt
             if self._step(h, powered, stopping):  # the drive set its own reference: hold it
                 p0, p1, m0, m1 = self.sp, self.sp, 0.0, 0.0
+        self.sp0, self.ff0 = self.sp, self.ff
+
+    def _follow(self, h: float, dt: float, n: int, p0: float, p1: float, m0: float, m1: float) -> None:
+        """`advance` of an axis that follows its reference (powered, not homing, halting or stalled): the
+        sub-steps of `_step` in that case, on local variables (the same operations in the same order)."""
+        c = self.c
+        kp, off, stop, half = self.kp, self.offset, self.stop, 0.5 * c.backlash
+        vmax, dvmax = c.max_velocity, c.max_acceleration * h
+        x, v, load = self.x, self.v, self.load
+        sp_now = ff_now = 0.0
+        for b00, b10, b01, b11, d00, d10, d01, d11 in hermite_basis(n):
+            sp_now = b00 * p0 + b10 * m0 + b01 * p1 + b11 * m1
+            ff_now = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / dt
+            v_des = ff_now + kp * (sp_now - (x - off))
+            v_des = -vmax if v_des < -vmax else (vmax if v_des > vmax else v_des)
+            dv = v_des - v
+            v += -dvmax if dv < -dvmax else (dvmax if dv > dvmax else dv)
+            x += v * h
+            if x > stop:
+                x, v = stop, 0.0
+            elif x < -stop:
+                x, v = -stop, 0.0
+            if x - load > half:
+                load = x - half
+            elif load - x > half:
+                load = x + half
+        self.x, self.v, self.load, self.sp_now, self.ff_now = x, v, load, sp_now, ff_now
         self.sp0, self.ff0 = self.sp, self.ff
 
     def _step(self, h: float, powered: bool, stopping: bool) -> bool:

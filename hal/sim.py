@@ -43,6 +43,7 @@ from wristctl.hal.checks import on_arg as _on
 from wristctl.hal.checks import plain_setpoint as _plain_setpoint
 from wristctl.hal.checks import setpoint as _setpoint
 from wristctl.hal.interface import (
+    ACCEPTED,
     AxisState,
     FaultCode,
     HalError,
@@ -252,6 +253,8 @@ class SimBackend(MotorBackend):
                 values[2 + i] = 0.0  # no feed-forward into the limit
             a.sp = p
             a.ff = max(-self.config.max_velocity, min(self.config.max_velocity, values[2 + i]))
+        if not notes and not clamped[0] and not clamped[1]:
+            return ACCEPTED
         return WriteStatus(True, (clamped[0], clamped[1]), "; ".join(notes) or None)
 
     def read(self, t: float, dt: float) -> MotorState:
