@@ -53,9 +53,13 @@ def test_operator_commands_and_monitor_only_watches(secured, secrets):
         for _ in range(150):
             op.servo_cp(theta=0.4, phi=0.5)
             time.sleep(0.002)  # pacing a 500 Hz stream
+        t_last = time.monotonic()
         m = mon.wait_for(P.MEASURED_CP, lambda m: abs(m["theta"] - 0.4) < 0.01, timeout=5.0)  # the monitor sees it
-        op.wait_for(P.ERROR, lambda e: "watchdog" in e["message"], timeout=3.0)
-        held = op.wait_for(P.SETPOINT_JS, lambda s: max(map(abs, s["velocity"])) == 0.0, timeout=3.0).value["position"]
+        # the watchdog's stop after the last command (a stall of this process may have tripped it in the stream too)
+        stop = op.wait_for(P.ERROR, lambda e: "watchdog" in e["message"], timeout=3.0, after=t_last)
+        held = op.wait_for(
+            P.SETPOINT_JS, lambda s: max(map(abs, s["velocity"])) == 0.0, timeout=3.0, after=stop.received
+        ).value["position"]
         # the monitor's commands have no effect at all: no motion, no state change, not even an error
         n_err = len(op.errors)
         t0 = time.monotonic()
