@@ -37,6 +37,9 @@ FIFO_CAPACITY = 1 << 16
 #: Most samples taken from one key before the others get their turn; the idle wait between polls (s).
 PER_POLL = 256
 POLL_S = 0.001
+#: After a stop the tap hands on what still waits in zenoh for at most this long (s): behind a stream it
+#: cannot keep up with (a starved process), the waiting samples would never run out and it would never stop.
+STOP_DRAIN_S = 5.0
 
 
 class Tap:
@@ -60,6 +63,8 @@ class Tap:
         self._stop = threading.Event()
         self.received = 0
         self.failed: BaseException | None = None
+        #: samples were still waiting STOP_DRAIN_S after the stop: the last ones received are not handed on
+        self.cut_short = False
         # a peer with a loopback listener of its own: the other peers learn it by gossip and send to it directly.
         # As a client, a stream's samples would reach it only as forwarded by the controller, whose drop timeout
         # is tight (0.2 ms): on a loaded machine a few of them would not arrive (measured: 4 of 2000).
@@ -83,6 +88,7 @@ class Tap:
         self._calls.put(fn)
 
     def _drain(self) -> None:
+        deadline: float | None = None
         while True:
             got = 0
             for name, poll in self._polls:
@@ -100,9 +106,15 @@ class Tap:
                     self._run(deliver)
             while not self._calls.empty():
                 self._run(self._calls.get())
-            if not got:
-                if self._stop.is_set():
+            if self._stop.is_set():
+                if not got:
                     return  # stopped, and everything received before is handed on
+                if deadline is None:
+                    deadline = time.monotonic() + STOP_DRAIN_S
+                elif time.monotonic() >= deadline:
+                    self.cut_short = True
+                    return
+            elif not got:
                 time.sleep(POLL_S)
 
     def _run(self, fn: Callable[[], None]) -> None:
@@ -114,7 +126,7 @@ class Tap:
             log.exception("while recording")
 
     def close(self) -> None:
-        """Hand on what was received, stop the thread, close the session."""
+        """Hand on what was received (for at most STOP_DRAIN_S, then `cut_short`), stop the thread, close the session."""
         self._stop.set()
         self._thread.join()
         self._bus.close()
@@ -170,6 +182,13 @@ def record(
     finally:
         tap.close()
         writer.close()
+        if tap.cut_short:
+            log.warning(
+                "record: samples were still waiting %s s after the stop (the recorder could not keep up with the "
+                "session); the last ones received are not in %s",
+                STOP_DRAIN_S,
+                out,
+            )
     return writer.counts
 
 

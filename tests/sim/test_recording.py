@@ -311,3 +311,50 @@ def test_record_60_s_of_a_200_hz_stream_loses_nothing_in_flat_memory(process, cl
         f"{min(at10):.1f} MiB at 10 s, {max(at60):.1f} MiB at 60 s (+{growth:.1f})"
     )
     assert growth < 10.0, rss
+
+
+def test_a_tap_behind_a_stream_it_cannot_keep_up_with_stops_within_its_drain_bound(monkeypatch):
+    """A consumer slower than the stream (2 ms a sample against a publisher as fast as zenoh takes them): the
+    samples waiting in zenoh never run out, and the tap still stops STOP_DRAIN_S after the stop, says it was
+    cut short, and what it handed on is the stream's beginning without a gap."""
+    from wristctl.controller import record as R
+    from wristctl.controller.launcher import free_port
+
+    monkeypatch.setattr(R, "STOP_DRAIN_S", 1.0)
+    cfg = load_config()
+    port = free_port()
+    got: list[int] = []
+
+    def slow(name: str, payload: bytes, received_ns: int) -> None:
+        if name == P.MEASURED_JS:
+            got.append(json.loads(payload)["seq"])
+        time.sleep(0.002)
+
+    with Bus(session_config(cfg.controller.zenoh, mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        pub = bus.publisher(P.key(cfg.controller.zenoh.prefix, P.MEASURED_JS), reliable=True)
+        tap = R.Tap([f"tcp/127.0.0.1:{port}"], cfg.controller.zenoh.prefix, slow)
+        done = threading.Event()
+
+        def publish() -> None:
+            k = 0
+            while not done.is_set():
+                k += 1
+                pub.put(json.dumps({"seq": k}).encode())
+                if k % 50 == 0:
+                    time.sleep(0.001)  # 50 samples a millisecond at most: far beyond the consumer's 500 a second
+
+        th = threading.Thread(target=publish, daemon=True)
+        deadline = time.monotonic() + 15.0
+        th.start()
+        while len(got) < 200 and time.monotonic() < deadline:  # the stream is flowing through the tap
+            time.sleep(0.01)
+        t_stop = time.monotonic()
+        tap.close()
+        took = time.monotonic() - t_stop
+        done.set()
+        th.join(timeout=5.0)
+    print(f"tap stopped {took:.2f} s after close with {len(got)} samples handed on")
+    assert len(got) >= 200
+    assert 1.0 <= took < 1.0 + 2.0
+    assert tap.cut_short
+    assert got == list(range(got[0], got[0] + len(got)))  # in order, none missing in between
