@@ -162,9 +162,19 @@ class AxisModel:
         """
         h = dt / n
         p0, p1, m0, m1 = self.sp0, self.sp, self.ff0 * dt, self.ff * dt
-        if powered and not self.homing and not self.braking and not self.stalled:
+        if self._follows(powered):
             self._follow(h, dt, n, p0, p1, m0, m1)
-            return
+        else:
+            self._general(h, dt, n, p0, p1, m0, m1, powered, stopping)
+
+    def _follows(self, powered: bool) -> bool:
+        """Whether a period is the plain following of the reference (the case `_follow` integrates)."""
+        return powered and not self.homing and not self.braking and not self.stalled
+
+    def _general(
+        self, h: float, dt: float, n: int, p0: float, p1: float, m0: float, m1: float, powered: bool, stopping: bool
+    ) -> None:
+        """`advance` in every case: the sub-steps of `_step`, which also homes, brakes, stalls and stops."""
         for b00, b10, b01, b11, d00, d10, d01, d11 in hermite_basis(n):
             self.sp_now = b00 * p0 + b10 * m0 + b01 * p1 + b11 * m1
             self.ff_now = (d00 * p0 + d10 * m0 + d01 * p1 + d11 * m1) / dt
