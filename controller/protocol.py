@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from wristctl.config.errors import WristctlError
+from wristctl.config.wrist import WristConfig
 from wristctl.kinematics.model import direction_to_angles
 
 PROTOCOL_VERSION = "1.0"
@@ -423,6 +424,20 @@ def _inject(obj: dict[str, Any]) -> InjectFault:
     if not 0.0 <= counts <= COUNTS_MAX:
         raise ProtocolError(f"field 'counts' = {counts!r} is outside [0, {COUNTS_MAX:g}]: rejected")
     return InjectFault(fault, axis, on, counts)
+
+
+def wrist_description(w: WristConfig) -> dict[str, Any]:
+    """The geometry and joint limits of a `config` answer (docs/protocol.md), from the wrist's configuration."""
+    return {
+        "geometry": {
+            "l0": w.geometry.l0,
+            "r": w.geometry.r,
+            "wire_diameter": w.geometry.wire_diameter,
+            "wire_angles": list(w.geometry.wire_angles),
+            "h": w.geometry.h,
+        },
+        "joint_limits": {"dl_max": list(w.limits.dl_max)},
+    }
 
 
 def encode(message: dict[str, Any]) -> bytes:

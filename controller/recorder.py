@@ -144,17 +144,7 @@ def local_answer(directory: Path | None = None) -> dict[str, Any]:
     """What a controller would answer on ``config`` about the geometry and limits, from a local configuration."""
     from wristctl.config import load_config
 
-    w = load_config(directory).wrist
-    return {
-        "geometry": {
-            "l0": w.geometry.l0,
-            "r": w.geometry.r,
-            "wire_diameter": w.geometry.wire_diameter,
-            "wire_angles": list(w.geometry.wire_angles),
-            "h": w.geometry.h,
-        },
-        "joint_limits": {"dl_max": list(w.limits.dl_max)},
-    }
+    return P.wrist_description(load_config(directory).wrist)
 
 
 class SessionWriter:

@@ -355,14 +355,7 @@ class ControllerService:
             "rate_hz": self.c.rate_hz,
             "feedback_rate_hz": self.c.feedback_rate_hz,
             "command_timeout_s": self.c.command_timeout_s,
-            "geometry": {
-                "l0": w.geometry.l0,
-                "r": w.geometry.r,
-                "wire_diameter": w.geometry.wire_diameter,
-                "wire_angles": list(w.geometry.wire_angles),
-                "h": w.geometry.h,
-            },
-            "joint_limits": {"dl_max": list(w.limits.dl_max)},
+            **P.wrist_description(w),
             "motion_limits": {k: list(v) for k, v in asdict(self.c.motion).items()},
             "backend": type(self.backend).__name__,
         }
