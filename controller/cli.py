@@ -22,6 +22,17 @@ def _version() -> str:
         return "unknown (not installed)"
 
 
+def _emulate_drives(args: argparse.Namespace) -> int:
+    import threading
+
+    from wristctl.controller.signals import stop_on_signals
+    from wristctl.hal.emulator import run_emulator
+
+    stop = threading.Event()
+    stop_on_signals(stop)
+    return run_emulator(args, stop)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from wristctl.controller import options
     from wristctl.kinematics import cli as kin_cli
@@ -97,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     emu.add_argument("--interface", help="python-can interface (default: [canopen]'s; udp_multicast between processes)")
     emu.add_argument("--channel", help="bus channel (default: [canopen]'s)")
     emu.add_argument("--rt-priority", type=int, default=0, metavar="P", help="run the drives under SCHED_FIFO P")
-    emu.set_defaults(func=lambda a: __import__("wristctl.hal.emulator", fromlist=["run_emulator"]).run_emulator(a))
+    emu.set_defaults(func=_emulate_drives)
     router = sub.add_parser("router", help="run a zenoh router for multi-host deployments")
     router.add_argument("--listen", action="append", metavar="EP", help="endpoint to listen on (repeatable)")
     router.add_argument(

@@ -41,7 +41,6 @@ import json
 import logging
 import math
 import re
-import signal
 import threading
 import time
 from collections.abc import Callable
@@ -55,6 +54,7 @@ from wristctl.config import WristctlError, load_config
 from wristctl.controller import options
 from wristctl.controller import protocol as P
 from wristctl.controller.client import ERRORS_KEPT, ClientError, WristClient, angle_between
+from wristctl.controller.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -1092,8 +1092,7 @@ _HEADERS = {
 
 def cmd_console(args: argparse.Namespace) -> int:
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     srv = ConsoleServer(
         connect=args.connect,
         prefix=args.prefix,

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import signal
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -20,6 +19,7 @@ from wristctl.config import WristctlError
 from wristctl.controller import options
 from wristctl.controller.record import KEYS, Tap
 from wristctl.controller.recorder import Session, encoded, local_answer
+from wristctl.controller.signals import stop_on_signals
 from wristctl.scenarios import schemas
 from wristctl.scenarios.recording import schema_title, topic
 from wristctl.scenarios.scene import SceneGeometry
@@ -93,8 +93,7 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
 
     prefix = args.prefix or load_config().controller.zenoh.prefix
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     srv = LiveServer([args.connect], prefix, args.host, args.port, args.scene_rate)
     try:
         print(

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import signal
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -25,6 +24,7 @@ from typing import Any
 from wristctl.config import WristctlError
 from wristctl.controller import options
 from wristctl.controller import protocol as P
+from wristctl.controller.signals import stop_on_signals
 
 log = logging.getLogger(__name__)
 
@@ -198,8 +198,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     prefix = args.prefix or load_config().controller.zenoh.prefix
     out = Path(args.out) if args.out else default_path()
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     print(
         f"recording {prefix}/* from {args.connect} to {out}"
         + (f" for {args.duration:g} s" if args.duration else " until Ctrl-C"),

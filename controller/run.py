@@ -15,6 +15,7 @@ from typing import Any
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.controller.realtime import RealtimeSettings
 from wristctl.controller.service import ControllerService
+from wristctl.controller.signals import stop_on_signals
 from wristctl.controller.transport import SessionConfig, session_config
 from wristctl.hal import create_backend
 from wristctl.kinematics import load_model
@@ -128,17 +129,9 @@ def zenoh_config(opts: RunOptions, cfg: Config, principal: str, router: bool = F
 def run_service(args: argparse.Namespace) -> int:
     service = build_service(RunOptions.from_args(args))
     stop = threading.Event()
-    received: list[int] = []
+    received = stop_on_signals(stop)
     # `kill -USR1 PID` dumps every thread's stack to stderr: what a stalled controller is doing
     faulthandler.register(signal.SIGUSR1, all_threads=True)
-
-    def on_signal(signum: int, _frame: object) -> None:
-        # nothing here may take a lock (no logging): a handler that waited on one would never set `stop`
-        received.append(signum)
-        stop.set()
-
-    signal.signal(signal.SIGINT, on_signal)
-    signal.signal(signal.SIGTERM, on_signal)
     # this process is the controller: what exists now (models, config) lives as long as it, so keep it
     # out of every later garbage collection, which then stays short enough not to delay a tick
     gc.collect()
@@ -185,8 +178,7 @@ def run_router(args: argparse.Namespace) -> int:
     opts = RunOptions.from_args(args)
     conf = zenoh_config(opts, load_config(opts.config), "router", router=True)
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop_on_signals(stop)
     try:
         bus = Bus(conf)
     except ConnectionError as e:  # the endpoint is in use, a certificate is refused

@@ -20,7 +20,6 @@ import dataclasses
 import json
 import logging
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -41,6 +40,7 @@ from wristctl.controller.masters import (
     feed_device,
     master_session,
 )
+from wristctl.controller.signals import stop_on_signals
 from wristctl.controller.transport import Bus
 from wristctl.kinematics import quaternion
 
@@ -272,11 +272,6 @@ def _teleop_config(args: argparse.Namespace) -> TeleopConfig:
     return cfg
 
 
-def _stop_on_signals(stop: threading.Event) -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-
-
 def _drive(args: argparse.Namespace, source: str, attach: Callable[[TeleopRunner, Bus, threading.Event], None]) -> int:
     """Open the wrist client and a status publisher, attach the source (`attach(runner, bus, stop)`), run."""
     cfg = _teleop_config(args)
@@ -301,7 +296,7 @@ def _drive(args: argparse.Namespace, source: str, attach: Callable[[TeleopRunner
             pub = bus.publisher(f"{status_prefix}/{TELEOP_STATUS}", reliable=True)
             runner = TeleopRunner(client, mapping, cfg, status=lambda m: pub.put(json.dumps(m).encode()), source=source)
             stop = runner.stop_event
-            _stop_on_signals(stop)
+            stop_on_signals(stop)
             attach(runner, bus, stop)
             runner.run(args.duration)
             stop.set()
@@ -373,7 +368,7 @@ def cmd_simulate_master(args: argparse.Namespace) -> int:
     # started later engages at the next press (a clutch already held when it starts moves nothing)
     schedule = Schedule(((0.0, True, False), (0.3, True, True)), 5.0) if args.always_engaged else Schedule()
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     with master_session(settings, [args.connect], args.listen) as bus:
         pubs = {
             k: bus.publisher(f"{args.prefix}/{k}", reliable=k != "measured_cp")

@@ -730,10 +730,10 @@ def serve(hal: HalConfig, limits: JointLimits, stop: threading.Event, rt_priorit
         emu.close()
 
 
-def run_emulator(args: Any) -> int:
-    """`wristctl emulate-drives`: the drives of [canopen] on its bus (or --interface/--channel's), until a signal."""
+def run_emulator(args: Any, stop: threading.Event) -> int:
+    """`wristctl emulate-drives`: the drives of [canopen] on its bus (or --interface/--channel's), until `stop`
+    (the command line sets it on a signal)."""
     import dataclasses
-    import signal
 
     from wristctl.config import load_config
 
@@ -744,8 +744,5 @@ def run_emulator(args: Any) -> int:
     changes = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
     if changes:
         hal = dataclasses.replace(hal, canopen=dataclasses.replace(hal.canopen, **changes))
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
     serve(hal, config.wrist.limits, stop, args.rt_priority)
     return 0
