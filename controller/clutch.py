@@ -39,6 +39,9 @@ from wristctl.kinematics import direction_to_angles
 
 #: A gap in the master's samples (s) beyond which the filter's grid restarts instead of interpolating.
 MAX_GAP_S = 0.1
+#: A master's stamp beyond this (s, on its own clock: over 300 years) is refused: the filter's grid steps
+#: along that clock, and far enough out a step of a period no longer changes a double.
+MAX_STAMP_S = 1e10
 
 #: A 3- or 4-vector: a sequence of floats or a numpy array.
 Vec = Sequence[float] | np.ndarray
@@ -386,6 +389,8 @@ class MasterMapping:
         """
         q = q_unit(orientation)
         s = t if sampled is None else float(sampled)
+        if not abs(s) <= MAX_STAMP_S:
+            raise ValueError(f"stamp {sampled!r} s is not a time on a clock (finite, within +/-{MAX_STAMP_S:g} s)")
         if self._master_s is not None and s <= self._master_s and self.state is TeleopState.FOLLOWING:
             return  # out of order or repeated: the newer sample stands
         self._master = q

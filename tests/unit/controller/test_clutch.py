@@ -448,3 +448,36 @@ def test_the_clutch_never_engages_on_a_measurement_older_than_the_state_that_mad
     assert runner.mapping.state is TeleopState.FOLLOWING
     theta, _ = client.sent[-1]
     assert abs(theta) < 1e-9  # engaged at the homed pose, not at the 5 deg tilt
+
+
+@pytest.mark.parametrize("stamp", [math.nan, math.inf, -math.inf, 1e300, 1e17, -1e17])
+def test_a_master_sample_stamped_off_any_clock_is_refused_and_the_stream_goes_on(stamp):
+    import threading
+
+    m = MasterMapping(teleop_cfg("bandstop"), scale=0.5)
+    c = Clock(m)
+    m.master(0.0, ry(0.0), sampled=0.0)
+    m.clutch(0.0, True)
+    for k in range(1, 101):  # following, the master's stamps on its own clock
+        c.t = k / RATE
+        m.master(c.t, ry(10.0 * c.t), sampled=c.t)
+        m.step(c.t)
+    before = m.step(c.t + 0.5 / RATE).goal
+    raised: list[Exception] = []
+
+    def bad() -> None:
+        try:
+            m.master(c.t, ry(10.0 * c.t), sampled=stamp)
+        except ValueError as e:
+            raised.append(e)
+
+    th = threading.Thread(target=bad, daemon=True)  # a grid stepped along such a clock would never end
+    th.start()
+    th.join(10.0)
+    assert not th.is_alive(), f"a sample stamped {stamp!r} did not return"
+    assert len(raised) == 1 and "stamp" in str(raised[0])
+    assert m.step(c.t + 0.6 / RATE).goal == before  # the refused sample changed nothing
+    c.t += 1.0 / RATE
+    m.master(c.t, ry(10.0 * c.t), sampled=c.t)
+    after = m.step(c.t)
+    assert after.state is TeleopState.FOLLOWING and after.goal != before
