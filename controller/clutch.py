@@ -356,6 +356,7 @@ class MasterMapping:
         self.filter = make_filter(cfg)
         self.state = TeleopState.WAITING
         self.present = False
+        self._left = False  # the operator left since the last step (even if back already)
         self._present_reported = False
         self.ready = False
         self._ready_why = "no operating_state from the controller yet"
@@ -434,6 +435,8 @@ class MasterMapping:
     def operator_present(self, t: float, present: bool) -> None:
         """Operator presence (a head sensor, a dead-man switch)."""
         self.present = bool(present)
+        if not present:
+            self._left = True  # kept until the next step: a presence lost and back between two steps still stops
 
     def controller_ready(self, t: float, ready: bool, why: str = "") -> None:
         """Whether the controller accepts servo commands (ENABLED, homed, idle); `why` when it does not."""
@@ -476,6 +479,7 @@ class MasterMapping:
 
     def _supervise(self, t: float) -> None:
         stale = not self._rate_mode and self._master_t is not None and t - self._master_t > self.cfg.master_timeout_s
+        left, self._left = self._left, False
         if self.present != self._present_reported:
             self._present_reported = self.present
             if self.state is TeleopState.WAITING:
@@ -484,7 +488,7 @@ class MasterMapping:
                 )
         if self.state is not TeleopState.WAITING:
             why = None
-            if not self.present:
+            if not self.present or left:
                 why = "operator left"
             elif not self.ready:
                 why = f"controller not ready ({self._ready_why})"
@@ -496,6 +500,8 @@ class MasterMapping:
                     f"{why}: streaming stopped; the wrist brakes to rest and holds; engage the clutch again to follow",
                 )
                 self._engage_pending = False
+                if left:  # gone and back between two steps: its return is said at the next one
+                    self._present_reported = False
                 return
             if self.state is TeleopState.FOLLOWING and not self._clutch:
                 self._to(TeleopState.CLUTCHED, "clutch released: the wrist holds; re-centre the master freely")

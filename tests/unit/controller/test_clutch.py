@@ -481,3 +481,21 @@ def test_a_master_sample_stamped_off_any_clock_is_refused_and_the_stream_goes_on
     m.master(c.t, ry(10.0 * c.t), sampled=c.t)
     after = m.step(c.t)
     assert after.state is TeleopState.FOLLOWING and after.goal != before
+
+
+def test_presence_lost_and_back_between_two_steps_still_stops_and_needs_a_new_engagement():
+    m = MasterMapping(teleop_cfg())
+    c = Clock(m)
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    assert c.run(0.5, lambda t: ry(10.0 * t))[-1][1].state is TeleopState.FOLLOWING
+    m.operator_present(c.t, False)
+    m.operator_present(c.t + 0.001, True)  # back 1 ms later, before the stream's next step
+    out = c.run(0.5, lambda t: ry(10.0 * t))
+    events = [e for _, s in out for e in s.events]
+    assert events[0].startswith("operator left: streaming stopped")
+    assert events[1:] == ["operator present: engage the clutch to follow"]
+    assert all(s.goal is None and s.state is TeleopState.WAITING for _, s in out)
+    m.clutch(c.t, False)
+    m.clutch(c.t, True)
+    assert c.run(0.1, lambda t: ry(5.0))[0][1].state is TeleopState.FOLLOWING
