@@ -860,7 +860,6 @@ class ConsoleServer:
     async def _ws(self, request: Any) -> Any:
         from aiohttp import WSMsgType, web
 
-        _same_origin(request)  # another site's page may neither read the telemetry nor take a slot
         if self._browsers >= MAX_BROWSERS:
             raise RequestError(503, f"{MAX_BROWSERS} browsers are connected already")
         ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_BODY)
@@ -933,7 +932,6 @@ class ConsoleServer:
         ctype = request.content_type
         if ctype != "application/json":
             raise RequestError(415, f"the body must be JSON (Content-Type: application/json), not {ctype or 'none'}")
-        _same_origin(request)
         raw = await request.read()
         try:
             return P.load_json(raw)
@@ -1065,6 +1063,8 @@ class ConsoleServer:
         async def errors(request: Any, handler: Callable[[Any], Any]) -> Any:
             try:
                 self._check_host(request)
+                if request.method != "GET" or request.path == "/ws":
+                    _same_origin(request)  # every route that acts, and the telemetry's WebSocket
                 return await handler(request)
             except RequestError as e:
                 return self._error_response(e.status, e.message)

@@ -387,13 +387,21 @@ def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
     for (status, body), want_status, fragment in cases:
         assert status == want_status, (status, body, fragment)
         assert fragment in body["error"], (body, fragment)
-    # a command from another origin is refused (a web page elsewhere cannot drive the wrist through the browser)
-    req = urllib.request.Request(con.url + "api/command", data=b'{"command": "enable"}', method="POST")
-    req.add_header("Content-Type", "application/json")
-    req.add_header("Origin", "http://example.invalid")
-    with pytest.raises(urllib.error.HTTPError) as e:
-        urllib.request.urlopen(req, timeout=10.0)
-    assert e.value.code == 403
+    # a request from another origin is refused on every route that acts, whatever its body: a web page
+    # elsewhere can neither drive the wrist through the browser nor stop the console's stream (a form or a
+    # "no-cors" fetch sends text/plain or a form's body without asking first)
+    for path in ("api/command", "api/move_cp", "api/servo_cp", "api/servo_cp/stop", "api/scenarios/step-response/run"):
+        for ctype, data in (
+            ("application/json", b'{"command": "enable"}'),
+            ("text/plain", b"x"),
+            ("application/x-www-form-urlencoded", b"a=b"),
+        ):
+            req = urllib.request.Request(con.url + path, data=data, method="POST")
+            req.add_header("Content-Type", ctype)
+            req.add_header("Origin", "http://example.invalid")
+            with pytest.raises(urllib.error.HTTPError) as e:
+                urllib.request.urlopen(req, timeout=10.0)
+            assert e.value.code == 403 and "another origin" in json.loads(e.value.read())["error"], (path, ctype)
     # nor may another site's page read the telemetry or take a browser's slot
     req = urllib.request.Request(con.url + "ws", headers={"Origin": "http://example.invalid"})
     with pytest.raises(urllib.error.HTTPError) as e:
