@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from wristctl.config.controller import TeleopConfig
-from wristctl.kinematics import direction_to_angles
+from wristctl.kinematics import angles_to_direction, direction_to_angles
 
 #: A gap in the master's samples (s) beyond which the filter's grid restarts instead of interpolating.
 MAX_GAP_S = 0.1
@@ -346,10 +346,15 @@ class MasterMapping:
         Scale, filter, stream rate, master timeout; rate devices' full-scale rate and deadband.
     scale : float, optional
         Overrides ``cfg.scale`` (the command line's --scale).
+    rate_hold_s : float, optional
+        A rate device's rate is held until its next sample, or for at most this long (s): for a device
+        that reports all the while it is deflected (a SpaceMouse), whose silence means it is gone.
+        None (default): until the next sample (a gamepad's events are its changes).
     """
 
-    def __init__(self, cfg: TeleopConfig, scale: float | None = None) -> None:
+    def __init__(self, cfg: TeleopConfig, scale: float | None = None, rate_hold_s: float | None = None) -> None:
         self.cfg = cfg
+        self.rate_hold_s = rate_hold_s
         self.scale = cfg.scale if scale is None else float(scale)
         if not 0.0 < self.scale <= 1.0:
             raise ValueError(f"scale must be in (0, 1], got {self.scale!r}")
@@ -398,7 +403,14 @@ class MasterMapping:
         self._master_t = t
         self._master_s = s
         if self.state is TeleopState.FOLLOWING:
-            self._filter_until(s, q_to_rotvec(q_mul(q, q_conj(self._m0))))
+            self._filter_until(s, self._swing_since_engage(q))
+
+    def _swing_since_engage(self, q: np.ndarray) -> np.ndarray:
+        """The master's rotation since engage without its roll about the captured tip axis, as a rotation
+        vector: what is filtered. The roll is taken out first: the rotation vector of a rotation that
+        rolls past 180 degrees flips, and a filter (or the grid's interpolation) across that flip would
+        swing the tip; the swing itself never reaches 180 degrees on this wrist."""
+        return q_to_rotvec(swing(q_mul(q, q_conj(self._m0)), self._d0))
 
     def _filter_until(self, s: float, r: np.ndarray) -> None:
         """Filter the grid points up to master time `s`, interpolating from the previous sample to (s, r)."""
@@ -462,9 +474,16 @@ class MasterMapping:
         """Advance to time `t` (the stream's tick): the goal to stream now, if any."""
         dt = 0.0 if self._last_step is None else max(0.0, t - self._last_step)
         self._last_step = t
-        if self._rate_mode and self._master is not None:
-            self._master = q_unit(q_mul(q_from_rotvec(self._rate * dt), self._master))
         self._events = []
+        if self._rate_mode and self._master is not None:
+            held = t - (self._master_t if self._master_t is not None else t)
+            if self.rate_hold_s is not None and held > self.rate_hold_s and any(self._rate):
+                self._rate = np.zeros(3)
+                self._events.append(
+                    f"rate device silent for {held * 1e3:.0f} ms while deflected: its rate is taken as zero, "
+                    "the wrist holds"
+                )
+            self._master = q_unit(q_mul(q_from_rotvec(self._rate * dt), self._master))
         self._supervise(t)
         goal: tuple[float, float] | None = None
         stamp: float | None = None
@@ -527,7 +546,10 @@ class MasterMapping:
     def _engage(self) -> None:
         assert self._master is not None and self._wrist is not None
         self._m0 = self._master.copy()
-        self._d0 = self._wrist.copy()
+        # from the clutch (or a release and press between two steps) the wrist is heading for the held
+        # goal: that is where it is to go on from, not where it lags behind on its way there
+        held = self._goal if self.state in (TeleopState.CLUTCHED, TeleopState.FOLLOWING) else None
+        self._d0 = np.asarray(angles_to_direction(*held)) if held is not None else self._wrist.copy()
         self.filter.reset()
         self._filtered = np.zeros(3)
         s0 = self._master_s if self._master_s is not None else 0.0
@@ -544,7 +566,7 @@ class MasterMapping:
     def _map(self) -> tuple[float, float]:
         assert self._master is not None
         if self._rate_mode:  # the integrated rate is a new sample at every step
-            r = self.filter(q_to_rotvec(q_mul(self._master, q_conj(self._m0))))
+            r = self.filter(self._swing_since_engage(self._master))
         else:
             r = self._filtered
         s = q_to_rotvec(swing(q_from_rotvec(r), self._d0)) * self.scale

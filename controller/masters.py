@@ -482,27 +482,35 @@ class TeleopRunner:
 def feed_device(
     runner: TeleopRunner, decoder: SpaceMouseDecoder | GamepadDecoder, inputs: Iterable[Any], stop: threading.Event
 ) -> None:
-    """Feed reports or events to a decoder and its state to the runner (a device reader's thread)."""
+    """Feed reports or events to a decoder and its state to the runner (a device reader's thread).
+
+    A SpaceMouse reports all the while its cap is deflected, so each of its reports hands the rate
+    on (the mapping's `rate_hold_s` then tells a silent device from a steady hand); a gamepad's
+    events are its changes, handed on as they change. However the input ends (its end, an error),
+    the operator is gone and the rate is zero."""
     last: DeviceState | None = None
-    for item in inputs:
-        if stop.is_set():
-            return
-        if isinstance(decoder, SpaceMouseDecoder):
-            if not item:
-                continue
-            decoder.feed(item)
-        else:
-            decoder.feed(*item)
-        s = decoder.state()
-        if last is None or s.present != last.present:
-            runner.push("present", s.present)
-        if last is None or s.clutch != last.clutch:
-            runner.push("clutch", s.clutch)
-        if last is None or s.rate != last.rate:
-            runner.push("rate", s.rate)
-        last = s
-    runner.push("present", False)  # the device went away
-    runner.push("rate", (0.0, 0.0, 0.0))
+    continuous = isinstance(decoder, SpaceMouseDecoder)
+    try:
+        for item in inputs:
+            if stop.is_set():
+                return
+            if isinstance(decoder, SpaceMouseDecoder):
+                if not item:
+                    continue
+                decoder.feed(item)
+            else:
+                decoder.feed(*item)
+            s = decoder.state()
+            if last is None or s.present != last.present:
+                runner.push("present", s.present)
+            if last is None or s.clutch != last.clutch:
+                runner.push("clutch", s.clutch)
+            if last is None or s.rate != last.rate or continuous:
+                runner.push("rate", s.rate)
+            last = s
+    finally:
+        runner.push("present", False)  # the device went away
+        runner.push("rate", (0.0, 0.0, 0.0))
 
 
 def paced(items: Iterable[tuple[Any, ...]], stop: threading.Event, speed: float = 1.0) -> Iterator[Any]:

@@ -330,6 +330,7 @@ def cmd_spacemouse(args: argparse.Namespace) -> int:
 
     def attach(runner: TeleopRunner, bus: Bus, stop: threading.Event) -> None:
         decoder = SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+        runner.mapping.rate_hold_s = cfg.master_timeout_s  # it reports all the while it is deflected
         if args.replay:
             _header, records = M.read_recording(args.replay)
             inputs = M.paced(M.spacemouse_reports(records), stop)

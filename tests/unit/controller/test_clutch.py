@@ -499,3 +499,90 @@ def test_presence_lost_and_back_between_two_steps_still_stops_and_needs_a_new_en
     m.clutch(c.t, False)
     m.clutch(c.t, True)
     assert c.run(0.1, lambda t: ry(5.0))[0][1].state is TeleopState.FOLLOWING
+
+
+@pytest.mark.parametrize("kind", ["bandstop", "lowpass", "one_euro", "none"])
+def test_a_master_rolling_about_its_own_axis_past_half_a_turn_does_not_move_the_tip(kind):
+    m = MasterMapping(teleop_cfg(kind), scale=1.0)
+    c = Clock(m, wrist=(0.0, 0.0, 1.0))
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    c.run(0.5, lambda t: ry(20.0 * min(1.0, max(0.0, t - 0.1) / 0.3)), follow_wrist=False)  # engaged at rest
+    settled = c.run(1.0, lambda t: ry(20.0), follow_wrist=False)[-1][1].goal  # the filter settles at the tilt
+    # then two whole turns about the master's own (tilted) tool axis: its axis, and so the tip's, stays put
+    t0 = c.t
+    out = c.run(4.0, lambda t: q_mul(ry(20.0), q_from_rotvec([0.0, 0.0, math.pi * (t - t0)])), follow_wrist=False)
+    tilted = angles_to_direction(*settled)
+    assert math.degrees(settled[0]) == pytest.approx(20.0, abs=0.5)
+    worst = max(angle(angles_to_direction(*s.goal), tilted) for _, s in out)
+    assert worst < 0.05, f"{kind}: the tip moved {worst:.2f} deg while the master only rolled"
+
+
+def test_the_clutch_back_in_goes_on_from_the_held_goal_while_the_wrist_still_lags_behind_it():
+    m = MasterMapping(teleop_cfg("bandstop"), scale=1.0)
+    c = Clock(m, wrist=(0.0, 0.0, 1.0))
+    m.master(0.0, [1, 0, 0, 0])
+    m.clutch(0.0, True)
+    c.run(40.0 / 300.0, lambda t: ry(min(40.0, 300.0 * t)), follow_wrist=False)  # fast: the wrist lags
+    c.run(0.02, lambda t: ry(40.0), follow_wrist=False)
+    for gap in (0.01, 0.0):  # released and pressed again 10 ms later, then within one step
+        held = c.run(1.0 / RATE, lambda t: ry(40.0), follow_wrist=False)[-1][1].goal
+        m.clutch(c.t, False)
+        if gap:
+            out = c.run(gap, lambda t: ry(40.0), follow_wrist=False)
+            assert out[0][1].state is TeleopState.CLUTCHED
+        m.clutch(c.t, True)
+        out = c.run(0.5, lambda t: ry(40.0), follow_wrist=False)  # the master at rest
+        assert out[0][1].state is TeleopState.FOLLOWING
+        m.wrist(c.t, (0.0, 0.0, 1.0))  # the measured tip, far behind: not where the stream goes on from
+        worst = max(angle(angles_to_direction(*s.goal), angles_to_direction(*held)) for _, s in out)
+        assert worst < 1e-6, f"gap {gap}: the goal left the held one by {worst:.3f} deg with the master at rest"
+
+
+def test_a_rate_device_that_falls_silent_while_deflected_stops_turning_the_wrist():
+    cfg = teleop_cfg()
+    m = MasterMapping(cfg, scale=0.5, rate_hold_s=cfg.master_timeout_s)
+    m.controller_ready(0.0, True)
+    m.operator_present(0.0, True)
+    m.wrist(0.0, [0, 0, 1])
+    m.rate(0.0, M.tilt_rate(1.0, 0.0, math.radians(20.0)))  # the last report: deflected, 20 deg/s
+    m.clutch(0.0, True)
+    steps = [m.step(k / RATE) for k in range(0, 251)]  # 1 s without a report
+    theta = [math.degrees(s.goal[0]) for s in steps]
+    events = [e for s in steps for e in s.events if "silent" in e]
+    assert len(events) == 1 and "rate is taken as zero" in events[0]
+    held = cfg.master_timeout_s * 20.0 * 0.5
+    assert theta[-1] == pytest.approx(held, abs=20.0 * 0.5 / RATE + 1e-9)  # turned for the hold only, then holds
+    assert theta[-1] == theta[-100]
+
+
+class _Pushes:
+    """What a device reader hands the teleoperation runner (its `push`), recorded."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, object]] = []
+
+    def push(self, kind: str, value: object, wall: float | None = None) -> None:
+        self.items.append((kind, value))
+
+
+def test_each_spacemouse_report_hands_its_rate_on_and_a_device_that_fails_leaves_the_operator_gone():
+    import struct
+    import threading
+
+    cfg = load_config().controller.teleop
+    tilted = bytes([2]) + struct.pack("<3h", 300, 0, 0)  # the cap held still, deflected: the same report
+    reports = [bytes([3, 1, 0])] + [tilted] * 20
+
+    def failing():
+        yield from reports
+        raise OSError("the device was unplugged")
+
+    out = _Pushes()
+    dec = M.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    with pytest.raises(OSError):
+        M.feed_device(out, dec, failing(), threading.Event())  # type: ignore[arg-type]
+    rates = [v for k, v in out.items if k == "rate"]
+    assert len(rates) == 1 + 20 + 1  # the button report, every rotation report, and the zero at the end
+    assert all(r == rates[1] and any(r) for r in rates[1:-1])
+    assert out.items[-2:] == [("present", False), ("rate", (0.0, 0.0, 0.0))]
