@@ -48,6 +48,10 @@ DISABLE_STOP_TIMEOUT_S = 1.0
 HALTED_MM_S = 1e-3
 #: Two clock readings this close are one instant (s): far below a tick, far above a double's rounding.
 _CLOCK_EPS_S = 1e-9
+#: A homed axis measured further than this beyond its joint limit (mm) is where no screw can be (the
+#: limit switches and hard stops are closer, and the setpoint never passes the limit): FAULT, as a sensor
+#: or drive fault, whatever the drive says.
+MEASURED_MARGIN_MM = 0.5
 
 
 @dataclass(frozen=True)
@@ -318,8 +322,11 @@ class ControllerCore:
         self.setpoint = sp
 
     def _follow_backend(self, now: float, st: MotorState) -> None:
+        impossible = self._impossible(st)
         if st.lifecycle is Lifecycle.FAULT:
             self._enter_fault(st.fault_text or "motor fault", now)
+        elif impossible is not None:
+            self._enter_fault(impossible, now)
         elif self.state in POWERED and st.lifecycle is Lifecycle.DISABLED:
             self._stop_motion_flags()
             self._transition(Event.DRIVE_OFF, None, now)
@@ -333,6 +340,20 @@ class ControllerCore:
             elif now - self.homing_since > self.c.homing_timeout_s:
                 self._enter_fault(f"homing did not finish within {self.c.homing_timeout_s} s", now)
         self.homed = self.homed and st.homed
+
+    def _impossible(self, st: MotorState) -> str | None:
+        """Why the measured position cannot be a position of the screws, if it cannot (homed axes only:
+        before homing, encoder coordinates start wherever the screw was at power-on)."""
+        if not st.homed:
+            return None
+        for i in range(2):
+            p = st.position[i]
+            if not abs(p) <= self.limits[i] + MEASURED_MARGIN_MM:
+                return (
+                    f"axis {i + 1}: measured position {p!r} mm is beyond the joint limit +/-{self.limits[i]:g} mm "
+                    f"by more than {MEASURED_MARGIN_MM:g} mm, where the screw cannot be: a sensor or drive fault"
+                )
+        return None
 
     # ----------------------------------------------------------- commands
     def _handle(self, now: float, inc: Incoming) -> None:
@@ -524,6 +545,10 @@ class ControllerCore:
         elif c == "reset":
             if s is not S.FAULT:
                 self.error(name, f"reset ignored: state is {s}, not FAULT")
+                return
+            impossible = self._impossible(self.measured) if self.measured is not None else None
+            if impossible is not None:
+                self.error(name, f"reset refused: {impossible}; staying in FAULT")
                 return
             status = self.backend.reset()
             if not status.ok:

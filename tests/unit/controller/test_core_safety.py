@@ -284,3 +284,35 @@ def test_the_setpoint_follows_a_homing_so_pausing_or_disabling_it_makes_no_jump(
         assert h.core.state == "DISABLED"
     else:
         assert h.core.state == "PAUSED" and not h.core.homed
+
+
+@pytest.mark.parametrize("state", ["ENABLED", "PAUSED", "DISABLED"])
+def test_a_homed_axis_measured_where_no_screw_can_be_is_a_fault_until_the_reading_is_possible_again(ready, state):
+    h = ready
+    if state == "PAUSED":
+        h.send(P.STATE_COMMAND, {"command": "pause"})
+    elif state == "DISABLED":
+        h.send(P.STATE_COMMAND, {"command": "disable"})
+    h.step(5)
+    assert h.core.state == state
+    n = len(h.out)
+    h.backend.inject_encoder_noise(0, 100_000.0)  # about 12 mm standard deviation: readings far past the stops
+    for _ in range(200):
+        h.step()
+        if h.core.state == "FAULT":
+            break
+    assert h.core.state == "FAULT" and "where the screw cannot be" in (h.core.fault or "")
+    assert sum("where the screw cannot be" in e for e in h.errors(n)) == 1
+    measured = [m["position"] for _, name, m in h.out[n:] if name == P.MEASURED_JS]
+    beyond = [p for p in measured if max(abs(x) for x in p) > 3.0 + 0.5]
+    assert len(beyond) <= 1  # at most the reading that faulted it is published
+    # reset is refused while the readings stay impossible, and clears the fault once they are possible
+    k = len(h.out)
+    h.send(P.STATE_COMMAND, {"command": "reset"})
+    h.step(20)
+    assert h.core.state == "FAULT" and all(m["state"] == "FAULT" for m in h.states()[-3:])
+    assert any(e.startswith("reset refused: axis 1: measured position") for e in h.errors(k))
+    h.backend.inject_encoder_noise(0, 0.0)
+    h.send(P.STATE_COMMAND, {"command": "reset"})
+    h.step(5)
+    assert h.core.state == "DISABLED"
