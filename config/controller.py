@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from wristctl.config.errors import ConfigError
 from wristctl.config.reader import Section, read_toml
@@ -162,9 +163,35 @@ class ControllerConfig:
 def load_controller(path: Path) -> ControllerConfig:
     """Load and validate ``controller.toml``."""
     top = read_toml(path)
-    model = top.string("model", choices=("inconstant", "constant", "fitted"))
+    cfg = ControllerConfig(
+        **_settings(top),
+        motion=_motion(top.section("motion")),
+        zenoh=_zenoh(top.section("zenoh")),
+        teleop=_teleop(top.section("teleop")),
+        realtime=_realtime(top.section("realtime")),
+        tip_feedback=_tip_feedback(top.section("tip_feedback")),
+    )
+    top.finish()
+    return cfg
+
+
+#: The fields of ControllerConfig that are tables of their own in controller.toml.
+_TABLES = ("motion", "zenoh", "teleop", "realtime", "tip_feedback")
+
+
+def check_controller(c: ControllerConfig, source: str = "--set") -> None:
+    """Check settings made in code (the overrides of a run or a sweep) as controller.toml's are checked;
+    ConfigError naming `source`, the key and the value."""
+    top = Section({f.name: getattr(c, f.name) for f in fields(c) if f.name not in _TABLES}, source, "controller")
+    _settings(top)
+    top.finish()
+    _motion(Section({k: list(v) for k, v in asdict(c.motion).items()}, source, "controller.motion"))
+
+
+def _settings(top: Section) -> dict[str, Any]:
+    """controller.toml's top-level settings, each checked; the loop rate bounds the feedback rate and the parse budget."""
     rate = top.number("rate_hz", positive=True, maximum=10000.0)
-    feedback = top.number("feedback_rate_hz", positive=True)
+    feedback = top.number("feedback_rate_hz", minimum=1.0)
     if feedback > rate:
         raise ConfigError(f"{top.where('feedback_rate_hz')}: {feedback!r} Hz exceeds the loop rate {rate!r} Hz")
     budget = top.number("parse_budget_s", positive=True)
@@ -172,14 +199,32 @@ def load_controller(path: Path) -> ControllerConfig:
         raise ConfigError(
             f"{top.where('parse_budget_s')}: {budget!r} s is not shorter than the loop period {1.0 / rate!r} s"
         )
-    m = top.section("motion")
+    return {
+        "model": top.string("model", choices=("inconstant", "constant", "fitted")),
+        "rate_hz": rate,
+        "feedback_rate_hz": feedback,
+        "state_rate_hz": top.number("state_rate_hz", positive=True),
+        "stats_rate_hz": top.number("stats_rate_hz", positive=True),
+        "command_timeout_s": top.number("command_timeout_s", positive=True),
+        "late_tick_s": top.number("late_tick_s", positive=True),
+        "homing_timeout_s": top.number("homing_timeout_s", positive=True),
+        "max_payload_bytes": top.integer("max_payload_bytes", minimum=64, maximum=65536),
+        "parse_budget_s": budget,
+        "errors_per_second": top.integer("errors_per_second", minimum=1),
+    }
+
+
+def _motion(m: Section) -> MotionLimits:
     motion = MotionLimits(
         max_velocity=m.numbers("max_velocity", 2, positive=True),  # type: ignore[arg-type]
         max_acceleration=m.numbers("max_acceleration", 2, positive=True),  # type: ignore[arg-type]
         max_jerk=m.numbers("max_jerk", 2, positive=True),  # type: ignore[arg-type]
     )
     m.finish()
-    z = top.section("zenoh")
+    return motion
+
+
+def _zenoh(z: Section) -> ZenohSettings:
     mode = z.string("mode", choices=("peer", "client", "router"))
     prefix = z.string("prefix")
     if not prefix or any(c in prefix for c in "*$?#") or prefix.startswith("/") or prefix.endswith("/"):
@@ -192,23 +237,4 @@ def load_controller(path: Path) -> ControllerConfig:
         multicast_scouting=z.boolean("multicast_scouting"),
     )
     z.finish()
-    cfg = ControllerConfig(
-        model=model,
-        rate_hz=rate,
-        feedback_rate_hz=feedback,
-        state_rate_hz=top.number("state_rate_hz", positive=True),
-        stats_rate_hz=top.number("stats_rate_hz", positive=True),
-        command_timeout_s=top.number("command_timeout_s", positive=True),
-        late_tick_s=top.number("late_tick_s", positive=True),
-        homing_timeout_s=top.number("homing_timeout_s", positive=True),
-        max_payload_bytes=top.integer("max_payload_bytes", minimum=64, maximum=65536),
-        parse_budget_s=budget,
-        errors_per_second=top.integer("errors_per_second", minimum=1),
-        motion=motion,
-        zenoh=zs,
-        teleop=_teleop(top.section("teleop")),
-        realtime=_realtime(top.section("realtime")),
-        tip_feedback=_tip_feedback(top.section("tip_feedback")),
-    )
-    top.finish()
-    return cfg
+    return zs

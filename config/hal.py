@@ -3,7 +3,7 @@ and the CANopen CiA 402 drives' (``[canopen]``)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -153,7 +153,7 @@ def parse_sim(s: Section) -> SimDriveConfig:
         following_error_time_s=s.number("following_error_time_s", positive=True),
         watchdog_timeout_s=s.number("watchdog_timeout_s", positive=True),
         homing_speed=s.number("homing_speed", positive=True),
-        substep_s=s.number("substep_s", positive=True, maximum=0.01),
+        substep_s=s.number("substep_s", minimum=1e-5, maximum=0.01),  # at most 100 sub-steps a millisecond
         initial_position=s.numbers("initial_position", 2),  # type: ignore[arg-type]
         seed=s.integer("seed", minimum=0),
     )
@@ -164,6 +164,13 @@ def parse_sim(s: Section) -> SimDriveConfig:
         )
     s.finish()
     return cfg
+
+
+def check_sim(sim: SimDriveConfig, source: str = "--set") -> None:
+    """Check a simulated drive's settings made in code (the overrides of a run or a sweep) as hal.toml's
+    ``[sim]`` is checked; ConfigError naming `source`, the key and the value."""
+    data = {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(sim).items()}
+    parse_sim(Section(data, source, "hal.sim"))
 
 
 def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:

@@ -44,6 +44,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from wristctl.config import Config, ConfigError, load_config
+from wristctl.config.controller import check_controller
+from wristctl.config.hal import check_sim
 from wristctl.controller import protocol as P
 from wristctl.controller.core import ControllerCore, Incoming
 from wristctl.controller.inbox import RINGS, Inbox
@@ -499,15 +501,21 @@ class Setup:
     tracker_noise_deg: float = 0.0
 
 
-#: operator.KEY -> (Operator field, conversion of the value given)
-_OPERATOR: dict[str, tuple[str, Callable[[Any], float]]] = {
-    "rate_hz": ("rate_hz", float),
-    "jitter_s": ("jitter_s", float),
-    "tremor_hz": ("tremor_hz", float),
-    "tremor_amplitude_deg": ("tremor_amplitude", lambda v: math.radians(float(v))),
-    "seed": ("seed", int),
-    "delay_s": ("delay_s", float),
-    "delay_jitter_s": ("delay_jitter_s", float),
+def _seed(v: Any) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**63:
+        raise ValueError
+    return v
+
+
+#: operator.KEY -> (Operator field, conversion of the value given, largest value)
+_OPERATOR: dict[str, tuple[str, Callable[[Any], float], float]] = {
+    "rate_hz": ("rate_hz", float, 5000.0),
+    "jitter_s": ("jitter_s", float, 1.0),
+    "tremor_hz": ("tremor_hz", float, 1000.0),
+    "tremor_amplitude_deg": ("tremor_amplitude", lambda v: math.radians(float(v)), math.radians(90.0)),
+    "seed": ("seed", _seed, 2.0**63),
+    "delay_s": ("delay_s", float, 1.0),
+    "delay_jitter_s": ("delay_jitter_s", float, 1.0),
 }
 
 
@@ -583,6 +591,8 @@ def apply_overrides(
             plant = str(value)
         elif key in ("tracker.noise_mm", "tracker.noise_deg"):
             x = _coerce(key, 0.0, value)
+            if not 0.0 <= x <= (1.0 if key.endswith("mm") else 10.0):
+                raise ConfigError(f"--set {key}={value!r}: out of range [0, {1.0 if key.endswith('mm') else 10.0:g}]")
             if key.endswith("mm"):
                 tracker_noise_mm = x
             else:
@@ -601,13 +611,16 @@ def apply_overrides(
         elif parts[0] == "operator" and len(parts) == 2:
             if parts[1] not in _OPERATOR:
                 raise ConfigError(f"--set {key}: unknown operator key (known: {', '.join(sorted(_OPERATOR))})")
-            fld, conv = _OPERATOR[parts[1]]
+            fld, conv, largest = _OPERATOR[parts[1]]
             try:
                 x = conv(parse_value(value))
-            except (TypeError, ValueError):
-                raise ConfigError(f"--set {key}={value!r}: not a number") from None
-            if not (math.isfinite(x) and x >= 0) or (fld == "rate_hz" and not 0 < x <= 5000):
-                raise ConfigError(f"--set {key}={value!r}: out of range")
+            except (TypeError, ValueError, OverflowError):
+                what = "not a non-negative integer" if fld == "seed" else "not a number"
+                raise ConfigError(f"--set {key}={value!r}: {what}") from None
+            if not 0 <= x <= largest or (fld == "rate_hz" and not x > 0):
+                raise ConfigError(
+                    f"--set {key}={value!r}: out of range ({'(0' if fld == 'rate_hz' else '[0'}, {largest:g}])"
+                )
             field_value: dict[str, Any] = {fld: x}  # a field named at run time
             op = replace(op, **field_value)
         else:
@@ -615,19 +628,8 @@ def apply_overrides(
                 f"--set {key}: unknown key (model, plant, controller.KEY, motion.KEY, hal.sim.KEY, "
                 "operator.KEY, tracker.noise_mm, tracker.noise_deg)"
             )
-    for name in (
-        "rate_hz",
-        "feedback_rate_hz",
-        "state_rate_hz",
-        "stats_rate_hz",
-        "command_timeout_s",
-        "homing_timeout_s",
-        "parse_budget_s",
-    ):
-        if not getattr(c, name) > 0:
-            raise ConfigError(f"controller.{name} = {getattr(c, name)!r}: must be positive")
-    if c.feedback_rate_hz > c.rate_hz:
-        raise ConfigError(f"controller.feedback_rate_hz {c.feedback_rate_hz!r} exceeds the loop rate {c.rate_hz!r}")
+    check_controller(c)  # the rules of controller.toml and hal.toml: a --set may not pass what a file may not
+    check_sim(hal.sim)
     if plant not in ("motors", "twin"):
         raise ConfigError(f"plant: {plant!r} is neither motors nor twin")
     cfg = replace(cfg, controller=c, hal=hal)

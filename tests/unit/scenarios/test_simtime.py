@@ -163,6 +163,17 @@ def test_overrides_change_the_configuration_and_the_operator_and_refuse_what_is_
         ({"operator.colour": 1}, "unknown operator"),
         ({"nothing": 1}, "unknown key"),
         ({"controller.feedback_rate_hz": 5000}, "exceeds"),
+        # what controller.toml and hal.toml refuse, a --set refuses with the same rule, naming key and value
+        ({"controller.rate_hz": "99999999999999999999999999999"}, "controller.rate_hz: 1e.29 is above the maximum"),
+        ({"controller.rate_hz": "1e9"}, "controller.rate_hz: 1000000000.0 is above"),
+        ({"controller.errors_per_second": -5}, "controller.errors_per_second: -5 is below the minimum 1"),
+        ({"controller.feedback_rate_hz": 1e-9}, "controller.feedback_rate_hz: 1e-09 is below the minimum"),
+        ({"hal.sim.max_velocity": -5}, "hal.sim.max_velocity: must be positive, got -5.0"),
+        ({"hal.sim.substep_s": 1e-12}, "hal.sim.substep_s: 1e-12 is below the minimum"),
+        ({"tracker.noise_mm": -1}, "tracker.noise_mm=-1: out of range"),
+        ({"operator.seed": "true"}, "operator.seed='true': not a non-negative integer"),
+        ({"operator.seed": "1e30"}, "operator.seed='1e30': not a non-negative integer"),
+        ({"operator.delay_s": "1e9"}, "operator.delay_s='1e9': out of range"),
     ]:
         with pytest.raises(ConfigError, match=why):
             apply_overrides(cfg, sc, bad)
