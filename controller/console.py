@@ -440,6 +440,7 @@ class ConsoleServer:
         self._servo_lock = threading.Lock()
         self._servo_target: tuple[float, float] | None = None
         self._servo_until = 0.0
+        self._servo_dropped: tuple[tuple[float, float], str] | None = None  # a target the controller's state ended
         self._servo_status: dict[str, Any] = {"streaming": False, "target": None, "why": "off"}
         self._servo_wake = threading.Event()
         self.runs: dict[str, ScenarioRun] = {}
@@ -582,6 +583,15 @@ class ConsoleServer:
                 self.client.servo_cp(theta=target[0], phi=target[1])
             if streaming != (why is None):
                 streaming = why is None
+                if not streaming and target is not None and now < until:
+                    # ended by the controller's state (or a scenario), not by the page: the target is dropped,
+                    # and only a new one starts a stream again; the page's renewals of this one are refused
+                    with self._servo_lock:
+                        if self._servo_target == target:
+                            self._servo_target, self._servo_until = None, 0.0
+                            self._servo_dropped = (target, why or "")
+                    why = f"{why}: the target is dropped; pick one again to stream"
+                    target = None
                 self.book.add(
                     "info", "console", "servo_cp stream started" if streaming else f"servo_cp stream stopped: {why}"
                 )
@@ -601,11 +611,20 @@ class ConsoleServer:
             self._stop.wait(max(0.0, nxt - time.monotonic()))
 
     def set_servo(self, goal: dict[str, Any] | None) -> None:
+        """Stream `goal` while it is renewed (None: stop). RequestError 409 for the renewal of a target whose
+        stream the controller's state ended: the wrist must not set off again by itself once it is ready."""
         with self._servo_lock:
             if goal is None:
                 self._servo_target, self._servo_until = None, 0.0
             else:
-                self._servo_target = (goal["theta"], goal["phi"])
+                target = (goal["theta"], goal["phi"])
+                if self._servo_dropped is not None and self._servo_dropped[0] == target:
+                    raise RequestError(
+                        409,
+                        f"the servo stream to this target stopped ({self._servo_dropped[1]}): pick a target again",
+                    )
+                self._servo_dropped = None
+                self._servo_target = target
                 self._servo_until = time.monotonic() + SERVO_LEASE_S
         self._servo_wake.set()
 

@@ -564,7 +564,10 @@
       send();
     });
     // the console streams a servo target only while the page renews it (its lease): closing the page stops it
-    setInterval(() => mode() === "servo" && target.set && post("/api/servo_cp", goalOf()), 250);
+    // a renewal refused (the controller's state ended the stream): renewing stops until the next pick
+    setInterval(() => {
+      if (mode() === "servo" && target.set) post("/api/servo_cp", goalOf()).then((ok) => ok || (target.set = false));
+    }, 250);
   }
 
   // ------------------------------------------------------------ scenarios

@@ -419,3 +419,56 @@ def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
     status, body = post("api/command", {"command": "enable"})
     assert status == 202 and body == {"sent": "enable"}
     assert con.stop() == 0
+
+
+def test_a_servo_stream_the_controllers_state_ended_does_not_set_off_again_once_it_is_ready(
+    controller, client_of, console
+):
+    """Another operator disables the wrist while a page streams; after enable and home the page's renewals of its
+    old target must not move the wrist: only a new target starts a stream."""
+    import threading
+
+    _, endpoint = controller
+    con = console(endpoint)
+    other = client_of(endpoint)
+    other.enable()
+    other.home()
+    stop = threading.Event()
+    answered = threading.Condition()
+    answers: list[int] = []
+    target = {"theta": math.radians(20.0), "phi": 0.0}
+
+    def page() -> None:  # a page in servo mode renews its target every 250 ms, as console.js does
+        while not stop.is_set():
+            status = con.request("POST", "api/servo_cp", json.dumps(target).encode())[0]
+            with answered:
+                answers.append(status)
+                answered.notify_all()
+            stop.wait(0.25)
+
+    def theta_near(deg: float, tol: float):
+        return lambda m: abs(math.degrees(m["theta"]) - deg) < tol
+
+    th = threading.Thread(target=page, daemon=True)
+    th.start()
+    try:
+        other.wait_for(P.MEASURED_CP, theta_near(20.0, 0.5), 15.0)
+        other.disable()
+        with answered:
+            n = len(answers)
+        other.enable()
+        other.home()
+        with answered:  # two seconds of renewals after it is ready again
+            assert answered.wait_for(lambda: len(answers) >= n + 8, 15.0), answers[n:]
+            after = answers[n + 2 :]
+        assert set(after) == {409}, after
+        theta = math.degrees(other.latest(P.MEASURED_CP).value["theta"])
+        assert theta < 1.0, f"the wrist set off again by itself to theta {theta:.1f} deg"
+    finally:
+        stop.set()
+        th.join(5.0)
+    # a new target is a new stream
+    status, _ = con.request("POST", "api/servo_cp", json.dumps({"theta": math.radians(10.0), "phi": 0.0}).encode())
+    assert status == 202
+    other.wait_for(P.MEASURED_CP, theta_near(10.0, 1.0), 15.0)
+    assert con.stop() == 0
