@@ -84,6 +84,9 @@ MAX_BODY = 4096
 MAX_BROWSERS = 16
 #: Frames sent to a page before it says it applied them: beyond, it is sent nothing until it does (then the newest).
 MAX_INFLIGHT = 2
+#: With all MAX_BROWSERS slots taken, a page that has applied no frame for this long (s) while frames waited for
+#: it gives its slot to a new one: a stuck or silent socket holds no page out.
+STALE_S = 5.0
 #: Points of each disk face drawn.
 DISK_SEGMENTS = 24
 USERS = ("operator", "monitor")
@@ -383,13 +386,18 @@ def parse_goal(body: Any) -> dict[str, Any]:
     )
 
 
-@dataclass
+@dataclass(eq=False)  # one per socket, kept in a set by identity
 class _Browser:
     """One page's WebSocket: the last frame sent to it, and the frames it has not yet said it applied."""
 
     seen: int = -1
     inflight: int = 0
     sent: int = 0
+    acked: float = field(default_factory=time.monotonic)  # when it last applied a frame (or connected)
+    evicted: bool = False
+
+    def stale(self, now: float) -> bool:
+        return self.inflight >= MAX_INFLIGHT and now - self.acked > STALE_S
 
 
 class ConsoleServer:
@@ -452,7 +460,7 @@ class ConsoleServer:
         self._cond: asyncio.Condition | None = None
         self._frame_json = "null"
         self._version = 0
-        self._browsers = 0
+        self._pages: set[_Browser] = set()  # the pages connected (their WebSockets)
         self.frames_built = 0
         self._scene_key: tuple[Any, ...] | None = None
         self._scene: dict[str, Any] | None = None
@@ -824,7 +832,7 @@ class ConsoleServer:
                 nxt = loop.time() + period
             await asyncio.sleep(max(0.0, nxt - loop.time()))
             self.book.flush()
-            if self._browsers == 0:
+            if not self._pages:
                 continue
             try:
                 frame = json.dumps(self.build_frame(), separators=(",", ":"), allow_nan=False)
@@ -879,15 +887,31 @@ class ConsoleServer:
     async def _ws(self, request: Any) -> Any:
         from aiohttp import WSMsgType, web
 
-        if self._browsers >= MAX_BROWSERS:
-            raise RequestError(503, f"{MAX_BROWSERS} browsers are connected already")
-        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_BODY)
-        await ws.prepare(request)
-        self._browsers += 1
         assert self._cond is not None
-
-        browser = _Browser()
         cond = self._cond
+        if len(self._pages) >= MAX_BROWSERS:
+            now = time.monotonic()
+            stale = [b for b in self._pages if b.stale(now) and not b.evicted]
+            if not stale:
+                raise RequestError(503, f"{MAX_BROWSERS} browsers are connected already")
+            oldest = min(stale, key=lambda b: b.acked)
+            oldest.evicted = True  # its own task closes its socket
+            self._pages.discard(oldest)
+            self.book.add(
+                "warning",
+                "console",
+                f"a page that applied no frame for {now - oldest.acked:.0f} s gave its slot to a new one",
+            )
+            async with cond:
+                cond.notify_all()
+        ws = web.WebSocketResponse(heartbeat=10.0, max_msg_size=MAX_BODY)
+        browser = _Browser()
+        self._pages.add(browser)
+        try:
+            await ws.prepare(request)
+        except BaseException:
+            self._pages.discard(browser)
+            raise
 
         async def read() -> None:
             # control frames (close, pong) are handled while receiving; "ack" says the page has applied a frame
@@ -897,6 +921,7 @@ class ConsoleServer:
                 if msg.type == WSMsgType.TEXT and msg.data == "ack":
                     async with cond:
                         browser.inflight = max(0, browser.inflight - 1)
+                        browser.acked = time.monotonic()
                         cond.notify_all()
 
         reader = asyncio.get_running_loop().create_task(read())
@@ -907,7 +932,7 @@ class ConsoleServer:
                     await cond.wait_for(functools.partial(self._news, browser, reader))
                     browser.seen, frame = self._version, self._frame_json
                     browser.inflight += 1
-                if self._stop.is_set() or reader.done():
+                if self._stop.is_set() or reader.done() or browser.evicted:
                     break
                 new_rows, rows = self.telemetry.rows.since(rows)
                 new_loop, loop_i = self.telemetry.loop.since(loop_i)
@@ -928,7 +953,7 @@ class ConsoleServer:
         except (ConnectionError, RuntimeError, asyncio.CancelledError):
             pass  # the browser went away
         finally:
-            self._browsers -= 1
+            self._pages.discard(browser)
             reader.cancel()
             if not ws.closed:
                 await ws.close()
@@ -939,7 +964,7 @@ class ConsoleServer:
         all but MAX_INFLIGHT of those sent (a slow page gets fewer frames, each the newest, never a backlog in
         the sockets), a stop, or its socket closed."""
         fresh = self._version != browser.seen and browser.inflight < MAX_INFLIGHT
-        return fresh or self._stop.is_set() or reader.done()
+        return fresh or self._stop.is_set() or reader.done() or browser.evicted
 
     def _operator(self) -> WristClient:
         if self.user != "operator":

@@ -472,3 +472,55 @@ def test_a_servo_stream_the_controllers_state_ended_does_not_set_off_again_once_
     assert status == 202
     other.wait_for(P.MEASURED_CP, theta_near(10.0, 1.0), 15.0)
     assert con.stop() == 0
+
+
+def test_sockets_that_never_apply_a_frame_give_their_slots_to_a_new_page(inproc, console):
+    """All MAX_BROWSERS slots taken by sockets that never acknowledge a frame: a new page is refused only until
+    the oldest of them has been silent STALE_S, then it takes that one's slot and is sent frames."""
+    import asyncio
+
+    import aiohttp
+
+    from wristctl.controller.console import MAX_BROWSERS, MAX_INFLIGHT, STALE_S
+
+    _, endpoint = inproc
+    con = console(endpoint)
+    ws_url = con.url + "ws"
+
+    async def main() -> None:
+        async with aiohttp.ClientSession() as s:
+            hogs = [await s.ws_connect(ws_url) for _ in range(MAX_BROWSERS)]
+            got = [0] * MAX_BROWSERS
+            every = asyncio.Event()
+
+            async def drain(k: int) -> None:  # reads (so the console's pings are answered), never acknowledges
+                async for msg in hogs[k]:
+                    if msg.type == aiohttp.WSMsgType.TEXT:
+                        got[k] += 1
+                        if min(got) >= MAX_INFLIGHT:
+                            every.set()
+
+            drains = [asyncio.create_task(drain(k)) for k in range(MAX_BROWSERS)]
+            await asyncio.wait_for(every.wait(), 20.0)  # each is sent MAX_INFLIGHT frames, then nothing
+            t_full = asyncio.get_running_loop().time()
+            with pytest.raises(aiohttp.WSServerHandshakeError) as e:
+                await s.ws_connect(ws_url)
+            assert e.value.status == 503
+            await asyncio.sleep(max(0.0, t_full + STALE_S + 0.5 - asyncio.get_running_loop().time()))
+            page = await s.ws_connect(ws_url)  # a slot is given up for it
+            for _ in range(3):  # and it is sent frames as it applies them
+                assert (await asyncio.wait_for(page.receive(), 10.0)).type == aiohttp.WSMsgType.TEXT
+                await page.send_str("ack")
+            done, _ = await asyncio.wait(drains, timeout=2.0)
+            assert len(done) == 1 and sum(w.closed for w in hogs) == 1  # the one whose slot it took, closed
+            assert max(got) == MAX_INFLIGHT
+            for w in [*hogs, page]:
+                await w.close()
+            await asyncio.gather(*drains, return_exceptions=True)
+
+    # in a thread of its own: the browser tests' Playwright keeps an event loop running on this one
+    import concurrent.futures
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pool.submit(asyncio.run, main()).result(timeout=120.0)
+    assert con.stop() == 0
