@@ -300,8 +300,8 @@ class ZenohMaster:
     """Subscribes to a CRTK master's keys and hands their samples to `inbox` (on zenoh's threads).
 
     `inbox(kind, value, wall_stamp)` gets ("orientation", [w, x, y, z]), ("present", bool) or
-    ("clutch", bool). With `invert_clutch`, a clutch value of true means released (a dVRK
-    clutch pedal: pressed frees the master).
+    ("clutch", bool), and ("refused", why) for a sample that could not be read. With `invert_clutch`,
+    a clutch value of true means released (a dVRK clutch pedal: pressed frees the master).
     """
 
     def __init__(
@@ -312,12 +312,13 @@ class ZenohMaster:
         self.last_bad = ""
 
         def guard(fn: Callable[[bytes], None]) -> Callable[[str, bytes], None]:
-            def cb(_key: str, payload: bytes) -> None:
+            def cb(key: str, payload: bytes) -> None:
                 try:
                     fn(payload)
-                except (ValueError, TypeError, KeyError) as e:  # a bad sample is counted and skipped
+                except (ValueError, TypeError, KeyError) as e:  # a bad sample is skipped, counted and said
                     self.bad += 1
-                    self.last_bad = str(e)
+                    self.last_bad = f"{key}: {type(e).__name__}: {str(e)[:160]}"
+                    inbox("refused", self.last_bad, None)
 
             return cb
 
@@ -381,6 +382,10 @@ class TeleopRunner:
         self.events: list[tuple[float, str, str]] = []  # (monotonic, state, message)
         self._state_seen: tuple[Any, ...] | None = None
         self._state_changed_stamp = -math.inf
+        self.refused = 0  # master samples refused (unreadable, or refused by the mapping), all told
+        self._refused_new = 0  # ... since they were last said
+        self._refused_last = ""
+        self._refused_said = -math.inf
 
     def push(self, kind: str, value: Any, wall: float | None = None) -> None:
         with self._lock:
@@ -392,7 +397,9 @@ class TeleopRunner:
         m = self.mapping
         for kind, value, t, wall in pending:
             try:
-                if kind == "orientation":
+                if kind == "refused":
+                    self._refuse(str(value))
+                elif kind == "orientation":
                     stamp = wall if wall is not None else time.time() - (time.monotonic() - t)
                     m.master(t, value, sampled=stamp)
                     self._master_wall = stamp
@@ -403,7 +410,18 @@ class TeleopRunner:
                 elif kind == "clutch":
                     m.clutch(t, value)
             except ValueError as e:
-                log.warning("%s: %s sample refused: %s", self.source, kind, e)
+                self._refuse(f"{kind}: {e}")
+
+    def _refuse(self, why: str) -> None:
+        self.refused += 1
+        self._refused_new += 1
+        self._refused_last = why
+
+    def _say_refused(self, now: float) -> None:
+        """The samples refused since the last time, said at most once a second (a flood costs one line)."""
+        if self._refused_new and now - self._refused_said >= 1.0:
+            n, self._refused_new, self._refused_said = self._refused_new, 0, now
+            self.report(self.mapping.state, f"{n} master sample(s) refused, the last: {self._refused_last}")
 
     def _feedback(self, now: float) -> None:
         c, m = self.client, self.mapping
@@ -427,6 +445,7 @@ class TeleopRunner:
     def tick(self, now: float) -> Step:
         """One step of the stream at monotonic time `now` (`run` calls it on absolute deadlines)."""
         self._drain()
+        self._say_refused(now)
         self._feedback(now)
         step = self.mapping.step(now)
         if step.goal is not None:

@@ -478,3 +478,22 @@ def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_co
         f"phi {math.degrees(end['phi']):.2f} deg"
     )
     assert abs(math.degrees(end["theta"]) - expect) < 1.0 and abs(end["phi"]) < math.radians(2.0)
+
+
+def test_master_samples_that_cannot_be_read_are_said_on_teleop_status_with_their_count(rig):
+    _client, _rec, master = rig
+    t = time.monotonic()
+    for payload in (b"{not json", b'{"orientation": [0, 0, 0, 0]}', b'{"orientation": "up"}'):
+        master.bus.put(f"{MASTER}/measured_cp", payload)
+    master.bus.put(f"{MASTER}/clutch", b'{"value": 3}')
+
+    def said() -> list[str]:
+        return [m["message"] for ts, m in master.status if ts > t and "master sample(s) refused" in m["message"]]
+
+    deadline = time.monotonic() + 10.0
+    with master.cond:  # every one counted, said at most once a second (a flood costs a line a second)
+        while sum(int(m.split()[0]) for m in said()) < 4:
+            assert master.cond.wait(max(0.0, deadline - time.monotonic())), said()
+        messages = said()
+    assert len(messages) <= 2, messages
+    assert any("clutch" in m for m in messages) or any("measured_cp" in m for m in messages), messages
