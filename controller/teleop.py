@@ -262,12 +262,20 @@ def _teleop_options(p: argparse.ArgumentParser) -> None:
 
 
 def _teleop_config(args: argparse.Namespace) -> TeleopConfig:
-    cfg = load_config().controller.teleop
+    c = load_config().controller
+    cfg = c.teleop
     if args.filter is not None:
         cfg = dataclasses.replace(cfg, filter=dataclasses.replace(cfg.filter, kind=args.filter))
     if args.rate is not None:
         if not 0 < args.rate <= 2000 or cfg.filter.stopband_hz[1] >= args.rate / 2:
             raise SystemExit(f"wristctl: --rate {args.rate} is not a usable stream rate")
+        if 1.0 / args.rate > c.command_timeout_s / 2:
+            # one late or lost sample would then trip the controller's watchdog
+            raise SystemExit(
+                f"wristctl: --rate {args.rate}: a period of {1e3 / args.rate:.0f} ms is more than half the "
+                f"controller's command_timeout_s ({c.command_timeout_s * 1e3:.0f} ms); use at least "
+                f"{2.0 / c.command_timeout_s:g} Hz"
+            )
         cfg = dataclasses.replace(cfg, rate_hz=args.rate)
     return cfg
 

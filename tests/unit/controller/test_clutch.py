@@ -586,3 +586,14 @@ def test_each_spacemouse_report_hands_its_rate_on_and_a_device_that_fails_leaves
     assert len(rates) == 1 + 20 + 1  # the button report, every rotation report, and the zero at the end
     assert all(r == rates[1] and any(r) for r in rates[1:-1])
     assert out.items[-2:] == [("present", False), ("rate", (0.0, 0.0, 0.0))]
+
+
+@pytest.mark.parametrize("rate", [26.0, 39.0])
+def test_a_stream_rate_whose_period_one_lost_sample_would_trip_the_watchdog_is_refused(rate):
+    import argparse
+
+    from wristctl.controller.teleop import _teleop_config
+
+    with pytest.raises(SystemExit, match="more than half the controller's command_timeout_s"):
+        _teleop_config(argparse.Namespace(filter=None, rate=rate))
+    assert _teleop_config(argparse.Namespace(filter=None, rate=40.0)).rate_hz == 40.0
