@@ -142,12 +142,12 @@ def run_service(args: argparse.Namespace) -> int:
         log.error("%s", e)
         return 1
     plant_tracker = _plant_tracker(service)
-    while not stop.wait(0.5):  # a bounded wait: the main thread wakes to run the signal handler
-        pass
+    stop.wait()  # set by the signal watcher (controller.signals)
     log.info("received %s: stopping", signal.Signals(received[0]).name if received else "a stop request")
     if plant_tracker is not None:
         plant_tracker.close()
     service.stop()
+    service.backend.close()  # the motors are off: release the drives' bus
     tracker = service.core.feedback.tracker
     close = getattr(tracker, "close", None)
     if close is not None:
@@ -185,8 +185,7 @@ def run_router(args: argparse.Namespace) -> int:
         log.error("cannot start the router: %s", e)
         return 1
     log.info("router up, listening on %s", ", ".join(args.listen or ["the configured endpoints"]))
-    while not stop.wait(0.5):  # a bounded wait: the main thread wakes to run the signal handler
-        pass
+    stop.wait()  # set by the signal watcher (controller.signals)
     bus.close()
     log.info("router stopped")
     return 0

@@ -43,6 +43,8 @@ def test_canopen_process_streams_trips_the_watchdog_and_shuts_down_on_sigterm(ca
     sim_tests.test_process_streams_trips_the_watchdog_and_shuts_down_on_sigterm(canopen_process, client_of)
     text = proc.log.read_text(errors="replace")
     assert "backend EmulatedCanOpenBackend" in text and "FAULT" not in text, text[-2000:]
+    # the drives' bus is released before the interpreter ends (python-can warns of a bus left open)
+    assert "not properly shut down" not in text and "Logging error" not in text, text[-2000:]
 
 
 def test_canopen_bad_input_over_zenoh_is_rejected_with_an_error_and_no_motion(canopen_inproc, client_of):
