@@ -437,7 +437,11 @@ class TeleopRunner:
             ok, why = False, "waiting for a measurement newer than the controller's state change"
         m.controller_ready(now, ok, why)
         if mc is not None:
-            m.wrist(now, mc.value.get("model_direction") or mc.value["direction"])
+            # where the wrist is, in the space its goals are met in: the tracked tip once tip feedback closes
+            # the loop on it (the controller then drives the tracked tip to the goal), else the model's
+            stats = c.latest(P.STATS)
+            closed = stats is not None and stats.value.get("tip_feedback") == "closed"
+            m.wrist(now, mc.value["direction"] if closed else mc.value.get("model_direction") or mc.value["direction"])
         sc = c.latest(P.SETPOINT_CP)
         if sc is not None:
             m.saturated(now, bool(sc.value.get("saturated")))
