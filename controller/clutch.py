@@ -46,6 +46,9 @@ MAX_STAMP_S = 1e10
 #: A 3- or 4-vector: a sequence of floats or a numpy array.
 Vec = Sequence[float] | np.ndarray
 
+#: A master's own axis in its frame (its tool's z): where it points.
+_EZ = (0.0, 0.0, 1.0)
+
 # ------------------------------------------------------------------------ quaternions (w, x, y, z)
 
 
@@ -406,11 +409,12 @@ class MasterMapping:
             self._filter_until(s, self._swing_since_engage(q))
 
     def _swing_since_engage(self, q: np.ndarray) -> np.ndarray:
-        """The master's rotation since engage without its roll about the captured tip axis, as a rotation
-        vector: what is filtered. The roll is taken out first: the rotation vector of a rotation that
-        rolls past 180 degrees flips, and a filter (or the grid's interpolation) across that flip would
-        swing the tip; the swing itself never reaches 180 degrees on this wrist."""
-        return q_to_rotvec(swing(q_mul(q, q_conj(self._m0)), self._d0))
+        """How the master's own axis (its tool's z) has turned since engage, as a rotation vector: what is
+        filtered. Its roll about that axis is taken out first, whatever the angle between the master
+        and the wrist: a roll changes where neither points, and the rotation vector of a rotation that
+        rolls past 180 degrees flips, which a filter (or the grid's interpolation) would smooth into a
+        swing of the tip."""
+        return q_to_rotvec(swing(q_mul(q, q_conj(self._m0)), rotate(self._m0, _EZ)))
 
     def _filter_until(self, s: float, r: np.ndarray) -> None:
         """Filter the grid points up to master time `s`, interpolating from the previous sample to (s, r)."""
@@ -604,6 +608,7 @@ class MasterMapping:
     def expected(self, master: Vec, m0: Vec, d0: Vec) -> tuple[float, float]:
         """The unfiltered goal for a master orientation, given the captured pair (for tests and reports)."""
         d0a = np.asarray(d0, dtype=float) / np.linalg.norm(d0)
-        r = q_mul(q_unit(master), q_conj(q_unit(m0)))
+        m0u = q_unit(m0)
+        r = swing(q_mul(q_unit(master), q_conj(m0u)), rotate(m0u, _EZ))
         s = q_to_rotvec(swing(r, d0a)) * self.scale
         return direction_to_angles(rotate(q_from_rotvec(s), d0a))

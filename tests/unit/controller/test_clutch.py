@@ -120,17 +120,32 @@ def test_master_roll_is_dropped():
     tip = angles_to_direction(math.radians(30.0), math.radians(60.0))
     m = MasterMapping(teleop_cfg(), scale=1.0)
     c = Clock(m, wrist=tip)
-    m.master(0.0, [1, 0, 0, 0])
+    held = q_from_rotvec([math.radians(40.0), 0.0, 0.0])  # the master held at 40 deg from the wrist's axis
+    axis = rotate(held, np.array([0.0, 0.0, 1.0]))
+    m.master(0.0, held)
     m.clutch(0.0, True)
-    # a pure roll about the captured tip axis: the tip does not move
-    out = c.run(1.0, lambda t: q_from_rotvec(tip * math.radians(90.0 * t)))
+    # a roll about the master's own axis, a whole turn: the tip does not move
+    out = c.run(1.0, lambda t: q_mul(q_from_rotvec(axis * math.radians(360.0 * t)), held))
     assert max(angle(angles_to_direction(*s.goal), tip) for _, s in out) < 1e-6
-    # roll plus a swing: only the swing moves the tip, by the swing's angle
-    sw = np.cross(tip, [0.0, 0.0, 1.0])
+    # roll plus a swing of the master's axis: only the swing moves the tip, by the swing's angle
+    sw = np.cross(axis, [0.0, 1.0, 0.0])
     sw = sw / np.linalg.norm(sw) * math.radians(10.0)
-    q = q_mul(q_from_rotvec(sw), q_from_rotvec(tip * math.radians(45.0)))
-    assert np.allclose(q_to_rotvec(swing(q, tip)), sw, atol=1e-9)
-    assert abs(angle(angles_to_direction(*m.expected(q, [1, 0, 0, 0], tip)), tip) - 10.0) < 1e-6
+    q = q_mul(q_from_rotvec(sw), q_mul(q_from_rotvec(axis * math.radians(45.0)), held))
+    assert np.allclose(q_to_rotvec(swing(q_mul(q, [held[0], -held[1], -held[2], -held[3]]), axis)), sw, atol=1e-9)
+    moved = angle(angles_to_direction(*m.expected(q, held, tip)), tip)
+    assert 0.0 < moved <= 10.0 + 1e-6  # the swing's rotation turns the tip by at most its angle
+
+
+@pytest.mark.parametrize("kind", ["bandstop", "lowpass", "one_euro", "none"])
+def test_a_master_held_at_an_angle_to_the_wrist_rolls_about_its_own_axis_without_moving_the_tip(kind):
+    m = MasterMapping(teleop_cfg(kind), scale=0.5)
+    c = Clock(m, wrist=(0.0, 0.0, 1.0))  # the wrist straight
+    q0 = q_from_rotvec([math.radians(40.0), 0.0, 0.0])  # the master tilted 40 deg about x
+    m.master(0.0, q0)
+    m.clutch(0.0, True)
+    out = c.run(2.0, lambda t: q_mul(q0, q_from_rotvec([0.0, 0.0, math.radians(45.0 * t)])), follow_wrist=False)
+    worst = max(angle(angles_to_direction(*s.goal), (0.0, 0.0, 1.0)) for _, s in out)
+    assert worst < 1e-3, f"{kind}: a roll of the master about its own axis moved the tip {worst:.2f} deg"
 
 
 def test_presence_lost_stops_with_one_event_and_return_needs_a_new_engagement():
