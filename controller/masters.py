@@ -102,6 +102,7 @@ class SpaceMouseDecoder:
         self.rotation = (0, 0, 0)
         self.buttons = 0
         self.reports = 0
+        self.rotation_reports = 0  # the reports that carried the rotation (the rate)
 
     def feed(self, report: bytes | Sequence[int]) -> None:
         """Decode one HID report (report id first); unknown ids and short reports are ignored."""
@@ -113,8 +114,10 @@ class SpaceMouseDecoder:
             self.translation = struct.unpack_from("<3h", body, 0)
             if len(body) >= 12:  # newer devices: translation and rotation in one report
                 self.rotation = struct.unpack_from("<3h", body, 6)
+                self.rotation_reports += 1
         elif rid == 2 and len(body) >= 6:
             self.rotation = struct.unpack_from("<3h", body, 0)
+            self.rotation_reports += 1
         elif rid == 3 and len(body) >= 1:
             self.buttons = int.from_bytes(body[:4], "little")
         else:
@@ -507,12 +510,13 @@ def feed_device(
 ) -> None:
     """Feed reports or events to a decoder and its state to the runner (a device reader's thread).
 
-    A SpaceMouse reports all the while its cap is deflected, so each of its reports hands the rate
-    on (the mapping's `rate_hold_s` then tells a silent device from a steady hand); a gamepad's
-    events are its changes, handed on as they change. However the input ends (its end, an error),
-    the operator is gone and the rate is zero."""
+    A SpaceMouse reports all the while its cap is deflected, so each report that carries the
+    rotation hands the rate on (the mapping's `rate_hold_s` then tells a device whose rotation
+    has fallen silent from a steady hand; its translation and button reports are no sign of the
+    rotation's life); a gamepad's events are its changes, handed on as they change. However the
+    input ends (its end, an error), the operator is gone and the rate is zero."""
     last: DeviceState | None = None
-    continuous = isinstance(decoder, SpaceMouseDecoder)
+    rotations = 0
     try:
         for item in inputs:
             if stop.is_set():
@@ -528,7 +532,10 @@ def feed_device(
                 runner.push("present", s.present)
             if last is None or s.clutch != last.clutch:
                 runner.push("clutch", s.clutch)
-            if last is None or s.rate != last.rate or continuous:
+            fresh = False
+            if isinstance(decoder, SpaceMouseDecoder) and decoder.rotation_reports != rotations:
+                rotations, fresh = decoder.rotation_reports, True
+            if last is None or s.rate != last.rate or fresh:
                 runner.push("rate", s.rate)
             last = s
     finally:

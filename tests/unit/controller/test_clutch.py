@@ -587,7 +587,8 @@ def test_each_spacemouse_report_hands_its_rate_on_and_a_device_that_fails_leaves
 
     cfg = load_config().controller.teleop
     tilted = bytes([2]) + struct.pack("<3h", 300, 0, 0)  # the cap held still, deflected: the same report
-    reports = [bytes([3, 1, 0])] + [tilted] * 20
+    moved = bytes([1]) + struct.pack("<3h", 5, 0, 0)  # a translation report: no sign of the rotation's life
+    reports = [bytes([3, 1, 0])] + [tilted] * 20 + [moved] * 30
 
     def failing():
         yield from reports
@@ -598,7 +599,7 @@ def test_each_spacemouse_report_hands_its_rate_on_and_a_device_that_fails_leaves
     with pytest.raises(OSError):
         M.feed_device(out, dec, failing(), threading.Event())  # type: ignore[arg-type]
     rates = [v for k, v in out.items if k == "rate"]
-    assert len(rates) == 1 + 20 + 1  # the button report, every rotation report, and the zero at the end
+    assert len(rates) == 1 + 20 + 1  # the button report, every rotation report (not the others), the zero at the end
     assert all(r == rates[1] and any(r) for r in rates[1:-1])
     assert out.items[-2:] == [("present", False), ("rate", (0.0, 0.0, 0.0))]
 
