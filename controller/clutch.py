@@ -42,6 +42,10 @@ MAX_GAP_S = 0.1
 #: A master's stamp beyond this (s, on its own clock: over 300 years) is refused: the filter's grid steps
 #: along that clock, and far enough out a step of a period no longer changes a double.
 MAX_STAMP_S = 1e10
+#: A master's stamp further than this (s) ahead of its clock (its newest stamp plus the time since it
+#: arrived), or behind its newest stamp, while that clock is live is refused: one sample off the clock
+#: must not stop the stream, nor make every sample after it look out of order.
+MAX_CLOCK_STEP_S = 1.0
 
 #: A 3- or 4-vector: a sequence of floats or a numpy array.
 Vec = Sequence[float] | np.ndarray
@@ -400,6 +404,20 @@ class MasterMapping:
         s = t if sampled is None else float(sampled)
         if not abs(s) <= MAX_STAMP_S:
             raise ValueError(f"stamp {sampled!r} s is not a time on a clock (finite, within +/-{MAX_STAMP_S:g} s)")
+        live = (
+            self._master_s is not None
+            and self._master_t is not None
+            and t - self._master_t <= self.cfg.master_timeout_s
+        )
+        if live:
+            assert self._master_s is not None and self._master_t is not None
+            ahead = s - (self._master_s + (t - self._master_t))
+            if ahead > MAX_CLOCK_STEP_S:
+                raise ValueError(f"stamp {sampled!r} s is {ahead:.3g} s ahead of the master's clock: refused")
+            if self._master_s - s > MAX_CLOCK_STEP_S:
+                raise ValueError(
+                    f"stamp {sampled!r} s is {self._master_s - s:.3g} s behind the master's newest: refused"
+                )
         if self._master_s is not None and s <= self._master_s and self.state is TeleopState.FOLLOWING:
             return  # out of order or repeated: the newer sample stands
         self._master = q

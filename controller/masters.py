@@ -292,8 +292,15 @@ def master_session(settings: ZenohSettings, connect: Sequence[str], listen: Sequ
     )
 
 
+def _number(v: Any, what: str) -> float:
+    """A JSON number of a master sample (not a bool, a string or an integer of many digits)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ValueError(f"{what} must be a number, got {str(v)[:40]!r}")
+    return float(v)
+
+
 def _flag(payload: bytes) -> bool:
-    msg = json.loads(payload)
+    msg = P.load_json(payload)
     if not isinstance(msg, dict) or not isinstance(msg.get("value"), bool):
         raise ValueError(f'expected {{"value": bool}}, got {payload[:80]!r}')
     return bool(msg["value"])
@@ -326,10 +333,18 @@ class ZenohMaster:
             return cb
 
         def on_cp(payload: bytes) -> None:
-            msg = json.loads(payload)
+            msg = P.load_json(payload)  # the commands' decoder: bounded digits and nesting, no NaN
+            if not isinstance(msg, dict):
+                raise ValueError(f"expected a JSON object, got {type(msg).__name__}")
             q = msg["orientation"]
+            if not isinstance(q, list):
+                raise ValueError(f"orientation must be a list of 4 numbers, got {str(q)[:40]!r}")
             stamp = msg.get("stamp")
-            inbox("orientation", [float(x) for x in q], float(stamp) if isinstance(stamp, (int, float)) else None)
+            inbox(
+                "orientation",
+                [_number(x, "orientation") for x in q],
+                None if stamp is None else _number(stamp, "stamp"),
+            )
 
         bus.subscribe(f"{prefix}/{MASTER_MEASURED_CP}", guard(on_cp))
         bus.subscribe(f"{prefix}/{MASTER_OPERATOR_PRESENT}", guard(lambda b: inbox("present", _flag(b), None)))

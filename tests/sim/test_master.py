@@ -483,7 +483,15 @@ def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_co
 def test_master_samples_that_cannot_be_read_are_said_on_teleop_status_with_their_count(rig):
     _client, _rec, master = rig
     t = time.monotonic()
-    for payload in (b"{not json", b'{"orientation": [0, 0, 0, 0]}', b'{"orientation": "up"}'):
+    bad = (
+        b"{not json",
+        b'{"orientation": [0, 0, 0, 0]}',
+        b'{"orientation": "up"}',
+        b'{"orientation": ["1", 0, 0, 0]}',
+        b'{"orientation": [1, 0, 0, 0], "stamp": true}',
+        b'{"orientation": [1, 0, 0, 0], "stamp": ' + b"9" * 400 + b"}",
+    )
+    for payload in bad:
         master.bus.put(f"{MASTER}/measured_cp", payload)
     master.bus.put(f"{MASTER}/clutch", b'{"value": 3}')
 
@@ -492,7 +500,7 @@ def test_master_samples_that_cannot_be_read_are_said_on_teleop_status_with_their
 
     deadline = time.monotonic() + 10.0
     with master.cond:  # every one counted, said at most once a second (a flood costs a line a second)
-        while sum(int(m.split()[0]) for m in said()) < 4:
+        while sum(int(m.split()[0]) for m in said()) < len(bad) + 1:
             assert master.cond.wait(max(0.0, deadline - time.monotonic())), said()
         messages = said()
     assert len(messages) <= 2, messages

@@ -613,3 +613,22 @@ def test_a_stream_rate_whose_period_one_lost_sample_would_trip_the_watchdog_is_r
     with pytest.raises(SystemExit, match="more than half the controller's command_timeout_s"):
         _teleop_config(argparse.Namespace(filter=None, rate=rate))
     assert _teleop_config(argparse.Namespace(filter=None, rate=40.0)).rate_hz == 40.0
+
+
+@pytest.mark.parametrize("jump", [1000.0, 9.9e9 - 1.0, -1000.0, -5.0])
+def test_one_master_sample_off_its_clock_is_refused_and_the_samples_after_it_are_followed(jump):
+    m = MasterMapping(teleop_cfg("none"), scale=1.0)
+    c = Clock(m)
+    m.master(0.0, ry(0.0), sampled=100.0)
+    m.clutch(0.0, True)
+    for k in range(1, 51):
+        c.t = k / RATE
+        m.master(c.t, ry(0.0), sampled=100.0 + c.t)
+        m.step(c.t)
+    with pytest.raises(ValueError, match="of the master's clock|behind the master's newest"):
+        m.master(c.t, ry(30.0), sampled=100.0 + c.t + jump)
+    for k in range(51, 301):  # the healthy stream goes on: tilting to 20 degrees
+        c.t = k / RATE
+        m.master(c.t, ry(20.0 * (k - 50) / 250.0), sampled=100.0 + c.t)
+        s = m.step(c.t)
+    assert s.state is TeleopState.FOLLOWING and math.degrees(s.goal[0]) == pytest.approx(20.0, abs=0.1)
