@@ -670,7 +670,9 @@ class ConsoleServer:
             self.runs[run_id] = run
         self.set_servo(None)
         self.book.add("info", "scenario", f"{name}: started (report in {run.folder})")
-        threading.Thread(target=self._run_scenario, args=(run,), name=f"scenario {name}", daemon=True).start()
+        th = threading.Thread(target=self._run_scenario, args=(run,), name=f"scenario {name}", daemon=True)
+        self._threads.append(th)  # joined by `close`, which stops the stream first: none is cut off at exit
+        th.start()
         return run
 
     def _run_scenario(self, run: ScenarioRun) -> None:
@@ -685,6 +687,7 @@ class ConsoleServer:
                 progress=False,
                 start_if_missing=False,
                 secrets=self.secrets,
+                stop=self._stop,
             )
             tr = metrics.get("tracking", {})
             run.summary = {k: tr.get(k) for k in ("rms_deg", "p99_deg", "max_deg", "lag_ms")}

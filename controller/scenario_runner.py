@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import json
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -49,8 +50,15 @@ def prepare(client: WristClient) -> None:
         client.home()
 
 
-def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress: bool = True) -> RunRecord:
-    """Stream the scenario's commands at their send times; return what happened."""
+def stream(
+    client: WristClient,
+    scenario: Scenario,
+    recorder: Recorder,
+    progress: bool = True,
+    stop: threading.Event | None = None,
+) -> RunRecord:
+    """Stream the scenario's commands at their send times; return what happened. `stop` set ends the stream
+    where it is (ScenarioError: the controller's watchdog then brings the wrist to rest)."""
     theta0, phi0 = scenario.initial()
     client.move_cp(theta=theta0, phi=phi0, timeout=15.0)
     commands = scenario.commands()
@@ -66,7 +74,9 @@ def stream(client: WristClient, scenario: Scenario, recorder: Recorder, progress
     try:
         for k, (ts, tsample, theta, phi) in enumerate(commands):
             delay = start + ts - time.monotonic()
-            if delay > 0:
+            if stop is not None and stop.wait(max(0.0, delay)):
+                raise ScenarioError(f"{scenario.name}: stopped after {k} of {len(commands)} commands")
+            if stop is None and delay > 0:
                 time.sleep(delay)  # pacing on absolute deadlines, as a console's clock would
             stamp = wall0 + tsample
             seq = client.servo_cp(theta=theta, phi=phi, stamp=stamp)
@@ -173,8 +183,9 @@ def run_scenario(
     start_if_missing: bool = True,
     secrets: str | None = None,
     plant: str = "motors",
+    stop: threading.Event | None = None,
 ) -> dict[str, Any]:
-    """Run one scenario end to end and write its report; return the metrics."""
+    """Run one scenario end to end and write its report; return the metrics (`stop`: as `stream`'s)."""
     scenario = load_scenario(name)
     if rate is not None:
         if not 0 < rate <= 5000:
@@ -196,7 +207,7 @@ def run_scenario(
         client.set_on_message(recorder)  # a shared client: record through it from now on
     try:
         prepare(client)
-        rec = stream(client, scenario, recorder, progress)
+        rec = stream(client, scenario, recorder, progress, stop)
         rec.extra["controller_started_by_runner"] = ctl.process is not None
     finally:
         if own:

@@ -11,6 +11,7 @@ import json
 import math
 import re
 import shutil
+import signal
 import subprocess
 import time
 import urllib.error
@@ -524,3 +525,19 @@ def test_sockets_that_never_apply_a_frame_give_their_slots_to_a_new_page(inproc,
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
         pool.submit(asyncio.run, main()).result(timeout=120.0)
     assert con.stop() == 0
+
+
+def test_the_console_stops_cleanly_on_sigint_while_a_scenario_it_started_runs(controller, client_of, console):
+    """The scenario's stream is stopped and its thread joined before the interpreter ends: a zenoh session cut off
+    in native code at exit aborted the process (exit 134, "FATAL: exception not rethrown")."""
+    _, endpoint = controller
+    con = console(endpoint)
+    other = client_of(endpoint)
+    other.enable()
+    other.home()
+    status, run = con.request("POST", "api/scenarios/step-response/run", b"{}")
+    assert status == 202 and run["state"] == "running"
+    other.wait_for(P.SETPOINT_JS, lambda m: max(abs(v) for v in m["velocity"]) > 0.1, 15.0)  # it streams
+    con.proc.send_signal(signal.SIGINT)
+    assert con.proc.wait(timeout=30.0) == 0, con.log.read_text()[-2000:]
+    assert "FATAL" not in con.log.read_text()
