@@ -341,7 +341,8 @@ _LOOPBACK_NAMES = ("127.0.0.1", "localhost", "[::1]")
 def _same_origin(request: Any) -> None:
     """Refuse a browser request from a page of another origin (a request without Origin is no browser's)."""
     origins = request.headers.getall("Origin", [])
-    if any(o.split("://", 1)[-1] != request.host for o in origins):
+    own = f"{request.scheme}://{request.host}"  # a browser writes its origin in lower case, exactly so
+    if any(o != own for o in origins):
         raise RequestError(403, f"a request from another origin ({', '.join(origins)[:200]}) is refused")
 
 

@@ -399,10 +399,12 @@ def test_bad_requests_are_answered_with_what_was_wrong(inproc, console):
         ):
             req = urllib.request.Request(con.url + path, data=data, method="POST")
             req.add_header("Content-Type", ctype)
-            req.add_header("Origin", "http://example.invalid")
-            with pytest.raises(urllib.error.HTTPError) as e:
-                urllib.request.urlopen(req, timeout=10.0)
-            assert e.value.code == 403 and "another origin" in json.loads(e.value.read())["error"], (path, ctype)
+            for origin in ("http://example.invalid", f"HTTP://127.0.0.1:{con.port}", f"ftp://127.0.0.1:{con.port}"):
+                req.remove_header("Origin")
+                req.add_header("Origin", origin)
+                with pytest.raises(urllib.error.HTTPError) as e:
+                    urllib.request.urlopen(req, timeout=10.0)
+                assert e.value.code == 403 and "another origin" in json.loads(e.value.read())["error"], (path, origin)
     # nor may another site's page read the telemetry or take a browser's slot
     req = urllib.request.Request(con.url + "ws", headers={"Origin": "http://example.invalid"})
     with pytest.raises(urllib.error.HTTPError) as e:
