@@ -199,13 +199,18 @@ def _settings(top: Section) -> dict[str, Any]:
         raise ConfigError(
             f"{top.where('parse_budget_s')}: {budget!r} s is not shorter than the loop period {1.0 / rate!r} s"
         )
+    timeout = top.number("command_timeout_s", positive=True, maximum=1.0)  # a stream that stops brakes soon
+    if timeout < 2.0 / rate:
+        raise ConfigError(
+            f"{top.where('command_timeout_s')}: {timeout!r} s is shorter than two loop periods ({2.0 / rate!r} s)"
+        )
     return {
         "model": top.string("model", choices=("inconstant", "constant", "fitted")),
         "rate_hz": rate,
         "feedback_rate_hz": feedback,
-        "state_rate_hz": top.number("state_rate_hz", positive=True),
-        "stats_rate_hz": top.number("stats_rate_hz", positive=True),
-        "command_timeout_s": top.number("command_timeout_s", positive=True),
+        "state_rate_hz": top.number("state_rate_hz", positive=True, maximum=rate),
+        "stats_rate_hz": top.number("stats_rate_hz", positive=True, maximum=rate),
+        "command_timeout_s": timeout,
         "late_tick_s": top.number("late_tick_s", positive=True),
         "homing_timeout_s": top.number("homing_timeout_s", positive=True),
         "max_payload_bytes": top.integer("max_payload_bytes", minimum=64, maximum=65536),
@@ -215,10 +220,11 @@ def _settings(top: Section) -> dict[str, Any]:
 
 
 def _motion(m: Section) -> MotionLimits:
+    # bounds within which ruckig plans reliably (doubles of mm and s): far outside any lead screw's
     motion = MotionLimits(
-        max_velocity=m.numbers("max_velocity", 2, positive=True),  # type: ignore[arg-type]
-        max_acceleration=m.numbers("max_acceleration", 2, positive=True),  # type: ignore[arg-type]
-        max_jerk=m.numbers("max_jerk", 2, positive=True),  # type: ignore[arg-type]
+        max_velocity=m.numbers("max_velocity", 2, minimum=1e-3, maximum=1e3),  # type: ignore[arg-type]
+        max_acceleration=m.numbers("max_acceleration", 2, minimum=1e-2, maximum=1e6),  # type: ignore[arg-type]
+        max_jerk=m.numbers("max_jerk", 2, minimum=1.0, maximum=1e9),  # type: ignore[arg-type]
     )
     m.finish()
     return motion

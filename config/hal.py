@@ -3,6 +3,7 @@ and the CANopen CiA 402 drives' (``[canopen]``)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -141,22 +142,27 @@ class HalConfig:
 
 def parse_sim(s: Section) -> SimDriveConfig:
     cfg = SimDriveConfig(
-        pitch=s.number("pitch", positive=True),
-        encoder_counts=s.integer("encoder_counts", minimum=1),
+        pitch=s.number("pitch", minimum=1e-3, maximum=100.0),
+        encoder_counts=s.integer("encoder_counts", minimum=1, maximum=2**31),
         servo_bandwidth_hz=s.number("servo_bandwidth_hz", positive=True),
         max_velocity=s.number("max_velocity", positive=True),
         max_acceleration=s.number("max_acceleration", positive=True),
-        backlash=s.number("backlash", nonnegative=True),
+        backlash=s.number("backlash", nonnegative=True, maximum=1.0),
         limit_switch_margin=s.number("limit_switch_margin", positive=True),
         hard_stop_margin=s.number("hard_stop_margin", positive=True),
         following_error=s.number("following_error", positive=True),
-        following_error_time_s=s.number("following_error_time_s", positive=True),
-        watchdog_timeout_s=s.number("watchdog_timeout_s", positive=True),
+        following_error_time_s=s.number("following_error_time_s", positive=True, maximum=1.0),
+        watchdog_timeout_s=s.number("watchdog_timeout_s", positive=True, maximum=1.0),
         homing_speed=s.number("homing_speed", positive=True),
         substep_s=s.number("substep_s", minimum=1e-5, maximum=0.01),  # at most 100 sub-steps a millisecond
-        initial_position=s.numbers("initial_position", 2),  # type: ignore[arg-type]
-        seed=s.integer("seed", minimum=0),
+        initial_position=s.numbers("initial_position", 2, minimum=-10.0, maximum=10.0),  # type: ignore[arg-type]
+        seed=s.integer("seed", minimum=0, maximum=2**63 - 1),
     )
+    if not 2 * math.pi * cfg.servo_bandwidth_hz * cfg.substep_s <= 0.5:
+        raise ConfigError(
+            f"{s.where('servo_bandwidth_hz')}: {cfg.servo_bandwidth_hz!r} Hz is too fast for substep_s "
+            f"{cfg.substep_s!r} s (2 pi f substep_s must be at most 0.5, or the integration is unstable)"
+        )
     if not cfg.hard_stop_margin > cfg.limit_switch_margin:
         raise ConfigError(
             f"{s.where('hard_stop_margin')}: {cfg.hard_stop_margin!r} mm must exceed limit_switch_margin "

@@ -617,10 +617,9 @@ def apply_overrides(
             except (TypeError, ValueError, OverflowError):
                 what = "not a non-negative integer" if fld == "seed" else "not a number"
                 raise ConfigError(f"--set {key}={value!r}: {what}") from None
-            if not 0 <= x <= largest or (fld == "rate_hz" and not x > 0):
-                raise ConfigError(
-                    f"--set {key}={value!r}: out of range ({'(0' if fld == 'rate_hz' else '[0'}, {largest:g}])"
-                )
+            smallest = 1.0 if fld == "rate_hz" else 0.0
+            if not smallest <= x <= largest:
+                raise ConfigError(f"--set {key}={value!r}: out of range [{smallest:g}, {largest:g}]")
             field_value: dict[str, Any] = {fld: x}  # a field named at run time
             op = replace(op, **field_value)
         else:
@@ -630,6 +629,15 @@ def apply_overrides(
             )
     check_controller(c)  # the rules of controller.toml and hal.toml: a --set may not pass what a file may not
     check_sim(hal.sim)
+    for what, mine, drive in (
+        ("max_velocity", c.motion.max_velocity, hal.sim.max_velocity),
+        ("max_acceleration", c.motion.max_acceleration, hal.sim.max_acceleration),
+    ):  # the simulated drive behind these runs could not follow a setpoint faster than itself
+        if max(mine) > drive:
+            raise ConfigError(
+                f"motion.{what} {list(mine)!r} exceeds the simulated drive's hal.sim.{what} {drive!r}: "
+                "it could not follow (a following-error FAULT)"
+            )
     if plant not in ("motors", "twin"):
         raise ConfigError(f"plant: {plant!r} is neither motors nor twin")
     cfg = replace(cfg, controller=c, hal=hal)

@@ -174,6 +174,14 @@ def test_overrides_change_the_configuration_and_the_operator_and_refuse_what_is_
         ({"operator.seed": "true"}, "operator.seed='true': not a non-negative integer"),
         ({"operator.seed": "1e30"}, "operator.seed='1e30': not a non-negative integer"),
         ({"operator.delay_s": "1e9"}, "operator.delay_s='1e9': out of range"),
+        ({"operator.rate_hz": "1e-9"}, "operator.rate_hz='1e-9': out of range"),
+        ({"motion.max_velocity": "1e-12"}, "motion.max_velocity.0.: 1e-12 is below the minimum"),
+        ({"motion.max_jerk": "1e300"}, "motion.max_jerk.0.: 1e.300 is above the maximum"),
+        ({"motion.max_velocity": "500"}, "exceeds the simulated drive's hal.sim.max_velocity 20.0"),
+        ({"controller.command_timeout_s": "1e-9"}, "shorter than two loop periods"),
+        ({"controller.command_timeout_s": "1e9"}, "command_timeout_s: 1000000000.0 is above the maximum 1.0"),
+        ({"hal.sim.servo_bandwidth_hz": "1e9"}, "too fast for substep_s"),
+        ({"hal.sim.following_error_time_s": "1e9"}, "following_error_time_s: 1000000000.0 is above"),
     ]:
         with pytest.raises(ConfigError, match=why):
             apply_overrides(cfg, sc, bad)
