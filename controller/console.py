@@ -205,6 +205,9 @@ class Telemetry:
         self.received: dict[str, float] = {}
         self._state_key: tuple[Any, ...] | None = None
         self._late: tuple[int, int] | None = None
+        # operating_state messages that did not allow motion (not ENABLED, or not homed): a stream that saw
+        # this count change was interrupted, even if the newest state is ready again by the time it looks
+        self.interruptions = 0
 
     def on_message(self, name: str, msg: dict[str, Any], received: float) -> None:
         # a message without the fields shown adds nothing; the other keys go on
@@ -229,6 +232,8 @@ class Telemetry:
                     dl, ds = 0, 0
                 self.loop.append([_r(msg["stamp"], 3), _r(msg.get("rate_hz", 0.0), 2), dl, ds])
         if name == P.OPERATING_STATE:
+            if msg["state"] != "ENABLED" or not msg["is_homed"]:
+                self.interruptions += 1
             key = (msg["state"], msg["is_homed"], msg["is_busy"], msg.get("fault"))
             if key != self._state_key:
                 self._state_key = key
@@ -575,6 +580,7 @@ class ConsoleServer:
         period = 1.0 / SERVO_HZ
         nxt = time.monotonic()
         streaming = False
+        mark = 0  # the telemetry's interruptions when the stream started
         while not self._stop.is_set():
             with self._servo_lock:
                 target, until = self._servo_target, self._servo_until
@@ -588,10 +594,13 @@ class ConsoleServer:
                 why = "a scenario is running"
             else:
                 why = self._ready(self.telemetry.snapshot()[0], streaming)
+                if why is None and streaming and self.telemetry.interruptions != mark:
+                    why = "the controller left ENABLED and homed meanwhile"
             if why is None and target is not None:
                 self.client.servo_cp(theta=target[0], phi=target[1])
             if streaming != (why is None):
                 streaming = why is None
+                mark = self.telemetry.interruptions
                 if not streaming and target is not None and now < until:
                     # ended by the controller's state (or a scenario), not by the page: the target is dropped,
                     # and only a new one starts a stream again; the page's renewals of this one are refused

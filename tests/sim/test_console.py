@@ -457,13 +457,15 @@ def test_a_servo_stream_the_controllers_state_ended_does_not_set_off_again_once_
     try:
         other.wait_for(P.MEASURED_CP, theta_near(20.0, 0.5), 15.0)
         other.disable()
-        with answered:
-            n = len(answers)
+        with answered:  # the console sees the state and drops the target: its renewals are refused from then on
+            assert answered.wait_for(lambda: 409 in answers, 15.0), answers
+            k = answers.index(409)
         other.enable()
         other.home()
         with answered:  # two seconds of renewals after it is ready again
-            assert answered.wait_for(lambda: len(answers) >= n + 8, 15.0), answers[n:]
-            after = answers[n + 2 :]
+            n = len(answers)
+            assert answered.wait_for(lambda: len(answers) >= n + 8, 15.0), answers[k:]
+            after = answers[k:]
         assert set(after) == {409}, after
         theta = math.degrees(other.latest(P.MEASURED_CP).value["theta"])
         assert theta < 1.0, f"the wrist set off again by itself to theta {theta:.1f} deg"
