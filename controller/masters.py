@@ -396,6 +396,7 @@ class TeleopRunner:
         self._pending: list[tuple[str, Any, float, float | None]] = []
         self._master_wall: float | None = None
         self.stop_event = threading.Event()
+        self.ready = threading.Event()  # set once the controller first accepts a stream (a replay starts then)
         self.sent = 0
         self.events: list[tuple[float, str, str]] = []  # (monotonic, state, message)
         self._state_seen: tuple[Any, ...] | None = None
@@ -454,6 +455,8 @@ class TeleopRunner:
         if ok and (mc is None or float(mc.value["stamp"]) < self._state_changed_stamp):
             ok, why = False, "waiting for a measurement newer than the controller's state change"
         m.controller_ready(now, ok, why)
+        if ok:
+            self.ready.set()
         if mc is not None:
             # where the wrist is, in the space its goals are met in: the tracked tip once tip feedback closes
             # the loop on it (the controller then drives the tracked tip to the goal), else the model's
@@ -558,8 +561,20 @@ def feed_device(
         runner.push("rate", (0.0, 0.0, 0.0))
 
 
-def paced(items: Iterable[tuple[Any, ...]], stop: threading.Event, speed: float = 1.0) -> Iterator[Any]:
-    """A recording's items at their recorded times (the first at once); yields each without its time."""
+def paced(
+    items: Iterable[tuple[Any, ...]],
+    stop: threading.Event,
+    speed: float = 1.0,
+    after: threading.Event | None = None,
+    wait_s: float = 15.0,
+) -> Iterator[Any]:
+    """A recording's items at their recorded times (the first at once); yields each without its time.
+    With `after`, the recording starts once it is set (at most `wait_s` later), as an operator waits
+    for the wrist to be ready before touching the device."""
+    deadline = time.monotonic() + wait_s
+    while after is not None and not after.is_set() and time.monotonic() < deadline:
+        if stop.wait(0.01):
+            return
     start = time.monotonic()
     t0: float | None = None
     for item in items:

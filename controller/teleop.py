@@ -341,7 +341,7 @@ def cmd_spacemouse(args: argparse.Namespace) -> int:
         runner.mapping.rate_hold_s = cfg.master_timeout_s  # it reports all the while it is deflected
         if args.replay:
             _header, records = M.read_recording(args.replay)
-            inputs = M.paced(M.spacemouse_reports(records), stop)
+            inputs = M.paced(M.spacemouse_reports(records), stop, after=runner.ready)
         else:
             inputs = M.open_spacemouse(args.device)
         _device_thread(runner, decoder, inputs, stop)
@@ -357,7 +357,7 @@ def cmd_gamepad(args: argparse.Namespace) -> int:
     def attach(runner: TeleopRunner, bus: Bus, stop: threading.Event) -> None:
         if args.replay:
             header, records = M.read_recording(args.replay)
-            absinfo, inputs = M.gamepad_absinfo(header), M.paced(M.gamepad_events(records), stop)
+            absinfo, inputs = M.gamepad_absinfo(header), M.paced(M.gamepad_events(records), stop, after=runner.ready)
         else:
             absinfo, inputs = M.open_gamepad(args.device)
         decoder = GamepadDecoder(absinfo, math.radians(cfg.max_rate_deg_s), cfg.deadband)
