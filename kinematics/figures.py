@@ -25,6 +25,40 @@ def save_figure(fig: Any, path: str | Path, dpi: int = 100) -> Path:
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
-    fig.savefig(out, dpi=dpi)
+    # the saved area grows to take in what lies outside the axes (a legend below them, a long title) instead
+    # of clipping it
+    fig.savefig(out, dpi=dpi, bbox_inches="tight")
     pyplot().close(fig)
+    return out
+
+
+def layout_problems(fig: Any) -> list[str]:
+    """What a reader would see wrong in `fig`'s layout, once drawn: a legend over a title (an axes' own or the
+    figure's), or over a panel that is not its own. Empty for a figure that is fine. (Nothing is clipped at
+    the figure's edge: `save_figure` saves whatever lies outside it too.)"""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    legends = [(leg, None) for leg in fig.legends]
+    legends += [(a.get_legend(), a) for a in fig.axes if a.get_legend() is not None and a.get_visible()]
+    titles = [(t.get_text(), t.get_window_extent(renderer)) for t in _titles(fig) if t.get_text().strip()]
+    panels = [a for a in fig.axes if a.get_visible() and a.axison]
+    out: list[str] = []
+    for leg, own in legends:
+        box = leg.get_window_extent(renderer)
+        texts = [t.get_text() for t in leg.get_texts()]
+        name = ", ".join(texts[:2]) + (", ..." if len(texts) > 2 else "")
+        for text, tbox in titles:
+            if box.overlaps(tbox):
+                out.append(f"the legend ({name}) runs over the title {text!r}")
+        for a in panels:
+            if a is not own and box.overlaps(a.get_window_extent(renderer)):
+                out.append(f"the legend ({name}) runs over the panel {a.get_title() or a.get_label()!r}")
+    return out
+
+
+def _titles(fig: Any) -> list[Any]:
+    # matplotlib keeps the suptitle and an axes' left and right titles in private attributes only
+    out = [fig._suptitle] if getattr(fig, "_suptitle", None) is not None else []
+    for a in fig.axes:
+        out += [a.title, a._left_title, a._right_title]
     return out

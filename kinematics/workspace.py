@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,7 +38,14 @@ def sample_positions(model: WristModel, n: int = 81) -> np.ndarray:
 
 def plot_workspace(models: list[WristModel], path: Path | str, n: int = 61) -> Path:
     """Draw the reachable tip positions of each model (from above and from the side) and theta_max(phi)."""
-    from wristctl.kinematics.figures import pyplot, save_figure
+    from wristctl.kinematics.figures import save_figure
+
+    return save_figure(workspace_figure(models, n), path, dpi=110)
+
+
+def workspace_figure(models: list[WristModel], n: int = 61) -> Any:
+    """The figure of `plot_workspace`, not yet saved."""
+    from wristctl.kinematics.figures import pyplot
 
     plt = pyplot()
 
@@ -55,10 +63,12 @@ def plot_workspace(models: list[WristModel], path: Path | str, n: int = 61) -> P
         polar.plot(phi, np.degrees(tmax), color=c, label=f"{m.name} curvature")
     top.set(title="Tip positions seen from above", xlabel="x (mm)", ylabel="y (mm)", aspect="equal")
     side.set(title="Tip positions seen from the side (x-z)", xlabel="x (mm)", ylabel="z (mm)", aspect="equal")
-    polar.set_title("Largest bending angle theta_max(phi) (deg)")
+    polar.set_title("Largest bending angle theta_max(phi) (deg)", pad=18)  # clear of the 90 deg label
     for ax in (top, side):
         ax.grid(True, alpha=0.3)
-        ax.legend(markerscale=5, loc="lower left", fontsize=8)
-    polar.legend(loc="upper right", fontsize=8, bbox_to_anchor=(1.3, 1.12))
+    # one legend for the three panels, below them: inside a panel it hid points, beside the polar one it ran
+    # over the title and off the figure
+    handles, labels = polar.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, bbox_to_anchor=(0.5, -0.04))
     fig.suptitle(f"Workspace of the wrist within the joint limits |dl_i| <= {models[0].dl_max.tolist()} mm")
-    return save_figure(fig, path, dpi=110)
+    return fig
