@@ -29,7 +29,7 @@ from typing import Any
 
 from wristctl.config.errors import WristctlError
 from wristctl.config.wrist import WristConfig
-from wristctl.kinematics.model import direction_to_angles
+from wristctl.kinematics.pose import direction_to_angles
 
 PROTOCOL_VERSION = "1.0"
 

@@ -35,7 +35,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from wristctl.config.controller import TipFeedbackConfig
-from wristctl.kinematics.model import angles_to_direction, direction_to_angles
+from wristctl.kinematics.pose import angles_to_direction, direction_to_angles
 
 
 class _Model(Protocol):

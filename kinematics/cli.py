@@ -13,7 +13,9 @@ import numpy as np
 from wristctl.config import load_config
 from wristctl.kinematics.coefficients import BendingCoefficients
 from wristctl.kinematics.errors import KinematicsError
-from wristctl.kinematics.model import MODELS, Pose, WristModel, load_model
+from wristctl.kinematics.model import WristModel
+from wristctl.kinematics.pose import Pose
+from wristctl.kinematics.registry import load_model, model_names
 from wristctl.kinematics.workspace import GRID_DL, GRID_RATIOS, paper_grid, plot_workspace
 
 if TYPE_CHECKING:
@@ -33,14 +35,14 @@ def add_parser(sub: Any) -> None:
     fk = ks.add_parser("fk", help="forward kinematics of motor displacements DL1 DL2 (mm)")
     fk.add_argument("dl1", type=float)
     fk.add_argument("dl2", type=float)
-    fk.add_argument("--model", choices=MODELS + ("twin",), default="inconstant")
+    fk.add_argument("--model", choices=model_names() + ("twin",), default="inconstant")
     fk.add_argument("--json", action="store_true", help="print one JSON object")
     fk.set_defaults(func=cmd_fk)
 
     ik = ks.add_parser("ik", help="inverse kinematics of a tip direction THETA_DEG PHI_DEG")
     ik.add_argument("theta_deg", type=float)
     ik.add_argument("phi_deg", type=float)
-    ik.add_argument("--model", choices=MODELS, default="inconstant")
+    ik.add_argument("--model", choices=model_names(), default="inconstant")
     ik.add_argument("--json", action="store_true", help="print one JSON object")
     ik.set_defaults(func=cmd_ik)
 

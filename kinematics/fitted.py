@@ -42,8 +42,11 @@ import casadi as ca
 import numpy as np
 
 from wristctl.config import DEFAULT_DIR, WristConfig
+from wristctl.kinematics import native
+from wristctl.kinematics import twin as twin_module
 from wristctl.kinematics.errors import KinematicsError
 from wristctl.kinematics.model import _CSE, WristModel
+from wristctl.kinematics.registry import register_model
 
 SX = ca.SX
 MX = ca.MX
@@ -309,9 +312,6 @@ def twin_on_grid(twin: Any, Q: np.ndarray, cache: bool = True) -> tuple[np.ndarr
     The result is kept in the cache folder (`native.cache_dir()`), keyed by the twin's source, its
     parameters, the geometry and the points.
     """
-    from wristctl.kinematics import native
-    from wristctl.kinematics import twin as twin_module
-
     Q = np.asarray(Q, dtype=float)
     a, b = np.abs(Q[:, 0]), np.abs(Q[:, 1])
     swap = b > a
@@ -706,6 +706,12 @@ def shares_points(a: np.ndarray, b: np.ndarray, tol: float = 1e-9) -> int:
     return int((d.min(axis=1) <= tol).sum())
 
 
+@register_model("fitted")
+def fitted_model(wrist: WristConfig, fast: bool = True) -> FittedModel:
+    """The fitted model of `wrist`, from its coefficient file (`wrist.fitted_coefficients`, else the shipped one)."""
+    return FittedModel(wrist, load_fitted(wrist), fast=fast)
+
+
 __all__: Sequence[str] = [
     "FittedCoefficients",
     "FittedModel",
@@ -715,6 +721,7 @@ __all__: Sequence[str] = [
     "coefficient_errors",
     "errors_against",
     "fit",
+    "fitted_model",
     "grid_points",
     "load_fitted",
     "samples_from_csv",

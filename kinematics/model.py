@@ -22,6 +22,7 @@ from wristctl.config import WristConfig
 from wristctl.kinematics import native
 from wristctl.kinematics.coefficients import BendingCoefficients
 from wristctl.kinematics.errors import KinematicsError
+from wristctl.kinematics.pose import Pose, PoseArrays, direction_to_angles
 from wristctl.kinematics.profiles import PROFILES, Profile
 
 SX = ca.SX
@@ -36,48 +37,6 @@ _LIMIT_TOL = 1e-9
 _HALF_PI = math.pi / 2.0
 #: Common-subexpression elimination: the graph repeats cos(4 psi), sin(phi) and the like.
 _CSE = {"cse": True}
-
-
-@dataclass(frozen=True)
-class Pose:
-    """Pose of the tool point.
-
-    Attributes
-    ----------
-    position : ndarray, shape (3,)
-        Tool point in the base frame (mm); the distal-disk centre when h = 0.
-    rotation : ndarray, shape (3, 3)
-        Orientation of the tip frame, R = Rz(phi) Ry(theta) Rz(-phi).
-    theta : float
-        Bending angle (rad), the angle between the base z axis and the tip z axis.
-    phi : float
-        Bending direction (rad), from the base x axis; 0 when straight.
-    """
-
-    position: np.ndarray
-    rotation: np.ndarray
-    theta: float
-    phi: float
-
-    @property
-    def direction(self) -> np.ndarray:
-        """Unit tip z axis in the base frame, shape (3,)."""
-        return self.rotation[:, 2].copy()
-
-    @property
-    def quaternion(self) -> np.ndarray:
-        """Orientation as a unit quaternion (w, x, y, z)."""
-        return quaternion(self.theta, self.phi)
-
-
-@dataclass(frozen=True)
-class PoseArrays:
-    """Poses of N configurations: position (N, 3) mm, rotation (N, 3, 3), theta (N,) rad, phi (N,) rad."""
-
-    position: np.ndarray
-    rotation: np.ndarray
-    theta: np.ndarray
-    phi: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -111,32 +70,6 @@ class IKArrays:
     saturated: np.ndarray
     residual: np.ndarray
     theta_goal: np.ndarray
-
-
-def quaternion(theta: float, phi: float) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of Rz(phi) Ry(theta) Rz(-phi): a turn by theta about (-sin phi, cos phi, 0)."""
-    s = math.sin(theta / 2.0)
-    return np.array([math.cos(theta / 2.0), -math.sin(phi) * s, math.cos(phi) * s, 0.0])
-
-
-def angles_to_direction(theta: float, phi: float) -> np.ndarray:
-    """Unit tip direction of bending angle theta and bending direction phi (rad), shape (3,)."""
-    s = math.sin(theta)
-    return np.array([s * math.cos(phi), s * math.sin(phi), math.cos(theta)])
-
-
-def direction_to_angles(direction: Sequence[float] | np.ndarray) -> tuple[float, float]:
-    """(theta, phi) of a direction vector, which need not be unit; raise KinematicsError if unusable."""
-    try:
-        x, y, z = (float(c) for c in direction)
-    except (TypeError, ValueError):
-        raise KinematicsError(f"direction must be 3 numbers, got {direction!r}") from None
-    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
-        raise KinematicsError(f"direction must be finite, got {[x, y, z]!r}")
-    rxy = math.hypot(x, y)
-    if rxy == 0.0 and z == 0.0:
-        raise KinematicsError("direction must be non-zero, got [0, 0, 0]")
-    return math.atan2(rxy, z), (math.atan2(y, x) if rxy > 0.0 else 0.0)  # phi is 0 when straight
 
 
 class WristModel:
@@ -429,24 +362,12 @@ def _ry(a: SX) -> SX:
     return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
 
 
-MODELS = tuple(PROFILES) + ("fitted",)
+def inconstant_model(wrist: WristConfig, fast: bool = True) -> WristModel:
+    """The paper's inconstant-curvature model of `wrist`, its bending law from `wrist.coefficients`."""
+    coefficients = BendingCoefficients.from_tables(wrist.coefficients)
+    return WristModel(wrist, PROFILES["inconstant"](wrist.geometry, coefficients), fast=fast)
 
 
-def load_model(wrist: WristConfig, name: str = "inconstant", fast: bool = True) -> WristModel:
-    """Build the kinematic model `name` ("inconstant", the paper's, "constant", or "fitted", the
-    series calibrated over the whole square, from `wrist.fitted_coefficients`) for `wrist`.
-
-    The CasADi graph is built here, once; with `fast`, its functions are compiled to native
-    code (cached across runs).
-    """
-    if name == "fitted":
-        from wristctl.kinematics.fitted import FittedModel, load_fitted
-
-        return FittedModel(wrist, load_fitted(wrist), fast=fast)
-    if name == "inconstant":
-        profile = PROFILES[name](wrist.geometry, BendingCoefficients.from_tables(wrist.coefficients))
-    elif name == "constant":
-        profile = PROFILES[name](wrist.geometry)
-    else:
-        raise KinematicsError(f"unknown kinematic model {name!r}; choose one of {', '.join(MODELS)}")
-    return WristModel(wrist, profile, fast=fast)
+def constant_model(wrist: WristConfig, fast: bool = True) -> WristModel:
+    """The constant-curvature baseline of `wrist`."""
+    return WristModel(wrist, PROFILES["constant"](wrist.geometry), fast=fast)

@@ -32,7 +32,7 @@ import numpy as np
 from wristctl.config import WristConfig
 from wristctl.kinematics import native
 from wristctl.kinematics.errors import KinematicsError
-from wristctl.kinematics.model import Pose, direction_to_angles
+from wristctl.kinematics.pose import Pose, direction_to_angles
 
 SX = ca.SX
 MX = ca.MX

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from wristctl.config import load_config
 from wristctl.controller.tip_feedback import TipFeedback
 from wristctl.kinematics import load_model
-from wristctl.kinematics.model import angles_to_direction, direction_to_angles
+from wristctl.kinematics.pose import angles_to_direction, direction_to_angles
 
 CFG = load_config()
 MODEL = load_model(CFG.wrist, "inconstant")
