@@ -4,7 +4,7 @@ and the CANopen CiA 402 drives' (``[canopen]``)."""
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +65,8 @@ class SimDriveConfig:
 RPDO_DEADLINES = ("operational", "enabled")
 EMCY_CLEARS = ("cause", "reset")
 HOMING_ATTAINED = ("cleared", "kept")
+#: a bus log's format is its file's suffix, one of python-can's loggers (.log is candump's)
+LOG_SUFFIXES = (".asc", ".blf", ".log", ".csv", ".trc")
 
 
 @dataclass(frozen=True)
@@ -194,7 +196,7 @@ class CanOpenConfig:
         ``port`` of ``udp_multicast``, ``fd`` of ``pcan``, ...; python-can validates them.
     emulation : tuple of 2 DriveVariant
         How each emulated drive reads the standards (optional table ``[canopen.emulation]``; only
-        hal.emulator uses it).
+        hal.canopen.emulator uses it).
     profile : DriveProfile or None
         The drive family's profile (optional ``profile = "NAME"``: ``config/drive-NAME.toml``).
     bus_log : Path or None
@@ -260,6 +262,15 @@ STOP_MARGIN_MM = (0.01, 1.0)
 STALE_SYNCS_MAX = 10000
 #: Homing search speed (mm/s): at least 0.01 mm/s (the 6 mm stroke in 10 minutes), at most 50 mm/s.
 HOMING_SPEED_MM_S = (0.01, 50.0)
+
+
+def with_canopen(hal: HalConfig, command: str, **changes: Any) -> HalConfig:
+    """`hal` with the given [canopen] keys replaced (those given as None kept): a command line's options
+    over hal.toml. ConfigError naming `command` when hal.toml has no [canopen] table."""
+    if hal.canopen is None:
+        raise ConfigError(f"hal.toml: {command} needs a [canopen] table (docs/canopen.md); nothing was done")
+    given = {k: v for k, v in changes.items() if v is not None}
+    return replace(hal, canopen=replace(hal.canopen, **given)) if given else hal
 
 
 def parse_sim(s: Section) -> SimDriveConfig:
@@ -420,6 +431,11 @@ def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
         profile=load_profile(s.string("profile"), directory, s.where("profile")) if s.has("profile") else None,
     )
     check_profile(cfg, s)
+    if cfg.bus_log is not None and cfg.bus_log.suffix.lower() not in LOG_SUFFIXES:
+        raise ConfigError(
+            f"{s.where('bus_log')}: {str(cfg.bus_log)!r}: the suffix chooses the format, "
+            f"{cfg.bus_log.suffix or 'none'!r} is not one of {', '.join(LOG_SUFFIXES)} (.log is candump's)"
+        )
     if not cfg.heartbeat_timeout_s > cfg.heartbeat_period_s:
         raise ConfigError(
             f"{s.where('heartbeat_timeout_s')}: {cfg.heartbeat_timeout_s!r} s must exceed "

@@ -26,7 +26,7 @@ def _emulate_drives(args: argparse.Namespace) -> int:
     import threading
 
     from wristctl.controller.signals import stop_on_signals
-    from wristctl.hal.emulator import run_emulator
+    from wristctl.hal.canopen import run_emulator
 
     stop = threading.Event()
     stop_on_signals(stop)

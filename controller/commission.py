@@ -85,7 +85,7 @@ class Commissioning:
         cfg = self.cfg
         try:
             if emulate:
-                from wristctl.hal.emulator import DriveEmulator
+                from wristctl.hal.canopen import DriveEmulator
 
                 # on a virtual bus in lockstep (answered in the sender's thread: never starved by this process)
                 self.emulator = DriveEmulator(hal, limits, lockstep=cfg.interface == "virtual")
@@ -503,6 +503,7 @@ def add_parser(sub: Any) -> None:
 
 def run_commission(args: Any) -> int:
     from wristctl.config import ConfigError, load_config
+    from wristctl.config.hal import with_canopen
 
     if not 0.0 < args.jog_mm <= 0.5:
         raise ConfigError(f"--jog-mm {args.jog_mm!r}: must be in (0, 0.5] mm; nothing was done")
@@ -512,12 +513,7 @@ def run_commission(args: Any) -> int:
 
     logging.getLogger("canopen").setLevel(logging.WARNING)  # (its INFO is every SDO transfer)
     config = load_config(args.config)
-    hal = config.hal
-    if hal.canopen is None:
-        raise ConfigError("hal.toml: `wristctl canopen` needs a [canopen] table (docs/canopen.md)")
-    changes = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
-    if changes:
-        hal = dataclasses.replace(hal, canopen=dataclasses.replace(hal.canopen, **changes))
+    hal = with_canopen(config.hal, "`wristctl canopen`", interface=args.interface, channel=args.channel)
     c = Commissioning(hal, config.wrist.limits, args.emulate_drives, Path(args.bus_log) if args.bus_log else None)
     try:
         report = c.run(args.read_only, args.jog, args.jog_mm, args.jog_speed)

@@ -1,4 +1,4 @@
-"""The CiA 402 drive profile as hal.canopen and hal.emulator use it: objects, PDO layout, state machine, error codes.
+"""The CiA 402 drive profile as hal.canopen (the master and the emulated drives) uses it: objects, PDO layout, state machine, error codes.
 
 Both sides of the bus share these definitions: the backend (the CANopen master) and the drive
 emulator (a CANopen slave). Nothing here touches a bus.

@@ -5,6 +5,11 @@ own drive a pip-installable package: once installed, ``backend = "name"`` in hal
 ``--backend name``) builds it, and `wristctl backends` lists it. A class in this tree registers
 itself with the `register_backend` decorator as well, so a source tree that was never installed
 still finds the built-in ones.
+
+A backend with a drive emulator of its own (``--emulate-drives``) offers it as a classmethod
+``with_emulated_drives(hal, limits, lockstep)``, or registers a factory of that signature with
+`register_emulation` in a module its package imports (the canopen package does: its backend and its
+emulated drives never import each other, a third module joins them).
 """
 
 from __future__ import annotations
@@ -20,7 +25,9 @@ from wristctl.hal.interface import MotorBackend
 GROUP = "wristctl.backends"
 _BUILTIN = {"sim": "wristctl.hal.sim", "canopen": "wristctl.hal.canopen"}
 _BACKENDS: dict[str, type[MotorBackend]] = {}
+_EMULATIONS: dict[str, Callable[..., MotorBackend]] = {}
 B = TypeVar("B", bound=type[MotorBackend])
+F = TypeVar("F", bound=Callable[..., MotorBackend])
 
 
 def register_backend(name: str) -> Callable[[B], B]:
@@ -31,6 +38,18 @@ def register_backend(name: str) -> Callable[[B], B]:
             raise ValueError(f"backend name {name!r} is already registered by {_BACKENDS[name].__name__}")
         _BACKENDS[name] = cls
         return cls
+
+    return deco
+
+
+def register_emulation(name: str) -> Callable[[F], F]:
+    """Function decorator: `factory(hal, limits, lockstep)` builds the backend `name` with its drive emulator."""
+
+    def deco(factory: F) -> F:
+        if name in _EMULATIONS and _EMULATIONS[name] is not factory:
+            raise ValueError(f"backend {name!r} already has an emulation ({_EMULATIONS[name].__qualname__})")
+        _EMULATIONS[name] = factory
+        return factory
 
     return deco
 
@@ -80,14 +99,14 @@ def create_backend(
 ) -> MotorBackend:
     """Build the backend named by `name` (default: hal.toml's `backend`).
 
-    `emulate_drives` also starts the backend's own drive emulator in this process (its class's
-    `with_emulated_drives(hal, limits, lockstep)`; the simulated drive is its own); `lockstep` true
-    makes the emulator answer each frame in the sender's thread (deterministic), false in a thread
-    of its own, None lets the backend choose.
+    `emulate_drives` also starts the backend's own drive emulator in this process (its registered
+    emulation, else its class's `with_emulated_drives(hal, limits, lockstep)`; the simulated drive is
+    its own); `lockstep` true makes the emulator answer each frame in the sender's thread
+    (deterministic), false in a thread of its own, None lets the backend choose.
     """
     cls = backend_class(name or hal.backend)
     if emulate_drives:
-        factory = getattr(cls, "with_emulated_drives", None)
+        factory = _EMULATIONS.get(name or hal.backend) or getattr(cls, "with_emulated_drives", None)
         if factory is None:
             raise ConfigError(f"--emulate-drives: the {name or hal.backend!r} backend has no drive emulator")
         backend: MotorBackend = factory(hal, limits, lockstep=lockstep)

@@ -8,8 +8,7 @@ import pytest
 
 from wristctl.config import DEFAULT_DIR, ConfigError, load_config
 from wristctl.controller.launcher import config_on_host_bus
-from wristctl.hal.canopen import open_bus
-from wristctl.hal.emulator import serve
+from wristctl.hal.canopen import open_bus, serve
 from wristctl.hal.interface import HalError
 
 

@@ -1,7 +1,7 @@
 """The backend contract (hal.interface's rules), checked on every registered backend.
 
 Each backend runs with its own drive emulator (the sim is its own; canopen drives two emulated
-CiA 402 drives over a virtual CAN bus, in lockstep: hal.emulator), canopen once per variant of the
+CiA 402 drives over a virtual CAN bus, in lockstep: hal.canopen.emulator), canopen once per variant of the
 emulated drives (tests/unit/hal/variants.py: the RPDO deadline, the EMCY reset, 0x60C2's index,
 homing attained, the quick-stop option). Tests that need a fault skip backends that do not
 implement `FaultInjectable`.

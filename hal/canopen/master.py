@@ -67,6 +67,7 @@ import canopen
 from wristctl.config import HalConfig, JointLimits
 from wristctl.config.hal import CanOpenConfig
 from wristctl.hal import cia402 as c4
+from wristctl.hal.canopen.bus import NMT_NAMES, NMT_OPERATIONAL, LoggedBus, open_bus, open_logger
 from wristctl.hal.causes import FaultLatch, Persists, enable_refused
 from wristctl.hal.checks import clamp_setpoint, plain_setpoint, setpoint
 from wristctl.hal.interface import (
@@ -92,17 +93,6 @@ _START_GRACE_SYNCS = 5  # after the NMT start, a heartbeat this recent may still
 _ATTAINED_AFTER_SYNCS = 3  # a homing attained at once is believed after this many SYNCs ...
 _HOMING_HERE = (35, 37)  # ... for the methods that home where the axis is (no motion)
 _MAX_FRAMES_PER_DRAIN = 2000
-_NMT_OPERATIONAL = 5
-_NMT_NAMES = {0: "boot-up", 4: "STOPPED", 5: "OPERATIONAL", 127: "PRE-OPERATIONAL"}
-
-
-def open_bus(cfg: CanOpenConfig) -> can.BusABC:
-    """The python-can bus of [canopen], with its bus_options. ``udp_multicast`` (a bus between processes,
-    for an emulator in its own) is kept on this host unless bus_options say otherwise: its datagrams
-    go out with a time to live of 0."""
-    extra: dict[str, Any] = {"hop_limit": 0} if cfg.interface == "udp_multicast" else {}
-    extra.update(cfg.bus_options)
-    return can.Bus(interface=cfg.interface, channel=cfg.channel, bitrate=cfg.bitrate, **extra)
 
 
 def settings(cfg: CanOpenConfig, limit_mm: float) -> list[tuple[int, int | None, int, str]]:
@@ -226,34 +216,6 @@ def _poll_for_responses(sdo: Any, poll: Any) -> None:
     sdo.read_response = read_response
 
 
-class _LoggedBus:
-    """A bus whose every frame, sent or received, also goes to a python-can logger ([canopen] bus_log)."""
-
-    def __init__(self, bus: can.BusABC, logger: Any) -> None:
-        self.bus, self.logger = bus, logger
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.bus.send(msg, timeout)
-        msg.timestamp = msg.timestamp or __import__("time").time()
-        msg.is_rx = False
-        self.logger.on_message_received(msg)
-
-    def recv(self, timeout: float | None = None) -> can.Message | None:
-        msg = self.bus.recv(timeout)
-        if msg is not None:
-            self.logger.on_message_received(msg)
-        return msg
-
-    def shutdown(self) -> None:
-        try:
-            self.logger.stop()
-        finally:
-            self.bus.shutdown()
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.bus, name)
-
-
 class _Drive:
     """What the master knows of one drive (one axis, one node)."""
 
@@ -328,10 +290,11 @@ class CanOpenBackend(MotorBackend):
             raise HalError(f"canopen: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}{hint}") from e
         if cfg.bus_log is not None:
             try:
-                self._bus = _LoggedBus(self._bus, can.Logger(str(cfg.bus_log)))  # type: ignore[assignment]
-            except (OSError, ValueError) as e:
+                logger = open_logger(cfg.bus_log, "bus log")
+            except ValueError as e:
                 self._bus.shutdown()
-                raise HalError(f"hal.toml [canopen] bus_log = {str(cfg.bus_log)!r}: cannot write it: {e}") from e
+                raise HalError(str(e)) from e
+            self._bus = LoggedBus(self._bus, logger)  # type: ignore[assignment]
         self.network = canopen.Network(self._bus)  # no thread of its own: the bus is read by us
         try:
             self._drives = []
@@ -494,13 +457,13 @@ class CanOpenBackend(MotorBackend):
     def _heartbeat_of(self, d: _Drive) -> Any:
         def on(state: int) -> None:
             d.hb_age = 0
-            if state != _NMT_OPERATIONAL and self._operational and self._syncs >= self._hb_from:
+            if state != NMT_OPERATIONAL and self._operational and self._syncs >= self._hb_from:
                 # (one sent before the start may still come)
                 self._latch(
                     d,
                     FaultCode.INTERNAL,
                     f"axis {d.i + 1}: node {d.nid} reports NMT state "
-                    f"{_NMT_NAMES.get(state, state)} (a restart loses its set-up)",
+                    f"{NMT_NAMES.get(state, state)} (a restart loses its set-up)",
                 )
 
         return on
@@ -890,69 +853,3 @@ class CanOpenBackend(MotorBackend):
         with contextlib.suppress(Exception):
             bus.shutdown()
         self._bus = None  # type: ignore[assignment]
-
-    # ------------------------------------------------------------ the emulator
-    @classmethod
-    def with_emulated_drives(cls, hal: HalConfig, limits: JointLimits, lockstep: bool | None = None) -> MotorBackend:
-        """This backend with two emulated drives on its bus, in this process (hal.emulator).
-
-        `lockstep` None: in lockstep on a virtual bus (the drives' work done in the loop's thread, as it
-        sends: no second Python thread to contend with for the interpreter, no answer ever late), in a
-        thread of their own on any other interface (a vcan, say).
-        """
-        if lockstep is None:
-            lockstep = hal.canopen is not None and hal.canopen.interface == "virtual"
-        return EmulatedCanOpenBackend(hal, limits, lockstep)
-
-
-class EmulatedCanOpenBackend(CanOpenBackend):
-    """The canopen backend and, on its bus, the drive emulator it drives; faults inject into the emulator."""
-
-    def __init__(self, hal: HalConfig, limits: JointLimits, lockstep: bool = False) -> None:
-        from wristctl.hal.emulator import DriveEmulator
-
-        self.emulator = DriveEmulator(hal, limits, lockstep=lockstep)
-        self.lockstep = lockstep
-        try:
-            super().__init__(hal, limits)
-        except BaseException:
-            self.emulator.close()
-            raise
-
-    def inject_stall(self, axis: int, on: bool = True) -> None:
-        self.emulator.inject_stall(axis, on)
-
-    def inject_encoder_dropout(self, axis: int, on: bool = True) -> None:
-        self.emulator.inject_encoder_dropout(axis, on)
-
-    def inject_encoder_noise(self, axis: int, counts: float) -> None:
-        self.emulator.inject_encoder_noise(axis, counts)
-
-    def inject_comm_loss(self, on: bool = True) -> None:
-        self.emulator.inject_comm_loss(on)
-
-    def inject_limit_trip(self, axis: int, on: bool = True) -> None:
-        self.emulator.inject_limit_trip(axis, on)
-
-    def inject_bus_silence(self, axis: int, on: bool = True) -> None:
-        self.emulator.inject_bus_silence(axis, on)
-
-    def inject_heartbeat_loss(self, axis: int, on: bool = True) -> None:
-        self.emulator.inject_heartbeat_loss(axis, on)
-
-    def inject_drive_error(self, axis: int, code: int, on: bool = True) -> None:
-        self.emulator.inject_drive_error(axis, code, on)
-
-    def load_positions(self) -> tuple[float, float]:
-        return self.emulator.load_positions()
-
-    def _open_bus(self, cfg: CanOpenConfig) -> can.BusABC:
-        if cfg.interface == "virtual":  # the emulator's bus class: the same frames without the deep copies
-            from wristctl.hal.emulator import LightVirtualBus
-
-            return LightVirtualBus(channel=cfg.channel)
-        return super()._open_bus(cfg)
-
-    def close(self) -> None:
-        super().close()
-        self.emulator.close()

@@ -63,7 +63,6 @@ import queue
 import random
 import struct
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -74,11 +73,12 @@ from can.interfaces import virtual
 from wristctl.config import HalConfig, JointLimits
 from wristctl.config.hal import CanOpenConfig, DriveVariant
 from wristctl.hal import cia402 as c4
+from wristctl.hal.canopen.bus import NMT_OPERATIONAL, LightVirtualBus, open_bus
 from wristctl.hal.checks import axis_arg, on_arg
 from wristctl.hal.interface import HalError
 from wristctl.hal.physics import SEARCH, AxisModel
 
-log = logging.getLogger("wristctl.hal.emulator")
+log = logging.getLogger("wristctl.hal.canopen.emulator")
 
 _STRUCTS = {
     canopen.objectdictionary.INTEGER8: "b",
@@ -88,38 +88,10 @@ _STRUCTS = {
     canopen.objectdictionary.INTEGER32: "i",
     canopen.objectdictionary.UNSIGNED32: "I",
 }
-_NMT_OPERATIONAL, _NMT_PRE_OPERATIONAL = 5, 127
 _HOMING_METHODS = (21, 35, 37)
 _EMCY_REGISTER = 0x01
 _KEPT_SYNCS = 10  # homing_attained = "kept": the previous homing's bit 12 is reported this many SYNCs into the next
 _ABORT_VALUE_RANGE = 0x06090030  # SDO abort: value range of parameter exceeded
-
-
-class LightVirtualBus(virtual.VirtualBus):
-    """python-can's virtual bus, each receiver sent a fresh Message rather than a deep copy of the one sent
-    (a third of a tick's time went to those copies): the same frames, delivered the same way."""
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._check_if_open()
-        stamp = time.time()
-        data = bytes(msg.data)
-        for q in self.channel:
-            if q is not self.queue or self.receive_own_messages:
-                q.put(
-                    can.Message(
-                        timestamp=stamp,
-                        arbitration_id=msg.arbitration_id,
-                        data=data,
-                        is_extended_id=msg.is_extended_id,
-                        is_remote_frame=msg.is_remote_frame,
-                        is_error_frame=msg.is_error_frame,
-                        dlc=msg.dlc,
-                        is_rx=q is not self.queue,
-                        channel=self.channel_id,
-                    ),
-                    block=True,
-                    timeout=timeout,
-                )
 
 
 class _Dispatch:
@@ -286,7 +258,7 @@ class EmulatedDrive:
 
     # ------------------------------------------------------------ the bus
     def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if self.silent or self.node.nmt._state != _NMT_OPERATIONAL:
+        if self.silent or self.node.nmt._state != NMT_OPERATIONAL:
             return
         codec = self.rx.get(can_id)
         if codec is None or len(data) != codec.struct.size:
@@ -369,7 +341,7 @@ class EmulatedDrive:
         p = self.params
         dt = p["period"]
         a = self.axis
-        operational = self.node.nmt._state == _NMT_OPERATIONAL
+        operational = self.node.nmt._state == NMT_OPERATIONAL
         if not operational:  # the deadline starts again with the first RPDO after the next start
             self.armed.clear()
         if heard and operational:
@@ -553,7 +525,7 @@ class EmulatedDrive:
         enabled = self.state is c4.State.OPERATION_ENABLED
         if self.variant.rpdo_deadline == "enabled":
             watched = [c for c in self.rx.values() if c.event_ms] if enabled else []
-        elif self.node.nmt._state == _NMT_OPERATIONAL and self.state not in (
+        elif self.node.nmt._state == NMT_OPERATIONAL and self.state not in (
             c4.State.FAULT,
             c4.State.FAULT_REACTION_ACTIVE,
         ):
@@ -641,8 +613,6 @@ class DriveEmulator:
             elif cfg.interface == "virtual":
                 bus = LightVirtualBus(channel=cfg.channel)
             else:
-                from wristctl.hal.canopen import open_bus
-
                 bus = open_bus(cfg)
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise HalError(f"drive emulator: cannot open the {cfg.interface} bus {cfg.channel!r}: {e}") from e
@@ -821,16 +791,10 @@ def serve(hal: HalConfig, limits: JointLimits, stop: threading.Event, rt_priorit
 def run_emulator(args: Any, stop: threading.Event) -> int:
     """`wristctl emulate-drives`: the drives of [canopen] on its bus (or --interface/--channel's), until `stop`
     (the command line sets it on a signal)."""
-    import dataclasses
-
     from wristctl.config import load_config
+    from wristctl.config.hal import with_canopen
 
     config = load_config(args.config)
-    hal = config.hal
-    if hal.canopen is None:
-        raise HalError("hal.toml: the drive emulator needs a [canopen] table")
-    changes = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v is not None}
-    if changes:
-        hal = dataclasses.replace(hal, canopen=dataclasses.replace(hal.canopen, **changes))
+    hal = with_canopen(config.hal, "`wristctl emulate-drives`", interface=args.interface, channel=args.channel)
     serve(hal, config.wrist.limits, stop, args.rt_priority)
     return 0
