@@ -74,6 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="start the backend's drive emulator on its bus in this process (canopen: two CiA 402 drives)",
     )
+    run.add_argument(
+        "--bus-log",
+        metavar="FILE",
+        help="canopen: record every frame of the backend's bus (python-can: .asc, .blf, .log candump, .csv, .trc)",
+    )
     run.add_argument("--rate", type=float, metavar="HZ", help="loop rate (default: controller.toml's, 1000)")
     options.add_prefix(run)
     run.add_argument("--listen", action="append", metavar="EP", help="zenoh endpoint to listen on (repeatable)")

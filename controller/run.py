@@ -14,7 +14,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from wristctl.config import Config, ConfigError, load_config
+from wristctl.config import Config, ConfigError, HalConfig, load_config
 from wristctl.config.controller import check_controller
 from wristctl.controller.realtime import RealtimeSettings
 from wristctl.controller.service import ControllerService
@@ -53,6 +53,7 @@ class RunOptions:
     rt_priority: int | None = None
     cpus: list[int] | None = None
     emulate_drives: bool = False
+    bus_log: str | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> RunOptions:
@@ -91,6 +92,7 @@ def configured(opts: RunOptions) -> Config:
     ):  # as scenario run's --set tracker.noise_mm, tracker.noise_deg
         if not 0.0 <= noise <= largest:
             raise ConfigError(f"{flag} {noise!r}: out of range [0, {largest:g}] (a standard deviation)")
+    hal = cfg.hal if opts.bus_log is None else _with_bus_log(cfg, opts)
     if given:
         try:
             check_controller(c, source=", ".join(given))
@@ -98,7 +100,26 @@ def configured(opts: RunOptions) -> Config:
             raise ConfigError(
                 f"{e} (the other values are controller.toml's: change them in a copy given with --config DIR)"
             ) from None
-    return dataclasses.replace(cfg, controller=c)
+    return dataclasses.replace(cfg, controller=c, hal=hal)
+
+
+def _with_bus_log(cfg: Config, opts: RunOptions) -> HalConfig:
+    """--bus-log FILE: hal.toml's [canopen] bus_log, for this run (python-can's logger, the suffix its format)."""
+    from wristctl.config.hal import LOG_SUFFIXES, with_canopen
+
+    assert opts.bus_log is not None
+    backend = opts.backend or cfg.hal.backend
+    if backend != "canopen":
+        raise ConfigError(
+            f"--bus-log {opts.bus_log!r}: records the canopen backend's bus; this run's is {backend!r}: nothing was started"
+        )
+    path = Path(opts.bus_log)
+    if path.suffix.lower() not in LOG_SUFFIXES:
+        raise ConfigError(
+            f"--bus-log {opts.bus_log!r}: the suffix chooses the format, {path.suffix or 'none'!r} is not one of "
+            f"{', '.join(LOG_SUFFIXES)} (.log is candump's); nothing was started"
+        )
+    return with_canopen(cfg.hal, "--bus-log", bus_log=path)
 
 
 def build_service(opts: RunOptions, announce: bool = False) -> ControllerService:
