@@ -59,7 +59,7 @@ lint-only:
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	@mkdir -p $(TYPECHECK)/wristctl
-	@for d in config controller hal kinematics scenarios compiled; do ln -sfn ../../../$$d $(TYPECHECK)/wristctl/$$d; done
+	@for d in config controller hal kinematics scenarios compiled teleop; do ln -sfn ../../../$$d $(TYPECHECK)/wristctl/$$d; done
 	cd $(TYPECHECK) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p wristctl
 
 # Upgrade the lock to the newest releases pyproject.toml allows (then `make test`, and commit both).

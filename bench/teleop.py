@@ -30,8 +30,8 @@ import numpy as np
 from wristctl.config import load_config
 from wristctl.controller.client import WristClient
 from wristctl.controller.launcher import free_port
-from wristctl.controller.masters import master_session
-from wristctl.controller.simulated_master import HandPath
+from wristctl.teleop.runner import master_session
+from wristctl.teleop.simulated import HandPath
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from bench.common import machine  # noqa: E402
@@ -41,7 +41,7 @@ WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
 PINGER = """
 import json, sys, time
 from wristctl.config import load_config
-from wristctl.controller.masters import master_session
+from wristctl.teleop.runner import master_session
 bus = master_session(load_config().controller.zenoh, [sys.argv[1]])
 pub = bus.publisher("bench/ping", reliable=False, express=True)
 time.sleep(1.0)  # let the subscriber's session find this one (start-up, not measurement)

@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     from wristctl.controller import scenario_cli
 
     scenario_cli.add_parsers(sub)
-    from wristctl.controller import teleop
+    from wristctl.teleop import cli as teleop
 
     teleop.add_parser(sub)
     from wristctl.controller import foxglove_live, record  # wristctl record, wristctl foxglove

@@ -906,7 +906,7 @@ class ConsoleServer:
         if self.secrets is None:
             # a session of its own that listens on a loopback port, as the teleoperation's does, so that the
             # peers it meets through the controller reach it directly (a peer passes on nothing between others)
-            from wristctl.controller.masters import master_session
+            from wristctl.teleop.runner import master_session
 
             try:
                 self._watch = master_session(load_config().controller.zenoh, [self.connect])

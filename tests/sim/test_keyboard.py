@@ -1,4 +1,4 @@
-"""The keyboard console's loop (controller.teleop.keyboard_loop) against a real controller: keys pressed
+"""The keyboard console's loop (teleop.keyboard.keyboard_loop) against a real controller: keys pressed
 while the wrist cannot move do nothing and say so, 'c' straight is straight, and its words speak of no
 clutch. The keys come from a queue instead of a terminal; everything else is what `wristctl teleop
 keyboard` runs."""
@@ -15,7 +15,7 @@ import time
 import pytest
 
 from wristctl.controller import protocol as P
-from wristctl.controller.teleop import Console, keyboard_loop, keyboard_runner
+from wristctl.teleop.keyboard import Console, keyboard_loop, keyboard_runner
 
 
 class Keys:
@@ -107,7 +107,7 @@ def test_keys_while_the_wrist_cannot_move_do_nothing_and_straight_is_straight(ke
 def test_the_keyboard_s_words_speak_of_no_clutch():
     """The keyboard's status said 'engage the clutch to follow'; a keyboard has no clutch."""
     from wristctl.config import load_config
-    from wristctl.controller.clutch import MasterMapping
+    from wristctl.teleop.mapping import MasterMapping
 
     m = MasterMapping(load_config().controller.teleop, scale=1.0, clutch=False)
     said: list[str] = []

@@ -19,11 +19,11 @@ import pytest
 from tests.sim.conftest import WRISTCTL, Recorder
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
-from wristctl.controller.clutch import MasterMapping, q_from_rotvec, q_mul
-from wristctl.controller.masters import master_session
-from wristctl.controller.simulated_master import HandPath
 from wristctl.kinematics import angles_to_direction
 from wristctl.scenarios.metrics import best_lag_error
+from wristctl.teleop.mapping import MasterMapping, q_from_rotvec, q_mul
+from wristctl.teleop.runner import master_session
+from wristctl.teleop.simulated import HandPath
 
 pytestmark = pytest.mark.slow
 
@@ -413,7 +413,8 @@ def _run_teleop(args: list[str], endpoint: str, client, after: float, seconds: f
 
 
 def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_command_line(rig):
-    from wristctl.controller import masters as M
+    from wristctl.teleop import rate as R
+    from wristctl.teleop import spacemouse as S
 
     client, rec, master = rig
     t = time.monotonic()
@@ -462,10 +463,10 @@ def test_simulated_master_and_a_spacemouse_recording_drive_the_wrist_from_the_co
     # (2) a SpaceMouse recording through the device path: the tip tilts towards +x by scale x the integral
     client.move_cp(theta=0.0, phi=0.0)
     cfg = load_config().controller.teleop
-    _, records = M.read_recording(DATA / "spacemouse-separate.jsonl")
-    dec = M.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    _, records = R.read_recording(DATA / "spacemouse-separate.jsonl")
+    dec = S.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
     turned, last_t, rate = 0.0, None, 0.0
-    for tr, report in M.spacemouse_reports(records):
+    for tr, report in S.spacemouse_reports(records):
         if last_t is not None:
             turned += rate * (tr - last_t)
         dec.feed(report)

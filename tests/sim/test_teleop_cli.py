@@ -15,7 +15,7 @@ import pytest
 from tests.sim.conftest import WRISTCTL
 from wristctl.config import load_config
 from wristctl.controller.launcher import free_port
-from wristctl.controller.masters import master_session
+from wristctl.teleop.runner import master_session
 
 
 def _wait_log(p: subprocess.Popen, log: Path, text: str, timeout: float = 30.0) -> str:

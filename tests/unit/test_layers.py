@@ -15,7 +15,7 @@ dependency all the same. The layers, each importing only those below it or its o
 `kinematics/` and the scenarios' generators import neither zenoh nor hal (nor anything that
 does); hal never imports kinematics. What cannot hold yet is listed in KNOWN_CIRCLES and
 KNOWN_UPWARD with its reason, so the lists can only shrink: an entry that no longer happens
-fails the test until it is taken out.
+fails the test until it is taken out (both are empty since hal/canopen/ became a package).
 """
 
 from __future__ import annotations
@@ -58,10 +58,7 @@ LAYERS = {
     },
     "wristctl.scenarios": RUNNING,
     "wristctl.teleop": OPERATORS,
-    **{
-        f"wristctl.controller.{m}": OPERATORS
-        for m in ("masters", "teleop", "clutch", "simulated_master", "console", "introspect", "commission")
-    },
+    **{f"wristctl.controller.{m}": OPERATORS for m in ("console", "introspect", "commission")},
     **{f"wristctl.controller.{m}": COMMANDS for m in ("cli", "demo", "rig", "scenario_cli")},
 }
 
@@ -75,12 +72,7 @@ PURE = (
 )
 
 #: Circles that cannot be broken yet, as the set of their modules, with the reason.
-KNOWN_CIRCLES: dict[frozenset[str], str] = {
-    frozenset({"wristctl.hal.canopen", "wristctl.hal.emulator"}): (
-        "the CANopen backend and its drive emulator import each other (lazily); hal/canopen/ is becoming a package "
-        "with a shared bus module, as issue 30 asks"
-    ),
-}
+KNOWN_CIRCLES: dict[frozenset[str], str] = {}
 
 #: Imports that run up the layers and cannot be turned yet, (importer, imported): reason.
 KNOWN_UPWARD: dict[tuple[str, str], str] = {}

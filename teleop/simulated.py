@@ -10,8 +10,11 @@ go out on every change and twice a second (a late subscriber learns them).
 
 from __future__ import annotations
 
+import argparse
 import json
+import logging
 import math
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -20,7 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from wristctl.controller.clutch import q_from_rotvec, q_mul
+from wristctl.config import load_config
+from wristctl.controller import options
+from wristctl.controller.signals import stop_on_signals
+from wristctl.teleop.device import register_device
+from wristctl.teleop.mapping import q_from_rotvec, q_mul
+from wristctl.teleop.runner import master_session
+
+log = logging.getLogger(__name__)
 
 #: The demo's cycle (s): (time in the cycle, operator present, clutch in).
 DEMO_CYCLE = (
@@ -147,3 +157,84 @@ def publish(
         )
         k += 1
     return k
+
+
+def cmd_simulate_master(args: argparse.Namespace) -> int:
+    settings = load_config().controller.zenoh
+    path = HandPath(
+        seed=args.seed, amplitude_deg=args.amplitude_deg, tremor_deg=args.tremor_deg, tremor_hz=args.tremor_hz
+    )
+    # always engaged: present throughout, the clutch pressed again every 5 s, so that a teleoperation
+    # started later engages at the next press (a clutch already held when it starts moves nothing)
+    schedule = Schedule(((0.0, True, False), (0.3, True, True)), 5.0) if args.always_engaged else Schedule()
+    stop = threading.Event()
+    received = stop_on_signals(stop)
+    with master_session(settings, [args.connect], args.listen) as bus:
+        pubs = {
+            k: bus.publisher(f"{args.prefix}/{k}", reliable=k != "measured_cp")
+            for k in ("measured_cp", "operator_present", "clutch")
+        }
+        log.info(
+            "simulated master %s ready: publishing %s/measured_cp at %g Hz and %s/operator_present, %s/clutch "
+            "(%s), connected to %s, listening on %s%s",
+            args.prefix,
+            args.prefix,
+            args.rate,
+            args.prefix,
+            args.prefix,
+            "present and engaged throughout, re-pressed every 5 s" if args.always_engaged else "the 20 s demo cycle",
+            args.connect,
+            ", ".join(args.listen) if args.listen else "an ephemeral loopback port",
+            f", for {args.duration:g} s" if args.duration is not None else ", until SIGINT",
+        )
+        n = publish(
+            lambda key, b: pubs[key.rsplit("/", 1)[1]].put(b),
+            args.prefix,
+            path,
+            schedule,
+            rate_hz=args.rate,
+            seconds=args.duration,
+            stop=stop,
+        )
+    log.info(
+        "simulated master %s stopped (%s): %d samples published",
+        args.prefix,
+        f"received {signal.Signals(received[0]).name}" if received else "its --duration over",
+        n,
+    )
+    return 0
+
+
+@register_device("simulate-master")
+class SimulatedMaster:
+    """A simulated hand on a master's keys, for a teleoperation (``wristctl teleop master``) to follow."""
+
+    summary = "publish a simulated hand, clutch and presence on a master's keys"
+
+    def add_arguments(self, parser: argparse.ArgumentParser) -> None:
+        parser.add_argument(
+            "--prefix", default="master", metavar="PREFIX", help="the master's key prefix (default master)"
+        )
+        options.add_connect(parser)
+        parser.add_argument(
+            "--listen",
+            action="append",
+            metavar="EP",
+            help="endpoint to listen on for the teleoperation (its --master-connect); default an ephemeral one",
+        )
+        parser.add_argument("--seed", type=int, default=1)
+        parser.add_argument("--rate", type=float, default=250.0, metavar="HZ", help="measured_cp rate (default 250)")
+        parser.add_argument(
+            "--amplitude-deg", type=float, default=25.0, help="voluntary motion, roughly its peak (deg)"
+        )
+        parser.add_argument("--tremor-deg", type=float, default=0.5, help="tremor amplitude (deg)")
+        parser.add_argument("--tremor-hz", type=float, default=9.5, help="tremor frequency (Hz)")
+        parser.add_argument("--duration", type=float, metavar="S", help="stop after this long (default: until SIGINT)")
+        parser.add_argument(
+            "--always-engaged",
+            action="store_true",
+            help="present throughout and the clutch in, re-pressed every 5 s, instead of the 20 s demo cycle",
+        )
+
+    def run(self, args: argparse.Namespace) -> int:
+        return cmd_simulate_master(args)

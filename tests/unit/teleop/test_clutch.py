@@ -13,8 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wristctl.config import ConfigError, load_config
-from wristctl.controller import masters as M
-from wristctl.controller.clutch import (
+from wristctl.kinematics import angles_to_direction, quaternion
+from wristctl.teleop import gamepad as G
+from wristctl.teleop import rate as R
+from wristctl.teleop import runner as RUN
+from wristctl.teleop import spacemouse as S
+from wristctl.teleop.mapping import (
     MasterMapping,
     TeleopState,
     frequency_response,
@@ -25,8 +29,7 @@ from wristctl.controller.clutch import (
     rotate,
     swing,
 )
-from wristctl.controller.simulated_master import HandPath, Schedule
-from wristctl.kinematics import angles_to_direction, quaternion
+from wristctl.teleop.simulated import HandPath, Schedule
 
 DATA = Path(__file__).resolve().parents[2] / "data"
 RATE = 250.0
@@ -219,7 +222,7 @@ def test_rate_input_integrates_and_starts_without_a_jump():
     m.controller_ready(0.0, True)
     m.operator_present(0.0, True)
     m.wrist(0.0, [0, 0, 1])
-    m.rate(0.0, M.tilt_rate(1.0, 0.0, math.radians(20.0)))  # towards +x at 20 deg/s
+    m.rate(0.0, R.tilt_rate(1.0, 0.0, math.radians(20.0)))  # towards +x at 20 deg/s
     m.clutch(0.0, True)
     goals = [m.step(k / RATE).goal for k in range(0, 251)]
     assert goals[0] == pytest.approx((0.0, 0.0), abs=1e-12)
@@ -331,10 +334,10 @@ class Pushes:
 @pytest.mark.parametrize("name", ["spacemouse-separate.jsonl", "spacemouse-combined.jsonl"])
 def test_spacemouse_recording_decodes_to_clutch_and_tilt_rate(name):
     cfg = teleop_cfg()
-    header, records = M.read_recording(DATA / name)
-    dec = M.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    header, records = R.read_recording(DATA / name)
+    dec = S.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
     pushes = Pushes()
-    M.feed_device(pushes, dec, (r for _, r in M.spacemouse_reports(records)), M.threading.Event())
+    R.feed_device(pushes, dec, (r for _, r in S.spacemouse_reports(records)), R.threading.Event())
     assert pushes.of("clutch") == [True, False]
     assert pushes.of("present") == [True, False]  # the last: the recording ended (the device went away)
     rates = np.array(pushes.of("rate"))
@@ -346,18 +349,18 @@ def test_spacemouse_recording_decodes_to_clutch_and_tilt_rate(name):
 
 
 def test_spacemouse_ignores_unknown_and_short_reports():
-    dec = M.SpaceMouseDecoder(1.0, 0.0)
+    dec = S.SpaceMouseDecoder(1.0, 0.0)
     for r in (b"", bytes([9, 1, 2, 3]), bytes([2, 1])):
         dec.feed(r)
-    assert dec.reports == 0 and dec.state() == M.DeviceState((0.0, 0.0, 0.0), False, False)
+    assert dec.reports == 0 and dec.state() == R.DeviceState((0.0, 0.0, 0.0), False, False)
 
 
 def test_gamepad_recording_decodes_to_presence_clutch_and_tilt_rate():
     cfg = teleop_cfg()
-    header, records = M.read_recording(DATA / "gamepad-xbox.jsonl")
-    dec = M.GamepadDecoder(M.gamepad_absinfo(header), math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    header, records = R.read_recording(DATA / "gamepad-xbox.jsonl")
+    dec = G.GamepadDecoder(G.gamepad_absinfo(header), math.radians(cfg.max_rate_deg_s), cfg.deadband)
     pushes = Pushes()
-    M.feed_device(pushes, dec, ((ty, c, v) for _, ty, c, v in M.gamepad_events(records)), M.threading.Event())
+    R.feed_device(pushes, dec, ((ty, c, v) for _, ty, c, v in G.gamepad_events(records)), R.threading.Event())
     assert pushes.of("present") == [False, True, False, False]
     assert pushes.of("clutch") == [False, True, False]
     rates = np.array(pushes.of("rate"))
@@ -368,13 +371,13 @@ def test_gamepad_recording_decodes_to_presence_clutch_and_tilt_rate():
 
 
 def test_gamepad_clutch_needs_presence_and_drops_with_it():
-    dec = M.GamepadDecoder({5: (0, 255)}, 1.0, 0.0)
-    dec.feed(M.EV_KEY, M.BTN_SOUTH, 1)
+    dec = G.GamepadDecoder({5: (0, 255)}, 1.0, 0.0)
+    dec.feed(G.EV_KEY, G.BTN_SOUTH, 1)
     assert not dec.clutch  # A without the trigger does nothing
-    dec.feed(M.EV_KEY, M.BTN_TR2, 1)
-    dec.feed(M.EV_KEY, M.BTN_SOUTH, 1)
+    dec.feed(G.EV_KEY, G.BTN_TR2, 1)
+    dec.feed(G.EV_KEY, G.BTN_SOUTH, 1)
     assert dec.present and dec.clutch
-    dec.feed(M.EV_KEY, M.BTN_TR2, 0)
+    dec.feed(G.EV_KEY, G.BTN_TR2, 0)
     assert not dec.present and not dec.clutch
 
 
@@ -419,7 +422,7 @@ def test_the_clutch_never_engages_on_a_measurement_older_than_the_state_that_mad
     from wristctl.controller import protocol as P
 
     client = Latest()
-    runner = M.TeleopRunner(client, MasterMapping(teleop_cfg()), teleop_cfg(), log_events=False)
+    runner = RUN.TeleopRunner(client, MasterMapping(teleop_cfg()), teleop_cfg(), log_events=False)
     tilted = angles_to_direction(math.radians(5.0), math.radians(90.0)).tolist()
     client.values[P.OPERATING_STATE] = {
         "stamp": 10.0,
@@ -562,7 +565,7 @@ def test_a_rate_device_that_falls_silent_while_deflected_stops_turning_the_wrist
     m.controller_ready(0.0, True)
     m.operator_present(0.0, True)
     m.wrist(0.0, [0, 0, 1])
-    m.rate(0.0, M.tilt_rate(1.0, 0.0, math.radians(20.0)))  # the last report: deflected, 20 deg/s
+    m.rate(0.0, R.tilt_rate(1.0, 0.0, math.radians(20.0)))  # the last report: deflected, 20 deg/s
     m.clutch(0.0, True)
     steps = [m.step(k / RATE) for k in range(0, 251)]  # 1 s without a report
     theta = [math.degrees(s.goal[0]) for s in steps]
@@ -597,9 +600,9 @@ def test_each_spacemouse_report_hands_its_rate_on_and_a_device_that_fails_leaves
         raise OSError("the device was unplugged")
 
     out = _Pushes()
-    dec = M.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
+    dec = S.SpaceMouseDecoder(math.radians(cfg.max_rate_deg_s), cfg.deadband)
     with pytest.raises(OSError):
-        M.feed_device(out, dec, failing(), threading.Event())  # type: ignore[arg-type]
+        R.feed_device(out, dec, failing(), threading.Event())  # type: ignore[arg-type]
     rates = [v for k, v in out.items if k == "rate"]
     assert len(rates) == 1 + 20 + 1  # the button report, every rotation report (not the others), the zero at the end
     assert all(r == rates[1] and any(r) for r in rates[1:-1])
@@ -610,7 +613,7 @@ def test_each_spacemouse_report_hands_its_rate_on_and_a_device_that_fails_leaves
 def test_a_stream_rate_whose_period_one_lost_sample_would_trip_the_watchdog_is_refused(rate):
     import argparse
 
-    from wristctl.controller.teleop import _teleop_config
+    from wristctl.teleop.drive import teleop_config as _teleop_config
 
     served = {"command_timeout_s": 0.05}
     with pytest.raises(ConfigError, match="more than half of 50 ms, the running controller's command_timeout_s"):
@@ -628,7 +631,7 @@ def test_the_stream_rate_is_checked_against_the_running_controller_s_timeout(tim
     controller's (which it serves on config): a controller run with a 20 ms watchdog took a 60 Hz stream."""
     import argparse
 
-    from wristctl.controller.teleop import _teleop_config
+    from wristctl.teleop.drive import teleop_config as _teleop_config
 
     try:
         cfg = _teleop_config(argparse.Namespace(filter=None, rate=rate, prefix=None), {"command_timeout_s": timeout})
@@ -642,7 +645,7 @@ def test_the_stream_rate_is_checked_against_the_running_controller_s_timeout(tim
 def test_the_default_is_used_only_when_no_controller_said_its_timeout_and_that_is_said(caplog):
     import argparse
 
-    from wristctl.controller.teleop import _teleop_config
+    from wristctl.teleop.drive import teleop_config as _teleop_config
 
     args = argparse.Namespace(filter=None, rate=30.0, prefix=None)
     with pytest.raises(

@@ -1,0 +1,29 @@
+"""`wristctl teleop NAME`: one subcommand per registered master device (`teleop.device`).
+
+keyboard, master (a CRTK master on zenoh), spacemouse, gamepad and simulate-master are built in;
+each device's options and run are its own (docs/teleop.md, docs/howto-device.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from wristctl.teleop.device import device_class, device_names
+
+
+def add_parser(sub: Any) -> None:
+    """``wristctl teleop`` and a subcommand for every registered device."""
+    t = sub.add_parser("teleop", help="operator consoles and master devices")
+    ts = t.add_subparsers(dest="teleop_kind", required=True)
+    for name in device_names():
+        device = device_class(name)()
+        p = ts.add_parser(name, help=device.summary, description=device.summary)
+        device.add_arguments(p)
+        p.set_defaults(func=device.run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the device the parsed `args` name (what ``wristctl teleop NAME`` runs)."""
+    code: int = args.func(args)
+    return code
