@@ -14,6 +14,7 @@ import logging
 import math
 import signal
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -138,14 +139,16 @@ def _drive_on(args: argparse.Namespace, source: str, attach: Attach) -> int:
             stop = runner.stop_event
             received = stop_on_signals(stop)
             attach(runner, bus, stop)
+            started = time.monotonic()
             runner.run(args.duration)
-            why = (
-                f"received {signal.Signals(received[0]).name}"
-                if received
-                else f"--duration {args.duration:g} s over"
-                if args.duration is not None
-                else "stopped"
-            )
+            if received:
+                why = f"received {signal.Signals(received[0]).name}"
+            elif stop.is_set():  # neither a signal nor the clock: the device ended its samples
+                why = f"the {source} device stopped the stream"
+            elif args.duration is not None and time.monotonic() - started >= args.duration:
+                why = f"--duration {args.duration:g} s over"
+            else:
+                why = "stopped"
             stop.set()
             was = runner.mapping.state
             if runner.sent == 0:
