@@ -108,6 +108,11 @@ class DriveProfile:
         The profile's file.
     vendor_id : int or None
         0x1018:01 of the family's drives (`wristctl canopen` compares each drive's).
+    product_code : int or None
+        0x1018:02 of the profiled model (another model of the family is a note, not a failure).
+    eds : Path or None
+        The family's EDS shipped beside the profile (``eds = "FILE"``, from the profile's folder): hal.toml's
+        [canopen] eds when it names none.
     interpolation_index : int or None
         The 0x60C2:02 the family takes (cycle_period_s must be a whole number of its unit).
     homing_methods : tuple of int, or None
@@ -120,6 +125,8 @@ class DriveProfile:
     name: str
     source: Path
     vendor_id: int | None = None
+    product_code: int | None = None
+    eds: Path | None = None
     interpolation_index: int | None = None
     homing_methods: tuple[int, ...] | None = None
     notes: tuple[str, ...] = ()
@@ -140,11 +147,16 @@ def load_profile(key: str, directory: Path, where: str) -> DriveProfile:
         isinstance(ids, list) and all(isinstance(m, int) and not isinstance(m, bool) and -128 <= m <= 127 for m in ids)
     ):
         raise ConfigError(f"{s.where('homing_methods')}: must be a list of CiA 402 homing methods, got {ids!r}")
+    eds = path.parent / s.string("eds") if s.has("eds") else None
+    if eds is not None and not eds.is_file():
+        raise ConfigError(f"{s.where('eds')}: {str(eds)!r} is not a file")
     profile = DriveProfile(
         key=key,
         name=s.string("name"),
         source=path,
         vendor_id=s.integer("vendor_id", minimum=0, maximum=2**32 - 1) if s.has("vendor_id") else None,
+        product_code=s.integer("product_code", minimum=0, maximum=2**32 - 1) if s.has("product_code") else None,
+        eds=eds,
         interpolation_index=s.integer("interpolation_index", minimum=-6, maximum=0)
         if s.has("interpolation_index")
         else None,
@@ -169,7 +181,8 @@ class CanOpenConfig:
     node_ids : tuple of 2 int
         Node id of the drive of axis 1 and of axis 2.
     eds : tuple of 2 Path
-        EDS or DCF file of each drive (relative paths from the configuration directory).
+        EDS or DCF file of each drive (relative paths from the configuration directory); optional with a
+        profile that ships its family's EDS (then that one for both).
     encoder_counts, gear_ratio, pitch : float
         Counts per motor revolution, motor revolutions per screw revolution, mm per screw
         revolution: counts per mm = encoder_counts * gear_ratio / pitch.
@@ -393,10 +406,14 @@ def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
         or ids[0] == ids[1]
     ):
         raise ConfigError(f"{s.where('node_ids')}: must be two different node ids in 1..127, got {ids!r}")
-    eds = s.strings("eds")
-    if len(eds) != 2:
-        raise ConfigError(f"{s.where('eds')}: must name one EDS/DCF file per axis (2), got {eds!r}")
-    files = tuple(p if p.is_absolute() else directory / p for p in map(Path, eds))
+    profile = load_profile(s.string("profile"), directory, s.where("profile")) if s.has("profile") else None
+    if s.has("eds") or profile is None or profile.eds is None:
+        eds = s.strings("eds")
+        if len(eds) != 2:
+            raise ConfigError(f"{s.where('eds')}: must name one EDS/DCF file per axis (2), got {eds!r}")
+        files = tuple(p if p.is_absolute() else directory / p for p in map(Path, eds))
+    else:  # the profile's own EDS, for both axes
+        files = (profile.eds, profile.eds)
     for k, f in enumerate(files):
         if not f.is_file():
             raise ConfigError(f"{s.where('eds')}[{k}]: {str(f)!r} is not a file")
@@ -428,7 +445,7 @@ def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
         bus_options=s.raw_table("bus_options") if s.has("bus_options") else {},
         emulation=parse_emulation(s.section("emulation")) if s.has("emulation") else (DriveVariant(), DriveVariant()),
         bus_log=Path(s.string("bus_log")) if s.has("bus_log") else None,
-        profile=load_profile(s.string("profile"), directory, s.where("profile")) if s.has("profile") else None,
+        profile=profile,
     )
     check_profile(cfg, s)
     if cfg.bus_log is not None and cfg.bus_log.suffix.lower() not in LOG_SUFFIXES:

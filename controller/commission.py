@@ -23,6 +23,7 @@ from typing import Any
 from wristctl.config import HalConfig, JointLimits
 
 _SCAN_HEARTBEATS = 4  # heartbeats awaited to measure the period
+_SUPPORTED_HOMING = 0x60E3  # CiA 402 supported homing methods (an array of INTEGER8)
 
 
 @dataclass(frozen=True)
@@ -193,16 +194,24 @@ class Commissioning:
                 f"{who}: device type 0x{device:08X} is not a CiA 402 drive (profile {device & 0xFFFF})",
                 f"node_ids in hal.toml: is node {nid} the drive of axis {i + 1}?",
             )
-        ident, vendor = [], None
+        ident, read = [], {}
         for sub, name in ((1, "vendor"), (2, "product"), (3, "revision"), (4, "serial")):
             try:
-                value = self._read(node, 0x1018, sub)
-                vendor = value if sub == 1 else vendor
-                ident.append(f"{name} 0x{value:08X}")
+                read[sub] = self._read(node, 0x1018, sub)
+                ident.append(f"{name} 0x{read[sub]:08X}")
             except (canopen.SdoAbortedError, canopen.SdoCommunicationError, KeyError):
                 ident.append(f"{name} unreadable")
+        vendor, product = read.get(1), read.get(2)
         r.ok(f"{who}: identity 0x1018: {', '.join(ident)}")
         profile = cfg.profile
+        if profile is not None and profile.product_code is not None and profile.vendor_id in (None, vendor):
+            if product == profile.product_code:
+                r.ok(f"{who}: product 0x{product:08X} is the profiled model's ({profile.source.name})")
+            else:
+                r.note(
+                    f"{who}: product {_hex(product)} is not the profiled model's 0x{profile.product_code:08X} "
+                    f"({profile.source.name}): another {profile.name} model; its EDS may differ from the profile's"
+                )
         if profile is not None and profile.vendor_id is not None:
             if vendor == profile.vendor_id:
                 r.ok(f"{who}: vendor 0x{vendor:08X} is {profile.name}'s (profile {profile.key!r})")
@@ -226,6 +235,7 @@ class Commissioning:
                 )
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as e:
             r.note(f"{who}: supported modes 0x6502 unreadable ({e}); set-up then assumes CSP and homing")
+        self._homing_methods(r, who, node)
         try:
             hb_ms = self._read(node, c4.HEARTBEAT_PRODUCER)
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError) as e:
@@ -243,12 +253,59 @@ class Commissioning:
             )
         return True
 
+    def _homing_methods(self, r: Report, who: str, node: Any) -> None:
+        """The homing methods the drive offers (0x60E3, where its EDS has it) against hal.toml's and the profile's."""
+        import canopen
+
+        cfg, profile = self.cfg, self.cfg.profile
+        method = cfg.homing_method
+        if _SUPPORTED_HOMING not in node.object_dictionary:
+            if profile is not None:
+                listed = "" if profile.homing_methods is None else f" against {profile.source.name}'s list only"
+                r.note(
+                    f"{who}: the drive does not list its homing methods (no 0x60E3 in its EDS): homing_method = "
+                    f"{method} checked{listed or ' against nothing'}; its manual's 0x6098 table says"
+                )
+            return
+        try:
+            count = self._read(node, _SUPPORTED_HOMING, 0)
+            offered = [self._signed8(self._read(node, _SUPPORTED_HOMING, k)) for k in range(1, count + 1)]
+        except (canopen.SdoAbortedError, canopen.SdoCommunicationError, KeyError) as e:
+            r.note(f"{who}: supported homing methods 0x60E3 unreadable ({e}): homing_method = {method} unchecked")
+            return
+        text = f"{who}: supported homing methods 0x60E3: {', '.join(map(str, offered))}"
+        if method in offered:
+            r.ok(f"{text}; homing_method = {method} among them")
+        else:
+            r.fail(
+                f"{text}; not homing_method = {method} (hal.toml)",
+                "set homing_method in hal.toml to one the drive offers, for the switches the axes have",
+            )
+        if profile is not None and profile.homing_methods is not None and set(profile.homing_methods) != set(offered):
+            r.note(
+                f"{who}: {profile.source.name} lists homing methods {', '.join(map(str, profile.homing_methods))}, "
+                f"the drive offers others: correct homing_methods in {profile.source.name} (its firmware's)"
+            )
+
+    @staticmethod
+    def _signed8(v: int) -> int:
+        return v - 256 if v > 127 else v
+
     def _setup(self, r: Report, i: int, node: Any, read_only: bool) -> None:
         import canopen
 
         from wristctl.hal import HalError
         from wristctl.hal import cia402 as c4
-        from wristctl.hal.canopen import configure_pdos, pdo_layout, settings, write_interpolation_period
+        from wristctl.hal.canopen import (
+            configure_pdos,
+            has_no_following_error_time,
+            has_rpdo_deadline,
+            no_following_error_time,
+            no_rpdo_deadline,
+            pdo_layout,
+            settings,
+            write_interpolation_period,
+        )
 
         cfg, nid = self.cfg, node.id
         who = f"node {nid} (axis {i + 1})"
@@ -269,7 +326,7 @@ class Commissioning:
             if c4.CYCLE_PERIOD in node.object_dictionary:
                 writes.append(("0x1006", lambda: sdo(c4.CYCLE_PERIOD, None, round(cfg.cycle_period_s * 1e6))))
             writes.append(("0x60C2", lambda: write_interpolation_period(node, who, cfg, sdo)))
-            for index, sub, value, _ in settings(cfg, self.limits[i]):
+            for index, sub, value, _ in settings(cfg, self.limits[i], node.object_dictionary):
                 writes.append((f"0x{index:04X}", lambda index=index, sub=sub, value=value: sdo(index, sub, value)))
             writes.append(("PDO mapping", lambda: configure_pdos(node, nid, cfg)))
             for what, write in writes:
@@ -312,7 +369,10 @@ class Commissioning:
                 f"{text}, not cycle_period_s = {period:g} s",
                 "set cycle_period_s to a period the drive's 0x60C2 unit expresses",
             )
-        for idx, sub, wanted, text in settings(cfg, self.limits[i]):
+        od = node.object_dictionary
+        if has_no_following_error_time(od):
+            r.note(no_following_error_time(who, cfg))
+        for idx, sub, wanted, text in settings(cfg, self.limits[i], od):
             compare(f"0x{idx:04X}{'' if sub is None else f':{sub:02X}'} {text}", read(idx, sub), wanted, _fix_of(idx))
         for com, mapping, cob, objects in pdo_layout(nid):
             kind = "RPDO" if com < 0x1800 else "TPDO"
@@ -328,6 +388,12 @@ class Commissioning:
             if ok:
                 extra = f", event timer {round(cfg.rpdo_timeout_s * 1000)} ms" if com == 0x1400 else ""
                 r.ok(f"{who}: {name} COB-ID 0x{cob:03X}, synchronous, maps {mapped}{extra}")
+            elif com == 0x1400 and entries == want and not has_rpdo_deadline(od):
+                r.fail(
+                    no_rpdo_deadline(who).removesuffix("; nothing was moved"),
+                    "use a drive (or firmware, or EDS) whose RPDO1 has an event timer; a drive watching the "
+                    "master's heartbeat instead (0x1016, 0x6007) needs a master heartbeat wristctl does not produce yet",
+                )
             elif read_only:
                 r.note(f"{who}: {name}: the drive maps {mapped}; set-up maps it (hal.cia402)")
             else:

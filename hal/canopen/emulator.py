@@ -42,7 +42,8 @@ drives read CiA 301 / CiA 402 differently, each drive reads them as its variant 
 deadline watched in NMT operational from the first RPDO (CiA 301) or only in operation enabled;
 EMCY 0x0000 when the cause clears or only at the fault reset (then a failed fault reset sends no
 new EMCY: the statusword stays Fault); 0x60C2:02 taking any index or fixed at one (another is
-refused with SDO abort 0x06090030); homing attained cleared at a homing's start or the previous
+refused with SDO abort 0x06090030; a value outside its EDS's LowLimit..HighLimit is refused as a drive
+refuses it, 0x06090031 or 0x06090032); homing attained cleared at a homing's start or the previous
 one's bits 12 and 10 kept for 10 SYNCs before the search begins; 0x605A at power-on (0 disables
 at once). Every EMCY sent is kept in `EmulatedDrive.emcy_log` for the tests.
 
@@ -92,6 +93,7 @@ _HOMING_METHODS = (21, 35, 37)
 _EMCY_REGISTER = 0x01
 _KEPT_SYNCS = 10  # homing_attained = "kept": the previous homing's bit 12 is reported this many SYNCs into the next
 _ABORT_VALUE_RANGE = 0x06090030  # SDO abort: value range of parameter exceeded
+_ABORT_VALUE_HIGH, _ABORT_VALUE_LOW = 0x06090031, 0x06090032  # ... value too high, value too low
 
 
 class _Dispatch:
@@ -186,6 +188,12 @@ class EmulatedDrive:
         return int(obj.decode_raw(self.node.get_data(index, sub)))
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        if od.min is not None or od.max is not None:  # the EDS's LowLimit / HighLimit, as a drive enforces them
+            value = od.decode_raw(bytes(data))
+            if od.max is not None and value > od.max:
+                raise canopen.SdoAbortedError(_ABORT_VALUE_HIGH)
+            if od.min is not None and value < od.min:
+                raise canopen.SdoAbortedError(_ABORT_VALUE_LOW)
         fixed = self.variant.interpolation_index
         index_written = index == c4.INTERPOLATION_PERIOD and subindex == 2
         if index_written and fixed is not None and struct.unpack("<b", bytes(data)[:1])[0] != fixed:

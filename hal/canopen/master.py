@@ -95,12 +95,25 @@ _HOMING_HERE = (35, 37)  # ... for the methods that home where the axis is (no m
 _MAX_FRAMES_PER_DRAIN = 2000
 
 
-def settings(cfg: CanOpenConfig, limit_mm: float) -> list[tuple[int, int | None, int, str]]:
+def has_no_following_error_time(od: Any) -> bool:
+    """The drive's EDS fixes 0x6066 at 0 (maxon's EPOS4): it faults as soon as the window is exceeded."""
+    obj = od.get(c4.FOLLOWING_ERROR_TIMEOUT) if od is not None else None
+    return obj is not None and obj.max == 0
+
+
+def has_rpdo_deadline(od: Any) -> bool:
+    """Whether RPDO1's communication parameter has its event timer (0x1400:05), the drive's RPDO deadline."""
+    com = od.get(0x1400) if od is not None else None
+    return com is not None and 5 in com
+
+
+def settings(cfg: CanOpenConfig, limit_mm: float, od: Any = None) -> list[tuple[int, int | None, int, str]]:
     """What set-up writes to a drive by SDO besides 0x1006, 0x60C2 and the PDOs, from hal.toml:
-    (index, subindex or None, value, what it is with the key it comes from)."""
+    (index, subindex or None, value, what it is with the key it comes from). `od`, the drive's object
+    dictionary: 0x6066 is left out where its EDS fixes it at 0 (`has_no_following_error_time`)."""
     cpm = cfg.counts_per_mm
     lim = math.floor(limit_mm * cpm)
-    return [
+    items = [
         (c4.MODES_OF_OPERATION, None, c4.MODE_CSP, "modes of operation: cyclic synchronous position"),
         (c4.SOFTWARE_POSITION_LIMIT, 1, -lim, f"software position limit min (counts; -{limit_mm:g} mm, wrist.toml)"),
         (c4.SOFTWARE_POSITION_LIMIT, 2, lim, f"software position limit max (counts; {limit_mm:g} mm, wrist.toml)"),
@@ -142,6 +155,9 @@ def settings(cfg: CanOpenConfig, limit_mm: float) -> list[tuple[int, int | None,
             f"producer heartbeat time (ms; heartbeat_period_s = {cfg.heartbeat_period_s:g})",
         ),
     ]
+    if has_no_following_error_time(od):
+        items = [item for item in items if item[0] != c4.FOLLOWING_ERROR_TIMEOUT]
+    return items
 
 
 def write_interpolation_period(node: Any, where: str, cfg: CanOpenConfig, sdo: Any) -> str | None:
@@ -171,6 +187,21 @@ def write_interpolation_period(node: Any, where: str, cfg: CanOpenConfig, sdo: A
     return f"{where}: 0x60C2 index fixed at {fixed}: the period written as {value} x 10^{fixed} s"
 
 
+def no_rpdo_deadline(where: str) -> str:
+    return (
+        f"{where}: RPDO1 has no event timer (0x1400:05 is not in its EDS): the drive cannot watch the setpoint "
+        "stream, and wristctl drives a drive only with its RPDO deadline as its watchdog (rpdo_timeout_s); "
+        "nothing was moved"
+    )
+
+
+def no_following_error_time(where: str, cfg: CanOpenConfig) -> str:
+    return (
+        f"{where}: 0x6066 following error time out is fixed at 0 on this drive: it faults as soon as the following "
+        f"error exceeds the window (following_error_time_s = {cfg.following_error_time_s:g} not written)"
+    )
+
+
 #: the PDO layout set-up maps: (communication parameter index, mapping index, COB-ID, [(index, sub, bits)])
 def pdo_layout(nid: int) -> list[tuple[int, int, int, tuple[tuple[int, int, int], ...]]]:
     return [
@@ -193,7 +224,7 @@ def configure_pdos(node: Any, nid: int, cfg: CanOpenConfig) -> None:
             m.trans_type = 1
             for idx, sub, bits in pdos.get(n, ()):
                 m.add_variable(idx, sub, bits)
-            if maps is node.rpdo and n == 1:
+            if maps is node.rpdo and n == 1 and has_rpdo_deadline(node.object_dictionary):
                 m.event_timer = int(round(cfg.rpdo_timeout_s * 1000))
             if m.cob_id:
                 m.save()
@@ -376,12 +407,16 @@ class CanOpenBackend(MotorBackend):
                     f"{where}: supported drive modes 0x{modes:08X} lack cyclic synchronous position "
                     "(bit 7) or homing (bit 5)"
                 )
+        if not has_rpdo_deadline(node.object_dictionary):
+            raise HalError(no_rpdo_deadline(where))
         if c4.CYCLE_PERIOD in node.object_dictionary:
             sdo(c4.CYCLE_PERIOD, None, int(round(cfg.cycle_period_s * 1e6)))
         self._interpolation_period(d, sdo)
         sdo(c4.MODES_OF_OPERATION, None, c4.MODE_CSP)
-        for index, sub, value, _what in settings(cfg, self.limits[d.i])[1:]:  # (0x6060 written above)
+        for index, sub, value, _what in settings(cfg, self.limits[d.i], node.object_dictionary)[1:]:  # (0x6060 above)
             sdo(index, sub, value)
+        if has_no_following_error_time(node.object_dictionary):
+            log.info("canopen: %s", no_following_error_time(where, cfg))
         try:
             configure_pdos(node, d.nid, cfg)
         except (canopen.SdoAbortedError, canopen.SdoCommunicationError, KeyError) as e:

@@ -513,6 +513,46 @@ def test_a_period_a_fixed_index_cannot_express_is_a_hal_error_naming_the_node_an
         )
 
 
+@pytest.mark.parametrize("eds", ["drive-maxon-epos4.eds", "drive-nanotec.eds"])
+def test_a_drive_without_an_rpdo_deadline_is_refused_at_set_up_before_anything_moves(eds):
+    """Both profiled families' RPDO communication parameters lack 0x1400:05: no watchdog can be armed on them."""
+    from wristctl.hal import HalError
+
+    cfg = load_config()
+    path = cfg.hal.canopen.eds[0].with_name(eds)
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path), homing_method=37))
+    with pytest.raises(
+        HalError, match=r"canopen node 1 \(axis 1\): RPDO1 has no event timer \(0x1400:05 is not in its"
+    ):
+        create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+
+
+def test_the_emulated_drive_refuses_a_value_outside_its_eds_limits_as_a_drive_does():
+    """EPOS4's 0x6066 is limited to 0..0 and 0x60C2:01 to 0..100 by maxon's EDS: a write beyond is an SDO abort."""
+    import canopen
+
+    from wristctl.hal.canopen import DriveEmulator
+
+    cfg = load_config()
+    path = cfg.hal.canopen.eds[0].with_name("drive-maxon-epos4.eds")
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path)))
+    emu = DriveEmulator(hal, cfg.wrist.limits, lockstep=True)
+    net = canopen.Network()
+    net.connect(interface="virtual", channel=cfg.hal.canopen.channel)
+    try:
+        node = net.add_node(1, c4.load_od(path, 1))
+        node.sdo.RESPONSE_TIMEOUT = 1.0
+        with pytest.raises(canopen.SdoAbortedError, match="0x06090031"):
+            node.sdo[c4.FOLLOWING_ERROR_TIMEOUT].raw = 50
+        with pytest.raises(canopen.SdoAbortedError, match="0x06090031"):
+            node.sdo[c4.INTERPOLATION_PERIOD][1].raw = 101
+        node.sdo[c4.INTERPOLATION_PERIOD][1].raw = 100  # (within: taken)
+        assert node.sdo[c4.INTERPOLATION_PERIOD][1].raw == 100 and node.sdo[c4.FOLLOWING_ERROR_TIMEOUT].raw == 0
+    finally:
+        net.disconnect()
+        emu.close()
+
+
 @pytest.mark.parametrize("option", [0, 1, 2, 5, 6])
 def test_disable_ends_switch_on_disabled_whatever_the_quick_stop_option_code(option):
     """0x605A: 0 disables at once, 1..4 stop then switch on disabled, 5..8 stop and stay in quick stop active

@@ -228,7 +228,7 @@ def test_a_drive_profile_is_checked_against_each_drive_s_identity(tmp_path):
         c.close()
     lines = [(line.level, line.text) for line in report.lines]
     assert lines[1] == ("ok", "drive profile 'nanotec': Nanotec (drive-nanotec.toml)")
-    assert lines[2][0] == "note" and lines[2][1].startswith("Nanotec: the EDS is Nanotec's")
+    assert lines[2][0] == "note" and lines[2][1].startswith("Nanotec: RPDO communication parameters without")
     fails = [line for line in report.lines if line.level == "FAIL"]
     assert [f.text for f in fails[:2]] == [
         "node 1 (axis 1): vendor 0x00000000 is not Nanotec's 0x0000026C (hal.toml profile = 'nanotec')",
@@ -263,3 +263,154 @@ def test_a_profile_is_checked_when_hal_toml_loads(tmp_path, lines, match):
     (tmp_path / "hal.toml").write_text(text)
     with pytest.raises(ConfigError, match=match):
         load_hal(tmp_path / "hal.toml")
+
+
+# ------------------------------------------------------------------ the drive profiles' families, emulated
+EDS_LINE = 'eds = ["cia402-emulator.eds", "cia402-emulator.eds"]  # EDS/DCF per drive (paths from this folder)'
+EPOS4_HOMING = "-4, -3, -2, -1, 1, 2, 7, 11, 17, 18, 23, 27, 33, 34, 37"
+NO_DEADLINE = (
+    "RPDO1 has no event timer (0x1400:05 is not in its EDS): the drive cannot watch the setpoint stream, and "
+    "wristctl drives a drive only with its RPDO deadline as its watchdog (rpdo_timeout_s)"
+)
+
+
+def config_dir(tmp_path: Path, *replacements: tuple[str, str]) -> Path:
+    """A copy of the shipped configuration folder with hal.toml's lines replaced."""
+    from wristctl.config import DEFAULT_DIR
+
+    for f in DEFAULT_DIR.iterdir():
+        if f.is_file():
+            (tmp_path / f.name).write_bytes(f.read_bytes())
+    text = (tmp_path / "hal.toml").read_text()
+    for old, new in replacements:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    (tmp_path / "hal.toml").write_text(text)
+    return tmp_path
+
+
+def commission_of(directory: Path) -> Report:
+    cfg = load_config(directory)
+    c = Commissioning(cfg.hal, cfg.wrist.limits, emulate=True)
+    try:
+        return c.run()
+    finally:
+        c.close()
+
+
+def test_the_report_of_emulated_epos4_drives_line_by_line(tmp_path):
+    """profile = "maxon-epos4" and its EDS: the identity and homing methods match, 0x6066 is not written (fixed
+    at 0), and RPDO1 without an event timer is a failure with its fix: `wristctl run` would refuse the drives."""
+    report = commission_of(
+        config_dir(tmp_path, (EDS_LINE, 'profile = "maxon-epos4"'), ("homing_method = 21 ", "homing_method = 37 "))
+    )
+    notes = [("note", re.escape(f"maxon EPOS4: {n}")) for n in load_config(tmp_path).hal.canopen.profile.notes]
+    assert len(notes) == 5
+    expected = [BUS, ("ok", re.escape("drive profile 'maxon-epos4': maxon EPOS4 (drive-maxon-epos4.toml)")), *notes]
+    for nid in (1, 2):
+        who = re.escape(f"node {nid} (axis {nid}): ")
+        expected += [
+            ("ok", who + r"device type 0x00020192: CiA 402 drive"),
+            (
+                "ok",
+                who + r"identity 0x1018: vendor 0x000000FB, product 0x60500000, revision 0x01700000, serial 0x00000000",
+            ),
+            ("ok", who + re.escape("product 0x60500000 is the profiled model's (drive-maxon-epos4.toml)")),
+            ("ok", who + re.escape("vendor 0x000000FB is maxon EPOS4's (profile 'maxon-epos4')")),
+            ("ok", who + re.escape("supported modes 0x6502 = 0x000003A5 (CSP, homing, CSV, CST, PP)")),
+            ("ok", who + re.escape(f"supported homing methods 0x60E3: {EPOS4_HOMING}; homing_method = 37 among them")),
+            ("note", who + r"heartbeat off \(0x1017 = 0\): set-up turns it on"),
+        ]
+    for nid in (1, 2):
+        who = re.escape(f"node {nid} (axis {nid}): ")
+        lines = node_lines(nid, nid)
+        fixed = "0x6066 following error time out is fixed at 0 on this drive: it faults as soon as the following error"
+        lines.insert(
+            1, ("note", who + re.escape(f"{fixed} exceeds the window (following_error_time_s = 0.05 not written)"))
+        )
+        lines = [line for line in lines if r"0x6066 following error time out \(ms" not in line[1]]
+        lines = [(lvl, text.replace(r"= 21\) = 21", r"= 37\) = 37")) for lvl, text in lines]
+        at = next(k for k, line in enumerate(lines) if "RPDO1 COB-ID" in line[1])
+        lines[at] = ("FAIL", who + re.escape(NO_DEADLINE), r"whose RPDO1 has an event timer.*master heartbeat")
+        expected += lines
+    check(report, [*expected, ("FAIL", "commissioning found problems \\(above\\)")])
+
+
+def test_a_wrong_profile_fails_each_drive_s_identity_naming_the_fix(tmp_path):
+    """EPOS4 drives, hal.toml saying they are Nanotec's: each vendor is a failure; hal.toml's homing method 21,
+    which the drives do not offer, another (a mismatch between the drive and hal.toml)."""
+    report = commission_of(
+        config_dir(
+            tmp_path, (EDS_LINE, 'profile = "nanotec"\neds = ["drive-maxon-epos4.eds", "drive-maxon-epos4.eds"]')
+        )
+    )
+    fails = [(line.text, line.fix) for line in report.lines if line.level == "FAIL"]
+    vendor = "vendor 0x000000FB is not Nanotec's 0x0000026C (hal.toml profile = 'nanotec')"
+    homing = f"supported homing methods 0x60E3: {EPOS4_HOMING}; not homing_method = 21 (hal.toml)"
+    assert [text for text, _ in fails] == [
+        f"node 1 (axis 1): {vendor}",
+        f"node 1 (axis 1): {homing}",
+        f"node 2 (axis 2): {vendor}",
+        f"node 2 (axis 2): {homing}",
+        f"node 1 (axis 1): {NO_DEADLINE}",
+        f"node 2 (axis 2): {NO_DEADLINE}",
+        "commissioning found problems (above)",
+    ], report.render()
+    assert "set profile in hal.toml to this drive's family" in fails[0][1] and "drive-nanotec.toml" in fails[0][1]
+    assert fails[1][1] == "set homing_method in hal.toml to one the drive offers, for the switches the axes have"
+    assert not any("product" in line.text for line in report.lines if line.level != "ok")  # (another vendor's)
+
+
+def test_a_profile_s_homing_list_the_drive_contradicts_is_a_note_naming_the_profile(tmp_path):
+    drive = tmp_path / "drive-lab.toml"
+    (tmp_path / "x").mkdir()
+    directory = config_dir(
+        tmp_path / "x",
+        (EDS_LINE, 'profile = "lab"\neds = ["drive-maxon-epos4.eds", "drive-maxon-epos4.eds"]'),
+        ("homing_method = 21 ", "homing_method = 37 "),
+    )
+    drive.write_text('name = "Lab drive"\nhoming_methods = [35, 37]\n')
+    (directory / "drive-lab.toml").write_text(drive.read_text())
+    report = commission_of(directory)
+    notes = [line.text for line in report.lines if line.level == "note" and "lists homing methods" in line.text]
+    assert notes == [
+        f"node {n} (axis {n}): drive-lab.toml lists homing methods 35, 37, the drive offers others: correct "
+        "homing_methods in drive-lab.toml (its firmware's)"
+        for n in (1, 2)
+    ], report.render()
+
+
+def test_a_drive_without_0x60e3_says_its_homing_method_is_unchecked_when_a_profile_is_set(tmp_path):
+    report = commission_of(
+        config_dir(tmp_path, (EDS_LINE, 'profile = "nanotec"\neds = ["drive-nanotec.eds", "drive-nanotec.eds"]'))
+    )
+    said = [line for line in report.lines if "does not list its homing methods" in line.text]
+    assert [(line.level, line.text) for line in said] == [
+        (
+            "note",
+            f"node {n} (axis {n}): the drive does not list its homing methods (no 0x60E3 in its EDS): homing_method = "
+            "21 checked against nothing; its manual's 0x6098 table says",
+        )
+        for n in (1, 2)
+    ], report.render()
+    ok = {(line.level, line.text) for line in report.lines}
+    for n in (1, 2):
+        assert ("ok", f"node {n} (axis {n}): vendor 0x0000026C is Nanotec's (profile 'nanotec')") in ok
+        assert ("ok", f"node {n} (axis {n}): product 0x00000011 is the profiled model's (drive-nanotec.toml)") in ok
+        assert ("ok", f"node {n} (axis {n}): device type 0x00060192: CiA 402 drive") in ok
+
+
+def test_a_profile_s_own_eds_is_used_when_hal_toml_names_none(tmp_path):
+    cfg = load_config(config_dir(tmp_path, (EDS_LINE, 'profile = "nanotec"')))
+    assert cfg.hal.canopen.eds == (cfg.hal.canopen.profile.eds,) * 2
+    assert cfg.hal.canopen.eds[0].name == "drive-nanotec.eds"
+
+
+def test_a_bus_log_whose_suffix_no_logger_writes_is_refused_when_hal_toml_loads(tmp_path):
+    from wristctl.config import ConfigError
+
+    directory = config_dir(tmp_path, ('# bus_log = "canopen-bus.asc"', 'bus_log = "canopen-bus.txt"'))
+    with pytest.raises(
+        ConfigError, match=r"bus_log: 'canopen-bus.txt': the suffix chooses the format, '.txt' is not one of"
+    ):
+        load_config(directory)
