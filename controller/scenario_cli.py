@@ -73,7 +73,9 @@ def add_parsers(sub: Any) -> None:
     )
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
-    replay.add_arguments(sub.add_parser("replay", help="republish a recording's feedback (MCAP) on zenoh"))
+    replay.add_arguments(
+        sub.add_parser("replay", help="republish a recording's feedback (MCAP) on zenoh, or describe it (replay info)")
+    )
 
 
 def cmd_list(args: argparse.Namespace) -> int:
