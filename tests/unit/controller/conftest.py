@@ -13,6 +13,27 @@ from wristctl.controller.core import ControllerCore, Incoming
 from wristctl.hal import create_backend
 from wristctl.kinematics import load_model
 
+#: The keys an `error` may name (../shared/PROTOCOL.md): a command's, or the state's, the setpoint's or the
+#: watchdog's (servo_cp) for what the controller itself says.
+ERROR_KEYS = frozenset(P.COMMAND_KEYS + (P.SIM_INJECT, P.OPERATING_STATE, P.SETPOINT_JS))
+
+
+def wire_contract(name: str, msg: dict, prefix: str) -> None:
+    """The fields and types ../shared/PROTOCOL.md gives `operating_state` and `error`: booleans are JSON
+    booleans (not null), a fault's cause is said in FAULT and only there, an error names a key under the prefix."""
+    if name == P.OPERATING_STATE:
+        assert set(msg) == {"stamp", "state", "is_homed", "is_busy", "fault"}, msg
+        assert msg["state"] in P.STATES and type(msg["is_homed"]) is bool and type(msg["is_busy"]) is bool, msg
+        if msg["state"] == "FAULT":
+            assert isinstance(msg["fault"], str) and msg["fault"], msg
+        else:
+            assert msg["fault"] is None, msg
+    elif name == P.ERROR:
+        assert set(msg) == {"stamp", "key", "message"}, msg
+        assert isinstance(msg["message"], str) and msg["message"], msg
+        key = msg["key"]
+        assert key.startswith(prefix + "/") and key[len(prefix) + 1 :] in ERROR_KEYS, msg
+
 
 @functools.cache
 def _model(name: str):
@@ -35,6 +56,7 @@ class Harness:
 
     def _publish(self, name: str, msg: dict) -> None:
         json.dumps(msg, allow_nan=False)  # what the wire would refuse, the harness refuses too
+        wire_contract(name, msg, self.core.prefix if hasattr(self, "core") else self.cfg.controller.zenoh.prefix)
         self.out.append((self.now, name, msg))
 
     def send(self, name: str, payload: dict | bytes) -> None:
