@@ -1,12 +1,11 @@
-"""Backends by name: a backend class registers itself, or a package declares it as an entry point.
+"""Backends by name. The one registration is an entry point of the group ``wristctl.backends``
+(``name = "package.module:Class"`` in a package's pyproject.toml), for the built-in backends as
+for a lab's own drive: once its package is installed, ``backend = "name"`` in hal.toml (or
+``--backend name``) builds it, and `wristctl backends` lists it with the distribution it comes
+from. docs/howto-backend.md says what a backend must offer.
 
-Entry points of the group ``wristctl.backends`` (``name = "package.module:Class"``) make a lab's
-own drive a pip-installable package: once installed, ``backend = "name"`` in hal.toml (or
-``--backend name``) builds it, and `wristctl backends` lists it. A class in this tree registers
-itself with the `register_backend` decorator as well, so a source tree that was never installed
-still finds the built-in ones.
-
-A backend with a drive emulator of its own (``--emulate-drives``) offers it as a classmethod
+A backend with a drive emulator of its own (``--emulate-drives``, and the contract tests, which run
+every registered backend against its emulator) offers it as a classmethod
 ``with_emulated_drives(hal, limits, lockstep)``, or registers a factory of that signature with
 `register_emulation` in a module its package imports (the canopen package does: its backend and its
 emulated drives never import each other, a third module joins them).
@@ -23,7 +22,7 @@ from wristctl.config import ConfigError, HalConfig, JointLimits
 from wristctl.hal.interface import MotorBackend
 
 GROUP = "wristctl.backends"
-_BUILTIN = {"sim": "wristctl.hal.sim", "canopen": "wristctl.hal.canopen"}
+#: The classes loaded so far, by name (from their entry points).
 _BACKENDS: dict[str, type[MotorBackend]] = {}
 _EMULATIONS: dict[str, Callable[..., MotorBackend]] = {}
 B = TypeVar("B", bound=type[MotorBackend])
@@ -31,12 +30,17 @@ F = TypeVar("F", bound=Callable[..., MotorBackend])
 
 
 def register_backend(name: str) -> Callable[[B], B]:
-    """Class decorator: make the backend available as `name`."""
+    """Class decorator kept for the modules that call it: it registers nothing (the entry point does) and
+    checks that `name` is declared as an entry point, so that a backend is never thought registered when
+    nothing can find it (ValueError saying what to add)."""
 
     def deco(cls: B) -> B:
-        if name in _BACKENDS and _BACKENDS[name] is not cls:
-            raise ValueError(f"backend name {name!r} is already registered by {_BACKENDS[name].__name__}")
-        _BACKENDS[name] = cls
+        if name not in _entry_points():
+            raise ValueError(
+                f"backend {name!r} ({cls.__module__}.{cls.__qualname__}) is declared by no entry point of {GROUP}: "
+                f'add {name} = "{cls.__module__}:{cls.__qualname__}" to [project.entry-points."{GROUP}"] of its '
+                "package's pyproject.toml and install it (docs/howto-backend.md)"
+            )
         return cls
 
     return deco
@@ -59,8 +63,8 @@ def _entry_points() -> dict[str, EntryPoint]:
 
 
 def backend_names() -> list[str]:
-    """Registered backend names: the built-in ones, and every installed entry point."""
-    return sorted(set(_BUILTIN) | set(_BACKENDS) | set(_entry_points()))
+    """The registered backends' names: every installed entry point of the group, sorted."""
+    return sorted(_entry_points())
 
 
 def backend_class(name: str) -> type[MotorBackend]:
@@ -68,25 +72,17 @@ def backend_class(name: str) -> type[MotorBackend]:
     cls = _BACKENDS.get(name)
     if cls is not None:
         return cls
+    ep = _entry_points().get(name)
+    if ep is None:
+        raise ConfigError(f"hal.toml: backend: {name!r} is not a registered backend ({', '.join(backend_names())})")
     try:
-        if name in _BUILTIN:
-            importlib.import_module(_BUILTIN[name])
-        else:
-            ep = _entry_points().get(name)
-            if ep is None:
-                raise ConfigError(
-                    f"hal.toml: backend: {name!r} is not a registered backend ({', '.join(backend_names())})"
-                )
-            loaded = ep.load()
-            if not (isinstance(loaded, type) and issubclass(loaded, MotorBackend)):
-                raise ConfigError(f"entry point {GROUP}:{name} = {ep.value!r} is not a MotorBackend class")
-            _BACKENDS.setdefault(name, loaded)
-    except ImportError as e:
-        raise ConfigError(f"backend {name!r} cannot be imported: {e}") from e
-    cls = _BACKENDS.get(name)
-    if cls is None:
-        raise ConfigError(f"backend {name!r}: its module registers no class of that name")
-    return cls
+        loaded = ep.load()
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"backend {name!r}: entry point {GROUP}:{name} = {ep.value!r} cannot be loaded: {e}") from e
+    if not (isinstance(loaded, type) and issubclass(loaded, MotorBackend)):
+        raise ConfigError(f"backend {name!r}: entry point {GROUP}:{name} = {ep.value!r} is not a MotorBackend class")
+    _BACKENDS[name] = loaded
+    return loaded
 
 
 def create_backend(
@@ -119,7 +115,9 @@ def describe_backends() -> list[tuple[str, str, str]]:
     eps = _entry_points()
     rows = []
     for name in backend_names():
-        origin = f"entry point {eps[name].value}" if name in eps else f"built in ({_BUILTIN.get(name, '?')})"
+        ep = eps[name]
+        dist = getattr(ep, "dist", None)
+        origin = f"entry point {ep.value}" + (f" of {dist.name} {dist.version}" if dist is not None else "")
         try:
             cls = backend_class(name)
             # a compiled class carries no docstring: its module's first line then
