@@ -781,3 +781,238 @@ def test_a_shutdown_of_a_disabled_wrist_publishes_disabled_once(h):
     published = [m for _, name, m in h.out[n:] if name == P.OPERATING_STATE]
     assert [m["state"] for m in published] == ["DISABLED"]
     assert math.isfinite(published[0]["stamp"])
+
+
+# ------------------------------------------------------------------------------------ goals and stamps
+
+
+def test_a_cartesian_goal_beyond_reach_is_saturated_said_once_and_its_end_with_a_count(ready):
+    h = ready
+    n = len(h.out)
+    for _ in range(5):
+        h.send(P.SERVO_CP, {"theta": 3.0, "phi": 0.5})  # 172 deg: far beyond any bending of the wrist
+        h.step()
+    errs = [m for k, m in _errors(h, n) if k == "wrist/servo_cp"]
+    assert len(errs) == 1
+    assert errs[0].startswith(f"servo_cp: theta {math.degrees(3.0):.2f} deg is beyond reach along phi ")
+    assert f"along phi {math.degrees(0.5):.2f} deg: saturated at theta_max " in errs[0]
+    assert errs[0].endswith(" deg (setpoint_cp.saturated is true while this lasts)")
+    theta_max = float(errs[0].split("saturated at theta_max ")[1].split(" deg")[0])
+    assert 0.0 < theta_max < math.degrees(3.0)
+    assert h.latest(P.SETPOINT_CP)["saturated"] is True
+    assert h.core.tip.saturated is True
+    h.send(P.SERVO_CP, {"theta": 0.2, "phi": 0.5})
+    h.step()
+    assert _errors(h, n)[-1] == ("wrist/servo_cp", "servo_cp saturation ended after 5 command(s)")
+    h.send(P.SERVO_CP, {"theta": 0.2, "phi": 0.5})
+    h.step(5)  # a feedback period
+    assert h.latest(P.SETPOINT_CP)["saturated"] is False and h.core.tip.saturated is False
+
+
+def test_a_clamped_joint_goal_is_published_as_saturated_while_it_lasts(ready):
+    h = ready
+    h.send(P.MOVE_JP, {"position": [0.5, 9.0]})
+    h.step(5)  # a feedback period
+    assert h.latest(P.SETPOINT_CP)["saturated"] is True
+    h.run(1.5)
+    h.send(P.MOVE_JP, {"position": [0.5, 0.5]})
+    h.step(5)
+    assert h.latest(P.SETPOINT_CP)["saturated"] is False
+
+
+def test_a_roll_the_wrist_cannot_make_is_said_once_under_the_goal_s_key(ready):
+    h = ready
+    n = len(h.out)
+    q = [math.cos(0.4), math.sin(0.4), 0.0, 0.0]  # 46 deg of roll about x: a rotation the tip cannot make all of
+    for _ in range(3):
+        h.send(P.SERVO_CP, {"orientation": q})
+        h.step()
+    roll = [m for k, m in _errors(h, n) if "roll" in m]
+    assert roll == ["field 'orientation': roll about the tip axis cannot be controlled by this wrist and is ignored"]
+    assert [k for k, m in _errors(h, n) if "roll" in m] == ["wrist/servo_cp"]
+
+
+def test_a_goal_the_model_solves_to_no_finite_position_is_refused_and_the_motion_goes_on(ready):
+    """A solve that returns NaN (as a model's bug would) never reaches the smoother."""
+
+    class _NaNModel:
+        def __init__(self, model) -> None:
+            self._m = model
+
+        def inverse_angles(self, theta, phi):
+            res = self._m.inverse_angles(theta, phi)
+            return dataclasses.replace(res, q=np.array([res.q[0], math.nan])) if theta > 0.5 else res
+
+        def __getattr__(self, name):
+            return getattr(self._m, name)
+
+    h = ready
+    h.core.model = _NaNModel(h.core.model)
+    h.send(P.MOVE_JP, {"position": [1.0, 1.0]})
+    h.step(10)
+    n = len(h.out)
+    h.send(P.SERVO_CP, {"theta": 0.6, "phi": 0.0})
+    h.step()
+    (key, message), *_ = _errors(h, n)
+    assert key == "wrist/servo_cp" and message.startswith("servo_cp rejected: inverse kinematics failed (the solution ")
+    assert "is not finite); the previous motion goes on" in message
+    h.run(1.5)
+    assert h.core.setpoint.position == pytest.approx((1.0, 1.0), abs=1e-9)
+
+
+def test_a_stamp_exactly_at_the_window_is_used_and_one_beyond_it_is_said_in_full():
+    h = Harness()
+    wall = 1_000_000.0
+    h.core.wall = lambda: wall  # a wall clock that stands still: the offsets are exact
+    h.ready()
+    h.core.times.latency.clear()
+    n = len(h.out)
+    h.send(P.SERVO_JP, {"position": [0.0, 0.0], "stamp": wall - 60.0})
+    h.step()
+    assert _errors(h, n) == [] and h.core.times.latency == [60.0]
+    h.send(P.SERVO_JP, {"position": [0.0, 0.0], "stamp": wall + 61.0})
+    h.step()
+    want = (
+        f"servo_jp: stamp {wall + 61.0!r} is +61 s from the controller's clock, beyond +/-60 s: left out of the "
+        "latency figures and the velocity estimate"
+    )
+    assert _errors(h, n) == [("wrist/servo_jp", want)]
+    assert h.core.times.latency[-1] == 0.0  # the arrival time instead: received in this very tick
+
+
+def test_the_latency_of_a_stamped_command_is_the_wall_clock_since_its_stamp(ready):
+    h = ready
+    h.core.times.latency.clear()
+    h.send(P.SERVO_JP, {"position": [0.0, 0.0], "stamp": h.now - 0.004})
+    h.step()
+    assert h.core.times.latency == [pytest.approx(0.005, abs=1e-9)]  # 4 ms before it was sent, 1 ms in the inbox
+
+
+def test_joint_limits_of_each_axis_are_its_own():
+    limits = dataclasses.replace(CFG.wrist.limits, dl_max=(3.0, 2.0))
+    h = Harness(dataclasses.replace(CFG, wrist=dataclasses.replace(CFG.wrist, limits=limits))).ready()
+    n = len(h.out)
+    h.send(P.MOVE_JP, {"position": [2.5, 2.5]})
+    h.run(2.0)
+    assert _errors(h, n) == [
+        ("wrist/move_jp", "move_jp: position[1] = 2.5 mm clamped to 2.0 mm (beyond the joint limits)")
+    ]
+    assert h.core.setpoint.position == pytest.approx((2.5, 2.0), abs=1e-9)
+
+
+# ------------------------------------------------------------------------------------------- the tick
+
+
+def test_is_busy_lasts_the_whole_move_and_ends_when_the_setpoint_arrives(ready):
+    h = ready
+    h.send(P.MOVE_JP, {"position": [1.0, -1.0]})
+    h.step()
+    busy = []
+    for _ in range(3000):
+        h.step()
+        busy.append((h.core.busy, h.core.setpoint.velocity != (0.0, 0.0)))
+        if not h.core.busy:
+            break
+    assert all(b for b, _ in busy[:-1]) and not busy[-1][0]
+    assert all(moving for _, moving in busy[:-2])  # busy while the setpoint moves, and no longer than that
+    assert h.core.setpoint.position == pytest.approx((1.0, -1.0), abs=1e-9)
+    published = [m["is_busy"] for _, name, m in h.out if name == P.OPERATING_STATE][-2:]
+    assert published == [True, False]
+
+
+def test_commands_around_superseded_tracker_samples_in_one_tick_all_apply(ready):
+    h = ready
+    _tracker(h)
+    h.step(10)
+    used = h.core.tip.samples
+    _tracker(h)
+    _send_state(h, "pause")
+    _tracker(h)
+    _tracker(h)
+    h.send(P.MOVE_JP, {"position": [1.0, 1.0]})  # after the newest sample: refused in PAUSED, so it was handled
+    h.step()
+    assert h.core.state == "PAUSED"
+    assert h.core.tip.samples == used + 1
+    assert h.errors()[-1] == "move_jp rejected: state is PAUSED (motion needs ENABLED and homed)"
+
+
+def test_a_message_whose_handling_raises_is_logged_with_its_key_and_traceback(caplog):
+    class _HomeBug(SimBackend):
+        def home(self):
+            raise RuntimeError("driver bug in home()")
+
+    h = Harness()
+    h.backend = _HomeBug(CFG.hal, CFG.wrist.limits)
+    h.core = ControllerCore(CFG, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    caplog.set_level(logging.ERROR, logger=CORE_LOG)
+    _send_state(h, "enable")
+    h.step()
+    _send_state(h, "home")
+    h.step()
+    records = [r for r in caplog.records if r.name == CORE_LOG]
+    assert [r.getMessage() for r in records] == ["handling state_command"]
+    assert records[0].exc_info is not None and "driver bug" in str(records[0].exc_info[1])
+
+
+def test_a_drive_that_drops_its_power_by_itself_is_disabled_said_under_operating_state(ready):
+    h = ready
+    _moving(h)
+    n = len(h.out)
+    h.backend.disable()  # the drive's own enable input opened: an emergency stop, a cut cable
+    h.step()
+    assert h.core.state == "DISABLED" and not h.core.busy
+    assert _errors(h, n) == [("wrist/operating_state", "the drive reports it is no longer powered: DISABLED")]
+    published = [m for _, name, m in h.out[n:] if name == P.OPERATING_STATE]
+    assert [(m["state"], m["fault"]) for m in published] == [("DISABLED", None)]
+    t = next(tm for tm, name, m in h.out[n:] if name == P.OPERATING_STATE)
+    h.run(STATE_PERIOD * 1.5)
+    seen = [tm for tm, name, m in h.out if name == P.OPERATING_STATE and tm >= t]
+    assert len(seen) == 2 and seen[1] - seen[0] == pytest.approx(STATE_PERIOD, abs=1.5 * h.dt)
+
+
+class _NeverHomes(SimBackend):
+    """A drive that accepts `home` and never starts it (a drive's defect)."""
+
+    def home(self):
+        return Status(True)
+
+
+def test_a_homing_that_never_finishes_is_a_fault_after_homing_timeout_s_and_never_homed():
+    cfg = dataclasses.replace(CFG, controller=dataclasses.replace(CFG.controller, homing_timeout_s=0.2))
+    h = Harness(cfg)
+    h.backend = _NeverHomes(cfg.hal, cfg.wrist.limits)
+    h.core = ControllerCore(cfg, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    _send_state(h, "enable")
+    h.step()
+    _send_state(h, "home")
+    h.step()
+    t0 = h.now
+    while h.core.state != "FAULT" and h.now - t0 < 1.0:
+        assert not h.core.homed
+        h.step()
+    assert h.core.fault == "homing did not finish within 0.2 s"
+    assert 0.2 <= h.now - t0 <= 0.2 + 2 * h.dt
+    assert not h.core.homed
+
+
+class _Recorder:
+    """A tracker that records what it is asked (the true wire positions) and has no sample to give."""
+
+    def __init__(self) -> None:
+        self.asked: list[tuple[float, float]] = []
+
+    def measure(self, q, token=None):
+        self.asked.append(tuple(q))
+        return None
+
+
+def test_a_tracker_is_asked_with_the_simulation_s_true_wire_positions():
+    h = Harness()
+    tracker = _Recorder()
+    h.core = ControllerCore(
+        CFG, h.backend, h.model, h._publish, wall=lambda: h.now, tracker=tracker, clock=lambda: h.now
+    )
+    h.ready()
+    h.send(P.MOVE_JP, {"position": [1.0, -1.0]})
+    h.run(0.3)
+    assert tracker.asked and tracker.asked[-1] == h.backend.load_positions()
