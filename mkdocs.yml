@@ -68,6 +68,8 @@ nav:
       - Integration:
           - Motor backends and CANopen drives: drives.md
           - "CANopen: the standards, read": canopen.md
+          - How to write a motor backend: howto-backend.md
+          - How to add a master device: howto-device.md
           - The secured profile: secured.md
           - "Looking at the wire: topic, status, config dump": introspection.md
       - Client authors:
