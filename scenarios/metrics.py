@@ -325,6 +325,52 @@ def step_response(rec: RunRecord, band: float = SETTLING_BAND) -> list[dict[str,
     return out
 
 
+def segment_errors(rec: RunRecord, lag_ms: float) -> list[dict[str, Any]]:
+    """The tracking error of each segment: the angle (deg) between each measured direction and the direction
+    commanded `lag_ms` earlier (the run's best-fitting lag, as `tracking` finds it), over the segment's
+    samples that `tracking` counts (outside the settling, saturated and dropout spans, after the stream's
+    first 0.2 s and up to its last command), as RMS and max: together they are the run's tracking error.
+
+    A segment with no sample left says how many it had and why none counts (figures None).
+    """
+    from wristctl.scenarios.segments import KINDS
+
+    names = {cls: name for name, cls in KINDS.items()}
+    cmd = np.array(rec.commands, dtype=float).reshape(-1, 3)
+    meas = rec.of("measured_cp")
+    mt = np.array([m["stamp"] for m in meas]) - rec.t0 if meas else np.zeros(0)
+    md = np.array([m["direction"] for m in meas], dtype=float) if meas else np.zeros((0, 3))
+    lag = (lag_ms if math.isfinite(lag_ms) else 0.0) / 1e3
+    excluded = _excluded(mt, rec.spans())
+    ct = cmd[:, 0] - rec.t0
+    cd = _direction(cmd[:, 1], cmd[:, 2])
+    out: list[dict[str, Any]] = []
+    for i, ((t0, _d0), seg) in enumerate(zip(rec.scenario._starts(), rec.scenario.segments)):
+        row: dict[str, Any] = {"index": i + 1, "type": names.get(type(seg), type(seg).__name__.lower())}
+        row |= {"start_s": t0, "end_s": t0 + seg.duration}
+        inside = (mt >= t0) & (mt < t0 + seg.duration)
+        # the samples `tracking` counts, so that the segments' errors together are the run's
+        keep = inside & ~excluded & (mt > ct[0] + 0.2) & (mt <= ct[-1]) if len(ct) >= 2 else np.zeros_like(inside)
+        row["samples"] = int(keep.sum())
+        if not keep.any():
+            row |= {"rms_deg": None, "max_deg": None}
+            row["note"] = (
+                "fewer than two commands were sent"
+                if len(ct) < 2
+                else f"{int(inside.sum())} samples, each left out of the metrics (a settling, saturated or "
+                "dropout span, the stream's first 0.2 s or after its end)"
+                if inside.any()
+                else "no measured sample"
+            )
+            out.append(row)
+            continue
+        k = np.clip(np.searchsorted(ct, mt[keep] - lag) - 1, 0, len(ct) - 1)
+        err = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", md[keep], cd[k]), -1.0, 1.0)))
+        row |= {"rms_deg": float(np.sqrt(np.mean(err**2))), "max_deg": float(err.max())}
+        out.append(row)
+    return out
+
+
 @dataclass(frozen=True)
 class Trouble:
     """Something that makes a run invalid: its span (scenario seconds), kind, and what happened, in words."""
@@ -476,6 +522,7 @@ def compute(rec: RunRecord) -> dict[str, Any]:
     end = rec.commands[-1][0] if rec.commands else rec.t0
     timeout = float(rec.limits.get("command_timeout_s", 0.05))
     bad = troubles(rec)
+    track = tracking(rec)
     return {
         "scenario": rec.scenario.name,
         # first: whether the figures below describe a run that went as it should, and if not, why
@@ -485,7 +532,8 @@ def compute(rec: RunRecord) -> dict[str, Any]:
         "description": rec.scenario.description,
         "duration_s": rec.scenario.duration,
         "commands_sent": len(rec.commands),
-        "tracking": tracking(rec),
+        "tracking": track,
+        "segments": segment_errors(rec, track["lag_ms"]),
         "model_error": model_error(rec),
         "tip_error": tip_error(rec),
         "steps": step_response(rec),
@@ -545,6 +593,14 @@ def summary_markdown(m: dict[str, Any]) -> str:
         ]
         text = ", ".join(f"{k} " + ("-" if v is None else f.format(v)) for k, v, f in figures)
         rows.append((f"step {i + 1} ({st['size_deg']:.1f} deg at {st['start_s']:.2f} s)", text))
+    for sg in m.get("segments") or []:
+        text = (
+            f"RMS {sg['rms_deg']:.3f}, max {sg['max_deg']:.3f} ({sg['samples']} samples)"
+            if sg.get("rms_deg") is not None
+            else f"- ({sg.get('note', 'no samples')})"
+        )
+        span = f"{sg['start_s']:.2f} to {sg['end_s']:.2f} s"
+        rows.append((f"segment {sg['index']} ({sg['type']}, {span}): tracking error (deg)", text))
     me = m.get("model_error")
     if me:
         rows.append(
