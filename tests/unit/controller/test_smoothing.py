@@ -145,3 +145,64 @@ def test_a_stream_sample_a_hair_away_with_a_tiny_velocity_is_planned_not_refused
     r = s.plan(1.0, (at[0] + d[0], at[1] + d[1]), v)
     assert r.accepted, r.reason
     _within_limits(_samples(s, 1.0, 1.2))
+
+
+def _stop_distance(v: float) -> float:
+    """The time-optimal stop of a jerk-limited axis from speed v at zero acceleration: v*sqrt(v/j) while the
+    acceleration limit is not reached (v <= a^2/j), v/2*(v/a + a/j) beyond."""
+    return v * (v / J) ** 0.5 if v <= A * A / J else v / 2 * (v / A + A / J)
+
+
+@pytest.mark.parametrize("axis, sign", [(0, 1.0), (1, -1.0), (0, -1.0), (1, 1.0)])
+def test_a_plan_whose_stop_passes_a_limit_names_the_axis_and_how_far_the_stop_would_reach(axis, sign):
+    s = _smoother()
+    target = [0.0, 0.0]
+    target[axis] = sign * 2.99
+    velocity = [0.0, 0.0]
+    velocity[axis] = sign * 5.0
+    result = s.plan(0.0, tuple(target), tuple(velocity))
+    reach = sign * (2.99 + _stop_distance(5.0))
+    assert not result.accepted
+    assert result.reason == f"axis {axis + 1} would reach {reach:.4f} mm, beyond the joint limit 3.0 mm"
+    assert s.refused == 1 and not s.busy(0.0) and s.sample(0.5).position == (0.0, 0.0)
+
+
+def test_a_target_beyond_a_limit_is_refused_naming_it_and_each_refusal_is_counted():
+    s = _smoother()
+    assert s.plan(0.0, (0.0, -3.5)).reason == "target[1] = -3.5 mm is beyond the joint limit 3.0 mm"
+    assert s.plan(0.0, (3.25, 0.0)).reason == "target[0] = 3.25 mm is beyond the joint limit 3.0 mm"
+    assert s.refused == 2
+    assert s.plan(0.0, (3.0, -3.0)).accepted and s.refused == 2
+
+
+def test_the_target_is_the_accepted_plan_s_and_a_brake_s_is_where_it_stops():
+    s = _smoother()
+    assert s.plan(0.0, (1.0, -2.0)).accepted
+    assert s.target == (1.0, -2.0) and all(type(x) is float for x in s.target)
+    assert not s.plan(0.1, (0.0, 4.0)).accepted
+    assert s.target == (1.0, -2.0)  # a refused plan changes nothing
+    assert s.brake(0.1).accepted
+    end = s.sample(1.0).position
+    assert s.target == pytest.approx(end, abs=1e-12)
+    assert not s.busy(1.0) and s.sample(1.0).velocity == (0.0, 0.0)
+
+
+def test_a_brake_while_holding_is_accepted_and_nothing_moves():
+    s = _smoother()
+    s.hold((0.5, -0.25))
+    assert s.brake(1.0).accepted and s.refused == 0
+    assert s.sample(1.0) == s.sample(2.0)
+    assert s.sample(2.0).position == (0.5, -0.25) and not s.busy(1.0)
+    assert s.target == (0.5, -0.25)
+
+
+def test_a_stream_plan_arrives_at_its_target_with_its_velocity_and_then_stops_within_the_limits():
+    s = _smoother()
+    assert s.plan(0.0, (1.0, -0.5), (2.0, -1.0)).accepted
+    samples = _samples(s, 0.0, 1.0)
+    _within_limits(samples)
+    # it passes the target moving (the stream's velocity), and the tail brakes from it to rest beyond
+    end = samples[-1][1]
+    assert end.velocity == pytest.approx((0.0, 0.0), abs=1e-9) and not s.busy(1.0)
+    assert 1.0 < end.position[0] <= 1.0 + _stop_distance(2.0) + 1e-9
+    assert -0.5 - _stop_distance(1.0) - 1e-9 <= end.position[1] < -0.5
