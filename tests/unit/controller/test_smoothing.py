@@ -204,5 +204,6 @@ def test_a_stream_plan_arrives_at_its_target_with_its_velocity_and_then_stops_wi
     # it passes the target moving (the stream's velocity), and the tail brakes from it to rest beyond
     end = samples[-1][1]
     assert end.velocity == pytest.approx((0.0, 0.0), abs=1e-9) and not s.busy(1.0)
-    assert 1.0 < end.position[0] <= 1.0 + _stop_distance(2.0) + 1e-9
-    assert -0.5 - _stop_distance(1.0) - 1e-9 <= end.position[1] < -0.5
+    assert 1.0 < end.position[0] <= 1.0 + _stop_distance(2.0) + 1e-9  # the axis of the longest stop: optimal
+    t_stop = 2 * (2.0 / J) ** 0.5  # its duration (the acceleration limit not reached); the other axis keeps it
+    assert -0.5 - 1.0 * t_stop - 1e-9 <= end.position[1] < -0.5  # slowing all along: less than |v| * t_stop
