@@ -258,3 +258,83 @@ def test_bad_budget_and_payload_bound_are_refused_naming_the_key(cfgdir, old, ne
     path.write_text(re.sub(old, new, text, count=1, flags=re.M))
     with pytest.raises(ConfigError, match=match):
         load_config(cfgdir)
+
+
+# --------------------------------------------------------------------- the words said
+class _Unprintable(Exception):
+    def __str__(self) -> str:
+        raise RuntimeError("no text")
+
+
+@pytest.mark.parametrize(
+    "exc, said",
+    [
+        (RuntimeError("x" * 60), "RuntimeError: " + "x" * 60),  # 60 characters: said whole
+        (RuntimeError("y" * 61), "RuntimeError: " + "y" * 57 + "..."),  # longer: cut to 57 and marked
+        (_Unprintable(), "_Unprintable: ?"),  # an exception without a text still says what it is
+    ],
+)
+def test_a_poll_that_raises_is_said_in_these_words(exc, said):
+    items = _inbox({P.STATE_COMMAND: Broken(exc)}).take()
+    assert [(i.name, str(i.command)) for i in items] == [
+        (P.STATE_COMMAND, f"reading the key failed ({said}): nothing taken, polled again next tick")
+    ]
+    assert items[0].received > 0.0
+
+
+def test_a_backlog_is_said_with_the_bounds_that_made_it():
+    src = Fifo([_jp(k) for k in range(25)])
+    inbox = Inbox({P.SERVO_JP: src}, max_bytes=4096, per_take=10, budget_s=0.0005, clock=Clock(), ring_capacity=5)
+    notes = [str(i.command) for i in inbox.take() if isinstance(i.command, P.ProtocolError)]
+    assert notes == [
+        "servo_jp: samples arrive faster than the loop parses them (at most 10 per tick within its 500 us "
+        "budget): the oldest in the ring of 5 may be overwritten unread while this lasts (the newest sample wins)"
+    ]
+    for _ in range(3):
+        notes += [str(i.command) for i in inbox.take() if isinstance(i.command, P.ProtocolError)]
+    assert notes[1:] == ["servo_jp: backlog cleared after 25 sample(s); every sample since was read"]
+
+
+def test_a_tracker_ring_left_full_is_said_on_its_key_and_each_sample_is_handed_over():
+    """The tracker's samples are a ring too (newest wins in the core), but each is handed over: the core,
+    not the inbox, keeps the newest of a tick and counts the rest as superseded."""
+    sample = json.dumps({"stamp": 1.0, "theta": 0.1, "phi": 0.0}).encode()
+    inbox = _inbox({P.TRACKER_MEASURED_CP: Fifo([sample] * 5)}, per_take=3)
+    items = inbox.take()
+    assert [type(i.command).__name__ for i in items] == ["TrackerSample"] * 3 + ["ProtocolError"]
+    assert items[-1].name == P.TRACKER_MEASURED_CP and "ring of 0" in str(items[-1].command)
+    assert inbox.replaced == 0
+
+
+def test_a_take_bound_below_one_still_takes_one_sample_a_tick():
+    src = Fifo([_state("home")] * 3)
+    inbox = _inbox({P.STATE_COMMAND: src}, per_take=0)
+    assert len(inbox.take()) == 1 and len(inbox.take()) == 1
+
+
+def test_the_default_parser_is_the_protocol_s():
+    inbox = Inbox({P.MOVE_JP: Fifo([b'{"position": [0.5, -0.5], "seq": 4}', b"{"])}, max_bytes=4096)
+    first, second = inbox.take()
+    assert isinstance(first.command, P.JointGoal) and first.command.position == (0.5, -0.5)
+    assert isinstance(second.command, P.ProtocolError)
+    assert str(second.command) == str(_parse_error(P.MOVE_JP, b"{"))
+
+
+def _parse_error(name: str, payload: bytes) -> P.ProtocolError:
+    try:
+        P.parse(name, payload)
+    except P.ProtocolError as e:
+        return e
+    raise AssertionError("parsed")
+
+
+def test_the_keys_are_taken_in_the_loop_s_order_whatever_the_order_of_the_sources():
+    """State commands first, then moves, then the tracker and the stream (the order the inbox's docstring
+    promises the loop): a disable sent beside a servo sample is handled before it."""
+    sources = {
+        P.SERVO_JP: Fifo([_jp(1)]),
+        P.MOVE_JP: Fifo([_jp(2)]),
+        P.STATE_COMMAND: Fifo([_state("disable")]),
+        P.SIM_INJECT: Fifo([b'{"fault": "stall"}']),
+    }
+    assert [i.name for i in _inbox(sources).take()] == [P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP]
