@@ -199,7 +199,11 @@ class CanOpenConfig:
     stale_syncs : int
         That many SYNCs in a row without a TPDO from a drive is a communication fault.
     rpdo_timeout_s : float
-        The drive's watchdog: operation enabled and no RPDO for this long is its fault (0x1400:05).
+        The drive's watchdog: no RPDO for this long is its fault (0x1400:05); on a drive whose RPDOs have
+        no event timer, no heartbeat of the master's for this long (its consumer heartbeat 0x1016).
+    master_node_id : int
+        The node id of wristctl's own heartbeat (0x700 + it), produced for drives that watch it instead of
+        an RPDO deadline (optional, default 127; not one of node_ids).
     enable_timeout_s : float
         Longest the CiA 402 state machine may take to reach operation enabled.
     sdo_timeout_s : float
@@ -238,6 +242,7 @@ class CanOpenConfig:
     rpdo_timeout_s: float
     enable_timeout_s: float
     sdo_timeout_s: float
+    master_node_id: int = 127
     bus_options: dict[str, Any] = field(default_factory=dict)
     emulation: tuple[DriveVariant, DriveVariant] = (DriveVariant(), DriveVariant())
     bus_log: Path | None = None
@@ -442,12 +447,18 @@ def parse_canopen(s: Section, directory: Path) -> CanOpenConfig:
         rpdo_timeout_s=s.number("rpdo_timeout_s", minimum=LOST_PEER_S[0], maximum=LOST_PEER_S[1]),
         enable_timeout_s=s.number("enable_timeout_s", minimum=0.01, maximum=10.0),
         sdo_timeout_s=s.number("sdo_timeout_s", minimum=0.001, maximum=10.0),
+        master_node_id=s.integer("master_node_id", minimum=1, maximum=127) if s.has("master_node_id") else 127,
         bus_options=s.raw_table("bus_options") if s.has("bus_options") else {},
         emulation=parse_emulation(s.section("emulation")) if s.has("emulation") else (DriveVariant(), DriveVariant()),
         bus_log=Path(s.string("bus_log")) if s.has("bus_log") else None,
         profile=profile,
     )
     check_profile(cfg, s)
+    if cfg.master_node_id in cfg.node_ids:
+        raise ConfigError(
+            f"{s.where('master_node_id')}: {cfg.master_node_id} is a drive's node id (node_ids = {list(cfg.node_ids)}): "
+            "the master's heartbeat needs an id of its own"
+        )
     if cfg.bus_log is not None and cfg.bus_log.suffix.lower() not in LOG_SUFFIXES:
         raise ConfigError(
             f"{s.where('bus_log')}: {str(cfg.bus_log)!r}: the suffix chooses the format, "

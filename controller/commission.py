@@ -301,9 +301,10 @@ class Commissioning:
             has_no_following_error_time,
             has_rpdo_deadline,
             no_following_error_time,
-            no_rpdo_deadline,
+            no_watchdog,
             pdo_layout,
             settings,
+            watches_heartbeat,
             write_interpolation_period,
         )
 
@@ -382,17 +383,21 @@ class Commissioning:
             cob_have = read(com, 1)
             ok = entries == want and cob_have is not None and cob_have & 0x7FF == cob and not cob_have >> 31
             ok = ok and read(com, 2) == 1
-            if com == 0x1400:
+            if com == 0x1400 and has_rpdo_deadline(od):
                 ok = ok and read(com, 5) == round(cfg.rpdo_timeout_s * 1000)
+            elif com == 0x1400:
+                ok = ok and watches_heartbeat(od)
             mapped = ", ".join(f"0x{e >> 16:04X}" for e in entries if e is not None) or "nothing"
             if ok:
                 extra = f", event timer {round(cfg.rpdo_timeout_s * 1000)} ms" if com == 0x1400 else ""
+                if com == 0x1400 and not has_rpdo_deadline(od):
+                    extra = ", no event timer (0x1400:05): the drive watches the master's heartbeat (0x1016:01)"
                 r.ok(f"{who}: {name} COB-ID 0x{cob:03X}, synchronous, maps {mapped}{extra}")
-            elif com == 0x1400 and entries == want and not has_rpdo_deadline(od):
+            elif com == 0x1400 and entries == want and not watches_heartbeat(od) and not has_rpdo_deadline(od):
                 r.fail(
-                    no_rpdo_deadline(who).removesuffix("; nothing was moved"),
-                    "use a drive (or firmware, or EDS) whose RPDO1 has an event timer; a drive watching the "
-                    "master's heartbeat instead (0x1016, 0x6007) needs a master heartbeat wristctl does not produce yet",
+                    no_watchdog(who).removesuffix("; nothing was moved"),
+                    "use a drive (or firmware, or EDS) whose RPDO1 has an event timer (0x1400:05) or that consumes "
+                    "a heartbeat (0x1016): `wristctl run` refuses this one",
                 )
             elif read_only:
                 r.note(f"{who}: {name}: the drive maps {mapped}; set-up maps it (hal.cia402)")

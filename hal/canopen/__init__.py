@@ -18,9 +18,10 @@ from wristctl.hal.canopen.master import (
     has_no_following_error_time,
     has_rpdo_deadline,
     no_following_error_time,
-    no_rpdo_deadline,
+    no_watchdog,
     pdo_layout,
     settings,
+    watches_heartbeat,
     write_interpolation_period,
 )
 
@@ -34,8 +35,9 @@ __all__ = [
     "configure_pdos",
     "has_no_following_error_time",
     "has_rpdo_deadline",
+    "watches_heartbeat",
     "no_following_error_time",
-    "no_rpdo_deadline",
+    "no_watchdog",
     "open_bus",
     "open_logger",
     "pdo_layout",

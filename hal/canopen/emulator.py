@@ -174,6 +174,8 @@ class EmulatedDrive:
         self._attained_before = False
         self.kept_syncs = 0  # homing_attained "kept": SYNCs the previous homing's bit 12 is still reported
         self.emcy_log: list[tuple[int, int]] = []  # (code, cleared) of each EMCY sent, for the tests
+        self.consumer: tuple[int, float] | None = None  # 0x1016:01: (producer node id, time s) watched, if set
+        self.consumer_age: float | None = None  # since the producer's last heartbeat (None: not yet heard)
         v = self.variant
         if v.interpolation_index is not None:
             self.node.set_data(c4.INTERPOLATION_PERIOD, 2, struct.pack("<b", v.interpolation_index))
@@ -261,6 +263,16 @@ class EmulatedDrive:
                     self.rx[codec.cob_id] = codec
                     self.rpdo_age[codec.cob_id] = 0.0
         self.armed &= set(self.rx)
+        if self.consumer is not None:
+            self.emu.network.unsubscribe(0x700 + self.consumer[0], self._on_heartbeat)
+        self.consumer, self.consumer_age = None, None
+        watched = self.node.object_dictionary.get(c4.CONSUMER_HEARTBEAT)
+        if watched is not None and 1 in watched:
+            entry = self._value(c4.CONSUMER_HEARTBEAT, 1)
+            producer, ms = (entry >> 16) & 0x7F, entry & 0xFFFF
+            if producer and ms:  # CiA 301: watched from the producer's first heartbeat
+                self.consumer = (producer, ms / 1000.0)
+                self.emu.network.subscribe(0x700 + producer, self._on_heartbeat)
         for cob in self.rx:
             self.emu.network.subscribe(cob, self._on_rpdo)
 
@@ -282,6 +294,10 @@ class EmulatedDrive:
                 self.velocity_offset = v
             elif idx == c4.MODES_OF_OPERATION:
                 self.mode = v
+
+    def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if not self.silent:
+            self.consumer_age = 0.0
 
     def send(self, cob_id: int, data: bytes) -> None:
         if not self.silent:
@@ -546,6 +562,12 @@ class EmulatedDrive:
                 self.rpdo_age[codec.cob_id] = 0.0
                 self._event(c4.ERR_RPDO_TIMEOUT)
                 return
+        if self.consumer is not None and self.consumer_age is not None:
+            self.consumer_age += dt
+            if self.consumer_age > self.consumer[1] + 1e-9:  # the master's heartbeat missed: 0x6007 says what now
+                self.consumer_age = None  # (watched again from its next heartbeat)
+                self._connection_lost()
+                return
         if not enabled:
             return
         if (
@@ -554,6 +576,22 @@ class EmulatedDrive:
             and a.following(dt, p["fe_window"], p["fe_time"]) is not None
         ):
             self._event(c4.ERR_FOLLOWING)
+
+    def _connection_lost(self) -> None:
+        """CiA 402 0x6007 abort connection option code: 1 fault, 2 disable voltage, 3 quick stop, 0 nothing but
+        the EMCY (CiA 301's heartbeat error, 0x8130, always said)."""
+        option = (
+            self._value(c4.ABORT_CONNECTION_OPTION) if c4.ABORT_CONNECTION_OPTION in self.node.object_dictionary else 1
+        )
+        if option == 1 or self.state in (c4.State.FAULT, c4.State.FAULT_REACTION_ACTIVE):
+            self._event(c4.ERR_HEARTBEAT)
+            return
+        self.events.add(c4.ERR_HEARTBEAT)
+        self.emcy(c4.ERR_HEARTBEAT)
+        if option == 2:
+            self.state = c4.State.SWITCH_ON_DISABLED if self.state is not c4.State.NOT_READY else self.state
+        elif option == 3 and self.state is c4.State.OPERATION_ENABLED:
+            self.state = c4.State.QUICK_STOP_ACTIVE
 
     def _event(self, code: int) -> None:
         """An error that is an event (no level to clear): over with the fault reset."""

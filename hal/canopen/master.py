@@ -13,10 +13,15 @@ producer 0x1017, and the PDO mapping (hal.cia402: RPDO1 controlword 0x6040, targ
 0x607A, mode 0x6060; RPDO2 velocity offset 0x60B1; TPDO1 statusword 0x6041, position actual
 0x6064, mode display 0x6061; TPDO2 velocity actual 0x606C, error code 0x603F; all synchronous,
 the RPDO1 deadline 0x1400:05 as the drive's watchdog; 0x60C2 as 1 x 10^-3 s where the period
-is whole ms). Then the nodes are started, the first TPDOs awaited, and the nodes put back in
-pre-operational until the loop's first period starts them (NMT operational only while the cyclic
-exchange runs: CiA 301 watches the RPDO deadline there; docs/canopen.md). From then on nothing
-blocks and no thread of ours runs:
+is whole ms). A drive whose RPDOs have no event timer (maxon's EPOS4, Nanotec's, by their EDS) watches
+the master's heartbeat instead: its consumer 0x1016:01 is set to master_node_id's heartbeat within
+rpdo_timeout_s, its 0x6007 (where it has one) to fault, and the master's heartbeat goes out every
+heartbeat_period_s from the loop's first period, with the RPDOs and only with them; `close` turns the
+consumer off. A drive with neither is refused. 0x6066 is not written where the EDS fixes it at 0.
+Then the nodes are started, the first TPDOs awaited, and the nodes put back in pre-operational
+until the loop's first period starts them (NMT operational only while the cyclic exchange runs:
+CiA 301 watches the RPDO deadline there; docs/canopen.md). From then on nothing blocks and no thread
+of ours runs:
 
 - Every SYNC in operational has both drives' RPDOs before it, except a read's SYNC of a period
   without a write while ENABLED (so that the drive's deadline stops a controller that stops
@@ -107,6 +112,17 @@ def has_rpdo_deadline(od: Any) -> bool:
     return com is not None and 5 in com
 
 
+def watches_heartbeat(od: Any) -> bool:
+    """A drive without an RPDO deadline that consumes a heartbeat (0x1016:01): its watchdog is the master's."""
+    consumer = od.get(c4.CONSUMER_HEARTBEAT) if od is not None else None
+    return not has_rpdo_deadline(od) and consumer is not None and 1 in consumer
+
+
+def consumer_heartbeat(cfg: CanOpenConfig) -> int:
+    """0x1016:01 of a drive watching the master: its node id << 16 | rpdo_timeout_s in ms."""
+    return (cfg.master_node_id << 16) | int(round(cfg.rpdo_timeout_s * 1000))
+
+
 def settings(cfg: CanOpenConfig, limit_mm: float, od: Any = None) -> list[tuple[int, int | None, int, str]]:
     """What set-up writes to a drive by SDO besides 0x1006, 0x60C2 and the PDOs, from hal.toml:
     (index, subindex or None, value, what it is with the key it comes from). `od`, the drive's object
@@ -157,6 +173,19 @@ def settings(cfg: CanOpenConfig, limit_mm: float, od: Any = None) -> list[tuple[
     ]
     if has_no_following_error_time(od):
         items = [item for item in items if item[0] != c4.FOLLOWING_ERROR_TIMEOUT]
+    if watches_heartbeat(od):
+        ms = int(round(cfg.rpdo_timeout_s * 1000))
+        items.append(
+            (
+                c4.CONSUMER_HEARTBEAT,
+                1,
+                consumer_heartbeat(cfg),
+                f"consumer heartbeat time: node {cfg.master_node_id}'s within {ms} ms, the drive's watchdog "
+                f"(master_node_id, rpdo_timeout_s = {cfg.rpdo_timeout_s:g})",
+            )
+        )
+        if c4.ABORT_CONNECTION_OPTION in od:
+            items.append((c4.ABORT_CONNECTION_OPTION, None, 1, "abort connection option code: fault"))
     return items
 
 
@@ -187,10 +216,10 @@ def write_interpolation_period(node: Any, where: str, cfg: CanOpenConfig, sdo: A
     return f"{where}: 0x60C2 index fixed at {fixed}: the period written as {value} x 10^{fixed} s"
 
 
-def no_rpdo_deadline(where: str) -> str:
+def no_watchdog(where: str) -> str:
     return (
-        f"{where}: RPDO1 has no event timer (0x1400:05 is not in its EDS): the drive cannot watch the setpoint "
-        "stream, and wristctl drives a drive only with its RPDO deadline as its watchdog (rpdo_timeout_s); "
+        f"{where}: RPDO1 has no event timer (0x1400:05) and the drive consumes no heartbeat (0x1016:01), in its EDS: "
+        "it cannot watch the setpoint stream, and wristctl drives a drive only with a watchdog (rpdo_timeout_s); "
         "nothing was moved"
     )
 
@@ -278,6 +307,7 @@ class _Drive:
         self.error_register = 0  # 0x1001 as the drive's last EMCY gave it
         self.was_enabled = False
         self.cw = 0
+        self.watchdog = "rpdo"  # the drive's: its RPDO deadline (0x1400:05), or "heartbeat" (the master's, 0x1016)
 
 
 @register_backend("canopen")
@@ -351,6 +381,10 @@ class CanOpenBackend(MotorBackend):
         self._reset_syncs = max(_RESET_GRACE_SYNCS, math.ceil(_RESET_GRACE_S / cfg.cycle_period_s - 1e-9))
         self._operational = False
         self._hb_from = 0
+        self._producing = False  # the master's heartbeat: from the loop's first period, with the RPDOs
+        self._mhb_syncs = max(1, int(round(cfg.heartbeat_period_s / cfg.cycle_period_s)))
+        self._mhb_count = self._mhb_syncs - 1  # (a first heartbeat with the first SYNC it may go with)
+        self._watched = any(d.watchdog == "heartbeat" for d in self._drives)
         try:
             self._start_nodes()
             self._first_tpdos()
@@ -407,8 +441,15 @@ class CanOpenBackend(MotorBackend):
                     f"{where}: supported drive modes 0x{modes:08X} lack cyclic synchronous position "
                     "(bit 7) or homing (bit 5)"
                 )
-        if not has_rpdo_deadline(node.object_dictionary):
-            raise HalError(no_rpdo_deadline(where))
+        if not has_rpdo_deadline(node.object_dictionary) and not watches_heartbeat(node.object_dictionary):
+            raise HalError(no_watchdog(where))
+        if watches_heartbeat(node.object_dictionary):
+            if not cfg.rpdo_timeout_s > cfg.heartbeat_period_s:
+                raise HalError(
+                    f"{where}: watches the master's heartbeat, sent every heartbeat_period_s = "
+                    f"{cfg.heartbeat_period_s:g} s: rpdo_timeout_s = {cfg.rpdo_timeout_s:g} s must exceed it"
+                )
+            d.watchdog = "heartbeat"
         if c4.CYCLE_PERIOD in node.object_dictionary:
             sdo(c4.CYCLE_PERIOD, None, int(round(cfg.cycle_period_s * 1e6)))
         self._interpolation_period(d, sdo)
@@ -480,6 +521,8 @@ class CanOpenBackend(MotorBackend):
                     d.present.clear()
                 return
             name = c4.error_name(code)
+            if code == c4.ERR_HEARTBEAT and d.watchdog == "heartbeat":  # its consumer: this master's heartbeat
+                name = "the master's heartbeat missed: no setpoint (drive watchdog, 0x1016; communication)"
             d.present[code] = name
             self._latch(
                 d,
@@ -602,6 +645,11 @@ class CanOpenBackend(MotorBackend):
             for d in self._drives:
                 d.tpdo_age += 1
                 d.hb_age += 1
+            if rpdos and self._producing and self._watched:  # the heartbeat goes with the RPDOs, and stops with them
+                self._mhb_count += 1
+                if self._mhb_count >= self._mhb_syncs:
+                    self._mhb_count = 0
+                    self._send(0x700 + self.config.master_node_id, bytes([NMT_OPERATIONAL]))
             self._send(c4.SYNC_ID, b"")
 
     # ------------------------------------------------------------ monitoring (after each drain)
@@ -814,6 +862,8 @@ class CanOpenBackend(MotorBackend):
             if period:
                 if not self._operational:
                     self._start_nodes()  # the loop's first period: from now on an RPDO before every SYNC
+                    self._producing = True  # and the master's heartbeat with them, the first at once
+                    self._mhb_count = self._mhb_syncs - 1
                 if self._pending:  # the SYNC of a period without a write (while ENABLED: without RPDOs)
                     fed = self.lifecycle is not Lifecycle.ENABLED or self._syncs - self._enable_sync < 1
                     self._exchange(sync=True, rpdos=fed)
@@ -885,6 +935,10 @@ class CanOpenBackend(MotorBackend):
         with contextlib.suppress(Exception):  # no more RPDOs: out of operational, where their deadline runs
             for d in self._drives:
                 self._send(0x000, bytes([0x80, d.nid]))  # NMT enter pre-operational
+        for d in self._drives:  # no more heartbeats of the master's either: its consumer off (SDO, best effort)
+            if d.watchdog == "heartbeat":
+                with contextlib.suppress(Exception):
+                    d.node.sdo[c4.CONSUMER_HEARTBEAT][1].raw = 0
         with contextlib.suppress(Exception):
             bus.shutdown()
         self._bus = None  # type: ignore[assignment]

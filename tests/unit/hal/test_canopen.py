@@ -513,18 +513,55 @@ def test_a_period_a_fixed_index_cannot_express_is_a_hal_error_naming_the_node_an
         )
 
 
-@pytest.mark.parametrize("eds", ["drive-maxon-epos4.eds", "drive-nanotec.eds"])
-def test_a_drive_without_an_rpdo_deadline_is_refused_at_set_up_before_anything_moves(eds):
-    """Both profiled families' RPDO communication parameters lack 0x1400:05: no watchdog can be armed on them."""
+def test_a_drive_with_neither_an_rpdo_deadline_nor_a_heartbeat_consumer_is_refused_before_anything_moves(tmp_path):
     from wristctl.hal import HalError
 
     cfg = load_config()
-    path = cfg.hal.canopen.eds[0].with_name(eds)
-    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path), homing_method=37))
+    text = cfg.hal.canopen.eds[0].with_name("drive-nanotec.eds").read_text()
+    path = tmp_path / "unwatched.eds"
+    path.write_text(text[: text.index("[1016]")] + text[text.index("[1017]") :])
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path)))
     with pytest.raises(
-        HalError, match=r"canopen node 1 \(axis 1\): RPDO1 has no event timer \(0x1400:05 is not in its"
+        HalError, match=r"canopen node 1 \(axis 1\): RPDO1 has no event timer \(0x1400:05\) and the drive"
     ):
         create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+
+
+@pytest.mark.parametrize("eds", ["drive-maxon-epos4.eds", "drive-nanotec.eds"])
+def test_a_drive_without_an_rpdo_deadline_watches_the_master_s_heartbeat_from_the_loop_s_first_period(eds, tmp_path):
+    """The profiled families: their consumer heartbeat is set at set-up, armed by the master's first heartbeat,
+    which goes out only from the loop's first period (no gap before it counts), is not missed while DISABLED,
+    stops with the RPDOs when the controller stops writing (the drive's watchdog, named), and is off after close."""
+    cfg = load_config()
+    path, log = cfg.hal.canopen.eds[0].with_name(eds), tmp_path / "bus.log"
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path), bus_log=log))
+    b = create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+    try:
+        drives = b.emulator.drives
+        assert [d.consumer for d in drives] == [(127, 0.1), (127, 0.1)]
+        assert [d.consumer_age for d in drives] == [None, None]  # set-up sent no heartbeat of the master's
+        c = Clock(b)
+        st = c.run(1.0)  # DISABLED: the RPDOs, and the heartbeat with them, every period
+        assert [d.consumer_age is not None for d in drives] == [True, True]
+        assert st.lifecycle is Lifecycle.DISABLED and st.fault_text is None
+        assert b.enable().ok
+        st = c.run(0.2, until=lambda s: all(a.enabled for a in s.axes))
+        assert all(a.enabled for a in st.axes), st.fault_text
+        st = c.run(0.15, write=False)  # the controller stops writing: no RPDO, no heartbeat
+        assert st.lifecycle is Lifecycle.FAULT and all(a.fault is FaultCode.COMM_TIMEOUT for a in st.axes)
+        assert "the master's heartbeat missed: no setpoint (drive watchdog, 0x1016; communication) (EMCY 0x8130" in (
+            st.axes[0].fault_text
+        ), st.fault_text
+    finally:
+        b.close()
+    assert [d._value(c4.CONSUMER_HEARTBEAT, 1) for d in drives] == [0, 0]  # off: a stopped wristctl trips nothing
+    import can
+
+    frames = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(log)) if not m.is_rx]
+    starts = [k for k, f in enumerate(frames) if f == (0x000, b"\x01\x01")]  # NMT start: set-up's, the loop's
+    beats = [k for k, f in enumerate(frames) if f[0] == 0x700 + 127]
+    assert len(starts) == 2 and beats and beats[0] > starts[1], (starts, beats[:3])
+    assert all(frames[k][1] == b"\x05" for k in beats)  # the master says it is operational
 
 
 def test_the_emulated_drive_refuses_a_value_outside_its_eds_limits_as_a_drive_does():

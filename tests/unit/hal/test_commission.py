@@ -268,9 +268,9 @@ def test_a_profile_is_checked_when_hal_toml_loads(tmp_path, lines, match):
 # ------------------------------------------------------------------ the drive profiles' families, emulated
 EDS_LINE = 'eds = ["cia402-emulator.eds", "cia402-emulator.eds"]  # EDS/DCF per drive (paths from this folder)'
 EPOS4_HOMING = "-4, -3, -2, -1, 1, 2, 7, 11, 17, 18, 23, 27, 33, 34, 37"
-NO_DEADLINE = (
-    "RPDO1 has no event timer (0x1400:05 is not in its EDS): the drive cannot watch the setpoint stream, and "
-    "wristctl drives a drive only with its RPDO deadline as its watchdog (rpdo_timeout_s)"
+NO_WATCHDOG = (
+    "RPDO1 has no event timer (0x1400:05) and the drive consumes no heartbeat (0x1016:01), in its EDS: it cannot "
+    "watch the setpoint stream, and wristctl drives a drive only with a watchdog (rpdo_timeout_s)"
 )
 
 
@@ -300,7 +300,7 @@ def commission_of(directory: Path) -> Report:
 
 def test_the_report_of_emulated_epos4_drives_line_by_line(tmp_path):
     """profile = "maxon-epos4" and its EDS: the identity and homing methods match, 0x6066 is not written (fixed
-    at 0), and RPDO1 without an event timer is a failure with its fix: `wristctl run` would refuse the drives."""
+    at 0), and RPDO1 without an event timer is watched through the master's heartbeat (0x1016:01, 0x6007)."""
     report = commission_of(
         config_dir(tmp_path, (EDS_LINE, 'profile = "maxon-epos4"'), ("homing_method = 21 ", "homing_method = 37 "))
     )
@@ -331,9 +331,28 @@ def test_the_report_of_emulated_epos4_drives_line_by_line(tmp_path):
         lines = [line for line in lines if r"0x6066 following error time out \(ms" not in line[1]]
         lines = [(lvl, text.replace(r"= 21\) = 21", r"= 37\) = 37")) for lvl, text in lines]
         at = next(k for k, line in enumerate(lines) if "RPDO1 COB-ID" in line[1])
-        lines[at] = ("FAIL", who + re.escape(NO_DEADLINE), r"whose RPDO1 has an event timer.*master heartbeat")
+        lines[at] = (
+            "ok",
+            who
+            + re.escape(
+                f"RPDO1 COB-ID 0x{0x200 + nid:03X}, synchronous, maps 0x6040, 0x607A, 0x6060, no event timer "
+                "(0x1400:05): the drive watches the master's heartbeat (0x1016:01)"
+            ),
+        )
+        consumer = (127 << 16) | 100
+        lines[at:at] = [
+            (
+                "ok",
+                who
+                + re.escape(
+                    "0x1016:01 consumer heartbeat time: node 127's within 100 ms, the drive's watchdog "
+                    f"(master_node_id, rpdo_timeout_s = 0.1) = {consumer}"
+                ),
+            ),
+            ("ok", who + re.escape("0x6007 abort connection option code: fault = 1")),
+        ]
         expected += lines
-    check(report, [*expected, ("FAIL", "commissioning found problems \\(above\\)")])
+    check(report, [*expected, ("ok", "commissioning passed")])
 
 
 def test_a_wrong_profile_fails_each_drive_s_identity_naming_the_fix(tmp_path):
@@ -352,8 +371,6 @@ def test_a_wrong_profile_fails_each_drive_s_identity_naming_the_fix(tmp_path):
         f"node 1 (axis 1): {homing}",
         f"node 2 (axis 2): {vendor}",
         f"node 2 (axis 2): {homing}",
-        f"node 1 (axis 1): {NO_DEADLINE}",
-        f"node 2 (axis 2): {NO_DEADLINE}",
         "commissioning found problems (above)",
     ], report.render()
     assert "set profile in hal.toml to this drive's family" in fails[0][1] and "drive-nanotec.toml" in fails[0][1]
@@ -414,3 +431,19 @@ def test_a_bus_log_whose_suffix_no_logger_writes_is_refused_when_hal_toml_loads(
         ConfigError, match=r"bus_log: 'canopen-bus.txt': the suffix chooses the format, '.txt' is not one of"
     ):
         load_config(directory)
+
+
+def test_a_drive_with_no_watchdog_at_all_fails_naming_the_fix(tmp_path):
+    """An EDS whose RPDOs have no event timer and which consumes no heartbeat: RPDO1's line says so."""
+    directory = config_dir(tmp_path, (EDS_LINE, 'eds = ["unwatched.eds", "unwatched.eds"]'))
+    text = (directory / "drive-nanotec.eds").read_text()
+    start, end = text.index("[1016]"), text.index("[1017]")
+    (directory / "unwatched.eds").write_text(text[:start] + text[end:])
+    report = commission_of(directory)
+    fails = [line for line in report.lines if line.level == "FAIL"]
+    assert [f.text for f in fails] == [
+        "node 1 (axis 1): " + NO_WATCHDOG,
+        "node 2 (axis 2): " + NO_WATCHDOG,
+        "commissioning found problems (above)",
+    ], report.render()
+    assert "`wristctl run` refuses this one" in fails[0].fix and "0x1016" in fails[0].fix
