@@ -694,6 +694,8 @@ class DriveEmulator:
                 return
             if self.silent_bus and msg.arbitration_id != c4.SYNC_ID:
                 return
+            if any(d.silent and msg.arbitration_id == 0x600 + d.nid for d in self.drives):
+                return  # a drive cut off hears no SDO request either (so it answers none)
             self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
 
     def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:

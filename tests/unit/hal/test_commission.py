@@ -447,3 +447,131 @@ def test_a_drive_with_no_watchdog_at_all_fails_naming_the_fix(tmp_path):
         "commissioning found problems (above)",
     ], report.render()
     assert "`wristctl run` refuses this one" in fails[0].fix and "0x1016" in fails[0].fix
+
+
+# ------------------------------------------------------------------ the rest of the report's lines, each made to happen
+def edited_eds(directory: Path, name: str, section: str, **values: str) -> Path:
+    """A copy of the emulator's EDS with keys of one object set (a drive that differs from the shipped one)."""
+    text = (directory / "cia402-emulator.eds").read_text()
+    start = text.index(f"[{section}]\n")
+    end = text.find("\n\n", start)
+    end = len(text.rstrip("\n")) if end < 0 else end  # (the file's last object)
+    lines = text[start:end].split("\n")
+    for key, value in values.items():
+        lines = [line for line in lines if not line.startswith(key + "=")] + [f"{key}={value}"]
+    (directory / name).write_text(text[:start] + "\n".join(lines) + text[end:])
+    return directory / name
+
+
+@pytest.mark.parametrize(
+    "section, values, fails",
+    [
+        (
+            "1000",
+            {"DefaultValue": "0x00020191"},
+            [
+                (
+                    "node 1 (axis 1): device type 0x00020191 is not a CiA 402 drive (profile 401)",
+                    "node_ids in hal.toml: is node 1 the drive of axis 1?",
+                )
+            ],
+        ),
+        (
+            "6502",
+            {"DefaultValue": "0x00000025"},
+            [
+                (
+                    "node 1 (axis 1): supported modes 0x6502 = 0x00000025 lack cyclic synchronous position (bit 7) or "
+                    "homing (bit 5)",
+                    "wristctl drives CSP (mode 8) and homes in mode 6: use a drive (or firmware) that has both",
+                )
+            ],
+        ),
+        (
+            "6065",
+            {"HighLimit": "1000", "DefaultValue": "1000"},
+            [
+                (
+                    "node 1 (axis 1): cannot write 0x6065 = 2458: Code 0x06090031, Value of parameter written too high",
+                    "the drive clamps the window: set following_error to a value within its range",
+                ),
+                (
+                    "node 1 (axis 1): 0x6065 following error window (counts; following_error = 0.3 mm): the drive "
+                    "holds 1000 after set-up wrote 2458",
+                    "the drive clamps the window: set following_error to a value within its range",
+                ),
+            ],
+        ),
+    ],
+)
+def test_a_drive_that_differs_from_hal_toml_fails_on_the_line_of_the_object_with_its_fix(
+    tmp_path, section, values, fails
+):
+    directory = config_dir(tmp_path, (EDS_LINE, 'eds = ["odd.eds", "cia402-emulator.eds"]'))
+    edited_eds(directory, "odd.eds", section, **values)
+    report = commission_of(directory)
+    got = [(line.text, line.fix) for line in report.lines if line.level == "FAIL"]
+    assert got == [*fails, ("commissioning found problems (above)", None)], report.render()
+
+
+def test_a_drive_that_does_not_answer_fails_its_scan_and_nothing_is_jogged():
+    cfg = load_config()
+    hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, sdo_timeout_s=0.2))
+    c = Commissioning(hal, cfg.wrist.limits, emulate=True)
+    try:
+        c.emulator.inject_bus_silence(1)
+        report = c.run(jog=True)
+    finally:
+        c.close()
+    fails = [(line.text, line.fix) for line in report.lines if line.level == "FAIL"]
+    assert fails == [
+        (
+            "node 2 (axis 2): no answer to an SDO read of the device type 0x1000 (No SDO response received)",
+            "check the drive is powered and on the bus, its node id is 2 (node_ids in hal.toml) and its bit rate "
+            "1000000, and the bus is terminated (120 ohm at both ends)",
+        ),
+        ("jog not done: a check above failed", "mend the failures above, then run --jog again"),
+        ("commissioning found problems (above)", None),
+    ], report.render()
+    assert not any(line.text.startswith("node 2 (axis 2): 0x") for line in report.lines)  # no set-up of node 2
+    assert not any(line.text.startswith("jog axis") for line in report.lines)
+
+
+def test_a_drive_whose_heartbeat_already_runs_says_its_period_and_state_and_one_that_stopped_fails():
+    cfg = load_config()
+    c = Commissioning(cfg.hal, cfg.wrist.limits, emulate=True)
+    try:
+        assert not c.run().failed  # set-up turns the heartbeats on (0x1017 = 20 ms)
+        again = c.run(read_only=True)
+        c.emulator.inject_heartbeat_loss(0)
+        stopped = c.run(read_only=True)
+    finally:
+        c.close()
+    for n in (1, 2):
+        assert ("ok", f"node {n} (axis {n}): heartbeat every 20 ms (0x1017), NMT state PRE-OPERATIONAL") in [
+            (line.level, line.text) for line in again.lines
+        ], again.render()
+    fails = [(line.text, line.fix) for line in stopped.lines if line.level == "FAIL"]
+    assert fails == [
+        ("node 1 (axis 1): 0x1017 = 20 ms but no heartbeat heard", "check the drive's heartbeat producer"),
+        ("commissioning found problems (above)", None),
+    ], stopped.render()
+
+
+def test_another_model_of_the_profiled_family_is_a_note(tmp_path):
+    directory = config_dir(
+        tmp_path,
+        (EDS_LINE, 'profile = "lab"\neds = ["drive-maxon-epos4.eds", "drive-maxon-epos4.eds"]'),
+        ("homing_method = 21 ", "homing_method = 37 "),
+    )
+    (directory / "drive-lab.toml").write_text('name = "Lab EPOS4"\nvendor_id = 0xFB\nproduct_code = 0x12345678\n')
+    report = commission_of(directory)
+    lines = [(line.level, line.text) for line in report.lines]
+    for n in (1, 2):
+        assert (
+            "note",
+            f"node {n} (axis {n}): product 0x60500000 is not the profiled model's 0x12345678 (drive-lab.toml): "
+            "another Lab EPOS4 model; its EDS may differ from the profile's",
+        ) in lines, report.render()
+        assert ("ok", f"node {n} (axis {n}): vendor 0x000000FB is Lab EPOS4's (profile 'lab')") in lines
+    assert not report.failed
