@@ -324,8 +324,9 @@ class SimBackend(MotorBackend):
     def _latch(self, a: _Axis, code: FaultCode, text: str) -> None:
         """Record a fault cause on axis `a` and put the drive in FAULT (from any state)."""
         a.causes.latch(code, text)
-        a.homing = 0
-        a.braking = False
+        for b in self._axes:  # the drive faults as a whole: a homing of either axis is abandoned, not resumed
+            b.homing = 0
+            b.braking = False
         if self.lifecycle is Lifecycle.ENABLED:
             self._stopping = True  # quick stop at the acceleration limit, then power off
         self.lifecycle = Lifecycle.FAULT
