@@ -575,3 +575,27 @@ def test_another_model_of_the_profiled_family_is_a_note(tmp_path):
         ) in lines, report.render()
         assert ("ok", f"node {n} (axis {n}): vendor 0x000000FB is Lab EPOS4's (profile 'lab')") in lines
     assert not report.failed
+
+
+def test_jog_moves_emulated_epos4_drives_that_watch_the_master_s_heartbeat(tmp_path):
+    """--jog drives them through the backend itself: their watchdog is the master's heartbeat, which the jog
+    produces while it moves them and turns off after (0x1016:01 = 0)."""
+    directory = config_dir(
+        tmp_path, (EDS_LINE, 'profile = "maxon-epos4"'), ("homing_method = 21 ", "homing_method = 37 ")
+    )
+    cfg = load_config(directory)
+    c = Commissioning(cfg.hal, cfg.wrist.limits, emulate=True, bus_log=tmp_path / "jog.log")
+    try:
+        report = c.run(jog=True)
+        consumers = [d._value(0x1016, 1) for d in c.emulator.drives]
+    finally:
+        c.close()
+    import can
+
+    beats = [m for m in can.LogReader(str(tmp_path / "jog.log")) if m.arbitration_id == 0x700 + 127]
+    assert len(beats) >= 10 and all(bytes(m.data) == b"\x05" for m in beats)  # the master's, every 20 ms
+    jogs = [(line.level, line.text) for line in report.lines if line.text.startswith("jog")]
+    assert jogs == [("ok", f"jog axis {a} {d}0.100 mm: measured {d}0.1000 mm") for a in (1, 2) for d in "+-"], (
+        report.render()
+    )
+    assert report.lines[-1].text == "commissioning passed" and consumers == [0, 0]
