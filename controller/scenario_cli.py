@@ -8,6 +8,7 @@ from typing import Any
 
 from wristctl.controller import options, replay
 from wristctl.controller.scenario_runner import invalid_lines, print_metrics_table, run_scenario
+from wristctl.kinematics.figures import FORMATS
 from wristctl.scenarios import builtin_names, load_scenario
 from wristctl.scenarios.plots import plot_commanded
 
@@ -70,6 +71,13 @@ def add_parsers(sub: Any) -> None:
         action="store_true",
         help="draw invalid variants (a FAULT, a watchdog stop, ...) in the figures too, marked; by default they "
         "are only in the table",
+    )
+    sw.add_argument(
+        "--figures",
+        action="append",
+        choices=FORMATS,
+        default=[],
+        help="also write each figure in this format beside its PNG (repeatable): svg or pdf",
     )
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
@@ -175,6 +183,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         reports=args.reports,
         include_invalid=args.include_invalid,
         progress=not args.no_progress,
+        figures=tuple(dict.fromkeys(args.figures)),
     )
     print_table(result)
     print("wrote " + ", ".join(str(p) for p in result.files))

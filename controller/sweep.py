@@ -34,6 +34,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from wristctl.config import Config, ConfigError, load_config
 from wristctl.scenarios import Scenario, compute, load_scenario
 
@@ -52,7 +54,104 @@ METRICS: dict[str, Callable[[dict[str, Any]], Any]] = {
     "errors": lambda m: m["errors"],
     "faults": lambda m: len(m["faults"]),
     "model_position_rms_mm": lambda m: (m["model_error"] or {}).get("position_rms_mm"),
+    # the step segments' figures, the worst of the run's steps (None for a run without a step that has them)
+    "step_rise_time_s": lambda m: _worst(m, "rise_time_s"),
+    "step_settling_time_s": lambda m: _worst(m, "settling_time_s"),
+    "step_overshoot_pct": lambda m: _worst(m, "overshoot_pct"),
+    "step_final_error_deg": lambda m: _worst(m, "final_error_deg"),
+    # steps that never settled into their band within their segment (their settling time is None)
+    "steps_unsettled": lambda m: _unsettled(m),
 }
+
+#: Each metric's title and unit, for the figures (a metric without a unit is a count).
+LABELS: dict[str, tuple[str, str]] = {
+    "rms_deg": ("tracking error, RMS", "deg"),
+    "p99_deg": ("tracking error, 99th percentile", "deg"),
+    "max_deg": ("tracking error, max", "deg"),
+    "lag_ms": ("lag of the best fit", "ms"),
+    "peak_velocity_mm_s": ("peak joint speed", "mm/s"),
+    "peak_acceleration_mm_s2": ("peak joint acceleration", "mm/s^2"),
+    "peak_jerk_mm_s3": ("peak joint jerk", "mm/s^3"),
+    "limit_violations": ("joint limit violations", ""),
+    "time_saturated_s": ("time saturated", "s"),
+    "watchdog_events": ("watchdog stops in the stream", ""),
+    "errors": ("error messages", ""),
+    "faults": ("faults", ""),
+    "model_position_rms_mm": ("model position error, RMS", "mm"),
+    "step_rise_time_s": ("step rise time (10-90 %), worst step", "s"),
+    "step_settling_time_s": ("step settling time (2 %), worst step", "s"),
+    "step_overshoot_pct": ("step overshoot, worst step", "%"),
+    "step_final_error_deg": ("step final error, worst step", "deg"),
+    "steps_unsettled": ("steps never settled", ""),
+}
+
+#: Units of the parameters a sweep may set, by key or by the suffix of its last part.
+_PARAMETER_UNITS = {
+    "motion.max_velocity": "mm/s",
+    "motion.max_acceleration": "mm/s^2",
+    "motion.max_jerk": "mm/s^3",
+    "operator.tremor_hz": "Hz",
+    "operator.rate_hz": "Hz",
+}
+_SUFFIX_UNITS = {"_s": "s", "_ms": "ms", "_deg": "deg", "_hz": "Hz", "_mm": "mm", "_pct": "%"}
+
+
+def parameter_unit(key: str) -> str:
+    """The unit of a swept parameter (``motion.max_jerk``: mm/s^3, ``controller.command_timeout_s``: s), or ''."""
+    if key in _PARAMETER_UNITS:
+        return _PARAMETER_UNITS[key]
+    last = key.rsplit(".", 1)[-1]
+    return next((u for suffix, u in _SUFFIX_UNITS.items() if last.endswith(suffix)), "")
+
+
+def _steps(m: dict[str, Any], name: str) -> list[float]:
+    return [st[name] for st in m.get("steps") or [] if st.get(name) is not None]
+
+
+def _worst(m: dict[str, Any], name: str) -> float | None:
+    values = _steps(m, name)
+    if name == "settling_time_s" and _unsettled(m):
+        return None  # a step that never settled has no settling time: the worst is not known
+    return max(values) if values else None
+
+
+def _unsettled(m: dict[str, Any]) -> int | None:
+    steps = [st for st in m.get("steps") or [] if st.get("overshoot_pct") is not None]  # the steps with figures
+    return sum(st.get("settling_time_s") is None for st in steps) if steps else None
+
+
+def segment_columns(results: list[dict[str, Any]]) -> list[str]:
+    """The per-segment error columns (``segment_2_step_rms_deg``, ...) of the variants' scenario, from the first
+    variant that has metrics (every variant runs the same segments)."""
+    for r in results:
+        if r.get("metrics"):
+            return [f"segment_{sg['index']}_{sg['type']}_rms_deg" for sg in r["metrics"].get("segments") or []]
+    return []
+
+
+def blind_parameters(rows: list[dict[str, Any]], keys: list[str], columns: list[str]) -> dict[str, str]:
+    """The swept parameters no metric sees: KEY -> what the sweep says of it.
+
+    A parameter is blind when, among the valid variants that differ in it alone (the other parameters held),
+    every metric of `columns` is the same (bit for bit: simulated time is deterministic). A parameter whose
+    variants never differ in it alone (a random sample) is not judged.
+    """
+    out: dict[str, str] = {}
+    valid = [r for r in rows if r["valid"]]
+    for key in keys:
+        groups: dict[str, list[dict[str, Any]]] = {}
+        for r in valid:
+            groups.setdefault(repr([r[k] for k in keys if k != key]), []).append(r)
+        compared = [g for g in groups.values() if len({repr(r[key]) for r in g}) > 1]
+        if not compared:
+            continue
+        if all(len({repr([r[c] for c in columns]) for r in g}) == 1 for g in compared):
+            values = sorted({repr(r[key]) for g in compared for r in g})
+            out[key] = (
+                f"{key}: no metric changes across its values ({', '.join(values)}): the metrics cannot see this "
+                "parameter in this scenario (it may act where nothing is measured, or not at all)"
+            )
+    return out
 
 
 @dataclass(frozen=True)
@@ -154,6 +253,14 @@ class SweepResult:
     keys: list[str]
     wall_s: float
     files: list[Path] = field(default_factory=list)
+    #: the metric columns beyond METRICS: each segment's tracking error
+    segment_columns: list[str] = field(default_factory=list)
+    #: swept parameters that no metric sees (`blind_parameters`), each with the sentence the sweep says
+    blind: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def metric_columns(self) -> list[str]:
+        return [*METRICS, *self.segment_columns]
 
 
 def tasks_for(
@@ -266,9 +373,11 @@ def sweep(
     plots: bool = True,
     include_invalid: bool = False,
     progress: bool = False,
+    figures: tuple[str, ...] = (),
 ) -> SweepResult:
     """Run the variants of scenario `name` and write the table and the plots to `out` (the plots without the
-    invalid variants unless `include_invalid`; `progress`: a rich progress bar)."""
+    invalid variants unless `include_invalid`; `progress`: a rich progress bar; `figures`: formats written
+    beside each PNG, svg or pdf)."""
     from wristctl.controller.simtime import apply_overrides
 
     scenario = load_scenario(name)
@@ -283,15 +392,17 @@ def sweep(
     results = run_tasks(tasks, jobs, dask, f"sweep of {scenario.name}" if progress else False)
     wall = time.perf_counter() - t0
     keys = [a.key for a in axes]
-    rows = [_row(r, keys) for r in results]
-    res = SweepResult(results, rows, keys, wall)
+    seg = segment_columns(results)
+    rows = [_row(r, keys, seg) for r in results]
+    res = SweepResult(results, rows, keys, wall, segment_columns=seg)
+    res.blind = blind_parameters(rows, keys, res.metric_columns)
     res.files = write_table(res, out, scenario.name)
     if plots:
-        res.files += plot_sweep(res, out / "plots", include_invalid)
+        res.files += plot_sweep(res, out / "plots", include_invalid, also=figures)
     return res
 
 
-def _row(r: dict[str, Any], keys: list[str]) -> dict[str, Any]:
+def _row(r: dict[str, Any], keys: list[str], segment_cols: list[str] | None = None) -> dict[str, Any]:
     row: dict[str, Any] = {"variant": r["index"], **{k: r["params"][k] for k in keys}}
     m = r["metrics"]
     if m is None:  # it could not run: invalid, and why is its error
@@ -300,6 +411,11 @@ def _row(r: dict[str, Any], keys: list[str]) -> dict[str, Any]:
         row["valid"], row["reasons"] = bool(m.get("valid", True)), "; ".join(m.get("reasons", []))
     for name, get in METRICS.items():
         row[name] = get(m) if m is not None else None
+    by_column = {
+        f"segment_{sg['index']}_{sg['type']}_rms_deg": sg.get("rms_deg") for sg in (m or {}).get("segments") or []
+    }
+    for c in segment_cols or []:
+        row[c] = by_column.get(c)
     row["error"] = r["error"] or ""
     row["wall_s"] = round(r["wall_s"], 3)
     return row
@@ -314,14 +430,21 @@ def write_table(res: SweepResult, out: Path, name: str) -> list[Path]:
         w.writerows(res.rows)
     (out / "sweep.json").write_text(
         json.dumps(
-            {"scenario": name, "keys": res.keys, "wall_s": res.wall_s, "rows": res.rows, "variants": res.results},
+            {
+                "scenario": name,
+                "keys": res.keys,
+                "wall_s": res.wall_s,
+                "blind": res.blind,
+                "rows": res.rows,
+                "variants": res.results,
+            },
             indent=1,
             default=_plain,
         )
     )
-    lines = [
-        f"# sweep of {name}: {len(res.rows)} variants",
-        "",
+    lines = [f"# sweep of {name}: {len(res.rows)} variants", ""]
+    lines += [f"- **{note}**" for note in res.blind.values()] + ([""] if res.blind else [])
+    lines += [
         "| " + " | ".join(cols) + " |",
         "|" + "---|" * len(cols),
     ]
@@ -338,64 +461,154 @@ def _cell(v: Any) -> str:
     return str(v)
 
 
-def plot_sweep(res: SweepResult, out: Path, include_invalid: bool = False) -> list[Path]:
-    """One figure per parameter, `sweep_figure`, as plots/KEY.png."""
+def plot_sweep(res: SweepResult, out: Path, include_invalid: bool = False, also: tuple[str, ...] = ()) -> list[Path]:
+    """One figure per parameter, `sweep_figure`, as plots/KEY.png (and KEY.svg or KEY.pdf for each of `also`)."""
     from wristctl.kinematics.figures import save_figure
 
     out.mkdir(parents=True, exist_ok=True)
-    return [
-        save_figure(sweep_figure(res, key, include_invalid), out / f"{key.replace('/', '_')}.png", dpi=80)
-        for key in res.keys
-    ]
+    files: list[Path] = []
+    for key in res.keys:
+        png = save_figure(sweep_figure(res, key, include_invalid), out / f"{key.replace('/', '_')}.png", 80, also)
+        files += [png, *(png.with_suffix(f".{fmt}") for fmt in also)]
+    return files
+
+
+def log_spaced(values: list[Any]) -> bool:
+    """True for positive numbers spread evenly on a log scale rather than a linear one (1e4, 3e4, 1e5), or over
+    two decades or more: the axis to draw them on is logarithmic."""
+    xs = sorted({float(v) for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)})
+    if len(xs) < 2 or xs[0] <= 0 or len(xs) != len({repr(v) for v in values}):
+        return False
+    if xs[-1] / xs[0] >= 100:
+        return True
+    if len(xs) < 3 or xs[-1] / xs[0] < 4:
+        return False
+    lin, lg = np.diff(xs), np.diff(np.log(xs))
+    return float(np.std(lg) / np.mean(lg)) < 0.5 * float(np.std(lin) / np.mean(lin))
+
+
+def _label(column: str) -> tuple[str, str]:
+    if column in LABELS:
+        return LABELS[column]
+    if column.startswith("segment_") and column.endswith("_rms_deg"):
+        index, kind = column[len("segment_") : -len("_rms_deg")].split("_", 1)
+        return f"segment {index} ({kind}): tracking error, RMS", "deg"
+    return column, ""
+
+
+def _sortable(v: Any) -> tuple[int, Any]:
+    return (0, float(v)) if _numeric(v) else (1, str(v))
+
+
+def _numeric(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
 def sweep_figure(res: SweepResult, key: str, include_invalid: bool = False) -> Any:
-    """Every metric (that has a value) against parameter `key`. Invalid variants are left out (the figure says
-    how many), or with `include_invalid` drawn as red crosses."""
+    """One panel per metric (that has a value) against parameter `key`, each with its unit; a log axis for
+    log-spaced values. With more parameters, each combination of the others is a line of its own colour,
+    named in the legend. Invalid variants are left out (the figure says how many), or with `include_invalid`
+    drawn as red crosses. A parameter no metric sees says so at the top."""
     from wristctl.kinematics.figures import pyplot
 
     plt = pyplot()
     rows = res.rows if include_invalid else [r for r in res.rows if r["valid"]]
     left_out = len(res.rows) - len(rows)
     invalid = sum(not r["valid"] for r in rows)
-    names = [n for n in METRICS if any(isinstance(r[n], (int, float)) and not isinstance(r[n], bool) for r in rows)]
+    names = [n for n in res.metric_columns if any(_numeric(r.get(n)) for r in rows)]
     xs = [r[key] for r in res.rows]  # the axis of every variant: a figure's ticks do not depend on which are valid
-    numeric = all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in xs)
+    numeric = all(_numeric(x) for x in xs)
+    log = numeric and log_spaced(xs)
     labels = sorted({str(x) for x in xs}) if not numeric else []
+    others = [k for k in res.keys if k != key]
+
+    def combo(r: dict[str, Any]) -> str:
+        return ", ".join(f"{k} = {r[k]:g}" if _numeric(r[k]) else f"{k} = {r[k]}" for k in others)
+
+    order: dict[str, tuple[Any, ...]] = {combo(r): tuple(_sortable(r[k]) for k in others) for r in res.rows}
+    groups = sorted(order, key=lambda g: order[g]) if others else [""]
+    legend = 1 < len(groups) <= 10
+    colours = plt.get_cmap("tab10")
     ncol = 4
     nrow = max(1, math.ceil(len(names) / ncol))
-    fig, axs = plt.subplots(nrow, ncol, figsize=(4 * ncol, 2.8 * nrow), squeeze=False)
+    # constrained: the title lines above and the legend below take their room instead of covering the panels
+    fig, axs = plt.subplots(nrow, ncol, figsize=(4 * ncol, 2.9 * nrow), squeeze=False, layout="constrained")
+    distinct = sorted({float(x) for x in xs}) if numeric else []
+    unit = parameter_unit(key)
     for ax, n in itertools.zip_longest(axs.flat, names):
         if n is None:
             ax.axis("off")
             continue
-        for ok, style in ((True, {"s": 14}), (False, {"s": 28, "marker": "x", "color": "crimson"})):
-            pts = [
+        for g, group in enumerate(groups):
+            pts = sorted(
                 (r[key] if numeric else labels.index(str(r[key])), r[n])
                 for r in rows
-                if r["valid"] is ok and isinstance(r[n], (int, float))
-            ]
-            if pts:
-                ax.scatter([p[0] for p in pts], [p[1] for p in pts], label=None if ok else "invalid", **style)
-        ax.set_title(n, fontsize=9)
-        ax.set_xlabel(key, fontsize=8)
-        if numeric and xs:  # every variant's value on the axis, those left out too: the hole shows
+                if r["valid"] and _numeric(r.get(n)) and (not others or combo(r) == group)
+            )
+            if pts:  # each line its own colour, dash and marker size: lines that coincide all show
+                colour = colours(g % 10) if legend else "tab:blue"
+                style = {"ls": ("-", "--", ":", "-.")[g % 4], "ms": max(3.0, 7.0 - 1.5 * (g % 4))}
+                ax.plot(
+                    [p[0] for p in pts],
+                    [p[1] for p in pts],
+                    marker="o",
+                    ls=style["ls"] if numeric else "none",  # categories are not joined: no order between them
+                    ms=style["ms"],
+                    lw=1.2,
+                    color=colour,
+                    label=group if legend else None,
+                )
+        bad = [
+            (r[key] if numeric else labels.index(str(r[key])), r[n])
+            for r in rows
+            if not r["valid"] and _numeric(r.get(n))
+        ]
+        if bad:
+            ax.scatter([p[0] for p in bad], [p[1] for p in bad], s=28, marker="x", color="crimson", label="invalid")
+        title, yunit = _label(n)
+        ax.set_title(title, fontsize=9)
+        ax.set_ylabel(yunit or "count", fontsize=8)
+        ax.set_xlabel(f"{key} ({unit})" if unit else key, fontsize=8)
+        if log:
+            ax.set_xscale("log")
+        if numeric and 0 < len(distinct) <= 8:  # the values swept, as given, instead of ticks between them
+            ax.set_xticks(distinct, [f"{x:g}" for x in distinct])
+            ax.minorticks_off()
+        if numeric and xs and not log:  # every variant's value on the axis, those left out too: the hole shows
             lo, hi = float(min(xs)), float(max(xs))
             pad = 0.05 * (hi - lo) or 1.0
             ax.set_xlim(lo - pad, hi + pad)
         if labels:
             ax.set_xticks(range(len(labels)), labels, fontsize=7)
         ax.tick_params(labelsize=7)
-    if invalid and names:
-        axs.flat[0].legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+    handles: dict[str, Any] = {}
+    for ax in axs.flat:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(lab, h)
+    if handles:
+        fig.legend(
+            list(handles.values()),
+            list(handles),
+            loc="outside lower center",
+            fontsize=8,
+            ncol=min(3, len(handles)),
+            title="other parameters" if legend else None,
+            title_fontsize=8,
+        )
+    lines = []
+    if key in res.blind:
+        lines.append(f"the metrics cannot see {key}: no metric changes across its values")
     if left_out:
-        fig.suptitle(
-            f"{left_out} invalid variant(s) of {len(res.rows)} left out (see sweep.md; --include-invalid draws them)",
-            color="crimson",
-            fontsize=10,
+        lines.append(
+            f"{left_out} invalid variant(s) of {len(res.rows)} left out (see sweep.md; --include-invalid draws them)"
         )
     elif invalid:
-        fig.suptitle(f"{invalid} invalid variant(s) of {len(res.rows)}, drawn as red crosses", color="crimson")
+        lines.append(f"{invalid} invalid variant(s) of {len(res.rows)}, drawn as red crosses")
+    if len(groups) > 10:
+        lines.append(f"{len(groups)} combinations of the other parameters: drawn in one colour (too many to name)")
+    if lines:
+        fig.suptitle("\n".join(lines), color="crimson", fontsize=10)
     if not names:
         fig.text(0.5, 0.5, "no valid variant to draw", ha="center", va="center", color="crimson", fontsize=14)
     return fig
@@ -415,6 +628,10 @@ def print_table(res: SweepResult) -> None:
         "max_deg",
         "lag_ms",
         "peak_velocity_mm_s",
+        "step_rise_time_s",
+        "step_settling_time_s",
+        "step_overshoot_pct",
+        "steps_unsettled",
         "watchdog_events",
         "limit_violations",
         "errors",
@@ -425,6 +642,8 @@ def print_table(res: SweepResult) -> None:
     for row in res.rows:
         t.add_row(*(_cell(row[c]) if c != "valid" else ("yes" if row[c] else "[bold red]NO") for c in cols))
     Console(width=200).print(t)
+    for note in res.blind.values():
+        Console(width=200).print(f"[bold yellow]{note}[/]", highlight=False)
     for row in res.rows:  # why each invalid variant is, in full (the table has no room for it)
         if not row["valid"]:
             Console(width=200).print(

@@ -20,29 +20,44 @@ def pyplot() -> Any:
     return plt
 
 
-def save_figure(fig: Any, path: str | Path, dpi: int = 100) -> Path:
-    """Lay `fig` out, write it to `path` (making its folder), close it, and return the path."""
+#: The formats a figure may be written in beside its PNG (vector, for papers).
+FORMATS = ("svg", "pdf")
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 100, also: tuple[str, ...] = ()) -> Path:
+    """Lay `fig` out, write it to `path` (making its folder), and beside it in each format of `also` (svg,
+    pdf: the same name with that suffix), close it, and return `path`."""
     out = Path(path)
+    bad = [f for f in also if f not in FORMATS]
+    if bad:
+        raise ValueError(f"figure formats {bad}: not among {', '.join(FORMATS)} (PNG is always written)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    if fig.get_layout_engine() is None:  # a figure laid out by its own engine (constrained) keeps it
+        fig.tight_layout()
     # the saved area grows to take in what lies outside the axes (a legend below them, a long title) instead
     # of clipping it
     fig.savefig(out, dpi=dpi, bbox_inches="tight")
+    for fmt in also:
+        fig.savefig(out.with_suffix(f".{fmt}"), bbox_inches="tight")
     pyplot().close(fig)
     return out
 
 
 def layout_problems(fig: Any) -> list[str]:
-    """What a reader would see wrong in `fig`'s layout, once drawn: a legend over a title (an axes' own or the
-    figure's), or over a panel that is not its own. Empty for a figure that is fine. (Nothing is clipped at
+    """What a reader would see wrong in `fig`'s layout, once drawn: a title over another (the figure's over a
+    panel's), a legend over a title or over a panel that is not its own. Empty for a figure that is fine. (Nothing is clipped at
     the figure's edge: `save_figure` saves whatever lies outside it too.)"""
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     legends = [(leg, None) for leg in fig.legends]
     legends += [(a.get_legend(), a) for a in fig.axes if a.get_legend() is not None and a.get_visible()]
     titles = [(t.get_text(), t.get_window_extent(renderer)) for t in _titles(fig) if t.get_text().strip()]
-    panels = [a for a in fig.axes if a.get_visible() and a.axison]
     out: list[str] = []
+    for i, (a, abox) in enumerate(titles):
+        for b, bbox in titles[i + 1 :]:
+            if abox.overlaps(bbox):
+                out.append(f"the title {a!r} runs over the title {b!r}")
+    panels = [a for a in fig.axes if a.get_visible() and a.axison]
     for leg, own in legends:
         box = leg.get_window_extent(renderer)
         texts = [t.get_text() for t in leg.get_texts()]

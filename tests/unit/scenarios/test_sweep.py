@@ -129,9 +129,11 @@ def _drawn(fig) -> dict[str, set[float]]:
     """The x of every point drawn in each panel of a sweep figure, valid and invalid apart."""
     out: dict[str, set[float]] = {"valid": set(), "invalid": set()}
     for ax in fig.axes:
-        for c in ax.collections:
+        for c in ax.collections:  # the invalid variants' crosses
             xs = {float(x) for x, _ in c.get_offsets()}
             out["invalid" if c.get_label() == "invalid" else "valid"] |= xs
+        for line in ax.lines:  # the valid variants, a line for each combination of the other parameters
+            out["valid"] |= {float(x) for x in line.get_xdata()}
     return out
 
 
