@@ -45,7 +45,12 @@ new EMCY: the statusword stays Fault); 0x60C2:02 taking any index or fixed at on
 refused with SDO abort 0x06090030; a value outside its EDS's LowLimit..HighLimit is refused as a drive
 refuses it, 0x06090031 or 0x06090032); homing attained cleared at a homing's start or the previous
 one's bits 12 and 10 kept for 10 SYNCs before the search begins; 0x605A at power-on (0 disables
-at once). Every EMCY sent is kept in `EmulatedDrive.emcy_log` for the tests.
+at once). Every EMCY sent is kept in `EmulatedDrive.emcy_log` for the tests. The EDS is a variant
+too (config/drive-*.eds, the profiled families'): a drive whose RPDOs have no event timer and that
+consumes a heartbeat (0x1016:01) watches its producer from the first heartbeat heard, as CiA 301
+says, and on a miss sends EMCY 0x8130 and does what its 0x6007 says (1 fault, 2 disable voltage,
+3 quick stop, 0 nothing more); one without 0x6007 faults (Nanotec's EDS has none: a real one does
+what its error behaviour 0x1029 says).
 
 Fault injection (the `FaultInjectable` protocol, plus a few CANopen ones): a stall, an encoder
 loss, a limit switch, bus silence (all drives, or one), a lost heartbeat, and any EMCY code.
