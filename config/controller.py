@@ -44,8 +44,29 @@ class TremorFilter:
 
 
 @dataclass(frozen=True)
+class CameraFrame:
+    """The endoscope's image, where the operator steers (``[teleop.camera]``), as two rotation vectors (deg).
+
+    Attributes
+    ----------
+    registration_deg : tuple of 3 floats
+        The rotation from the master's frame to the camera's (x to the image's right, y down it, z
+        along the view): how the master is held relative to the image. Captured by holding the
+        master as the camera looks (``wristctl teleop register-camera``).
+    mount_deg : tuple of 3 floats
+        The rotation from the camera's frame to the wrist's base frame: how the camera sits on the
+        endoscope relative to the wrist.
+
+    Both zero (the default) take the master as aligned with the wrist's base frame.
+    """
+
+    registration_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
 class TeleopConfig:
-    """A master device driving the wrist (``[teleop]``): stream rate, scale, timeouts, rate devices, filter."""
+    """A master device driving the wrist (``[teleop]``): stream rate, scale, timeouts, rate devices, filter, camera."""
 
     rate_hz: float
     scale: float
@@ -53,6 +74,7 @@ class TeleopConfig:
     max_rate_deg_s: float
     deadband: float
     filter: TremorFilter
+    camera: CameraFrame = CameraFrame()
 
 
 #: Bounds of the values a safety depends on (docs/configuration.md gives the reason of each).
@@ -73,6 +95,28 @@ MASTER_TIMEOUT_MAX_S = 1.0
 #: at most 90 deg/s (the wrist's bending, 77 to 94 deg by direction, crossed in a second at the fastest; 18 deg in a
 #: person's 0.2 s reaction).
 TILT_RATE_DEG_S = (1.0, 90.0)
+
+
+#: A rotation vector's largest turn (deg): every rotation is one of at most half a turn, about some axis.
+MAX_TURN_DEG = 180.0
+
+
+def _rotation_deg(c: Section, key: str) -> tuple[float, float, float]:
+    """A rotation vector in degrees: 3 finite numbers whose norm (the turn) is at most MAX_TURN_DEG."""
+    x, y, z = c.numbers(key, 3, minimum=-MAX_TURN_DEG, maximum=MAX_TURN_DEG)
+    turn = (x * x + y * y + z * z) ** 0.5
+    if turn > MAX_TURN_DEG + 1e-9:
+        raise ConfigError(
+            f"{c.where(key)}: {[x, y, z]!r} deg is a turn of {turn:.6g} deg, beyond {MAX_TURN_DEG:g} deg: write the same "
+            f"rotation as the turn of {360.0 - turn:.6g} deg the other way about the same axis"
+        )
+    return (x, y, z)
+
+
+def _camera(c: Section) -> CameraFrame:
+    cfg = CameraFrame(registration_deg=_rotation_deg(c, "registration_deg"), mount_deg=_rotation_deg(c, "mount_deg"))
+    c.finish()
+    return cfg
 
 
 def _teleop(t: Section) -> TeleopConfig:
@@ -99,6 +143,8 @@ def _teleop(t: Section) -> TeleopConfig:
         max_rate_deg_s=t.number("max_rate_deg_s", minimum=TILT_RATE_DEG_S[0], maximum=TILT_RATE_DEG_S[1]),
         deadband=t.number("deadband", nonnegative=True, maximum=0.9),
         filter=tf,
+        # a controller.toml written before the camera's frame takes the master as aligned, as it did
+        camera=_camera(t.section("camera")) if t.has("camera") else CameraFrame(),
     )
     t.finish()
     return cfg

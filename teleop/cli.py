@@ -1,7 +1,8 @@
 """`wristctl teleop NAME`: one subcommand per registered master device (`teleop.device`).
 
 keyboard, master (a CRTK master on zenoh), spacemouse, gamepad and simulate-master are built in;
-each device's options and run are its own (docs/teleop.md, docs/howto-device.md).
+each device's options and run are its own (docs/teleop.md, docs/howto-device.md). Beside them,
+register-camera captures how a master is held relative to the camera's image (`teleop.camera`).
 """
 
 from __future__ import annotations
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from wristctl.teleop import camera
 from wristctl.teleop.device import device_class, device_names
 
 
@@ -21,6 +23,7 @@ def add_parser(sub: Any) -> None:
         p = ts.add_parser(name, help=device.summary, description=device.summary)
         device.add_arguments(p)
         p.set_defaults(func=device.run)
+    camera.add_parser(ts)
 
 
 def run(args: argparse.Namespace) -> int:

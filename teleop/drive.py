@@ -36,6 +36,7 @@ Attach = Callable[[TeleopRunner, Bus, threading.Event], None]
 
 def teleop_options(p: argparse.ArgumentParser) -> None:
     options.add_connect(p)
+    add_config(p)
     p.add_argument("--prefix", metavar="WRIST", help="the wrist's key prefix (default wrist)")
     p.add_argument("--scale", type=float, metavar="S", help="motion scaling in (0, 1] (default: controller.toml's)")
     p.add_argument(
@@ -53,34 +54,46 @@ def teleop_options(p: argparse.ArgumentParser) -> None:
     )
 
 
-def served_timeout(served: dict[str, Any] | None, prefix: str) -> tuple[float, str]:
+def add_config(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config",
+        metavar="DIR",
+        help="configuration directory: its controller.toml's [teleop] and [teleop.camera] (default: the embedded one)",
+    )
+
+
+def served_timeout(served: dict[str, Any] | None, prefix: str, config: str | None = None) -> tuple[float, str]:
     """The command_timeout_s a stream must keep to, and whose it is: the running controller's, as it answers on
-    `config`; the embedded default's only when none answered or the answer lacks it (said on the log)."""
+    `config`; the configuration's (the embedded default, or the `config` directory's) only when none answered or
+    the answer lacks it (said on the log)."""
+    whose = "the embedded default configuration's" if config is None else f"the configuration {config}'s"
     if served is not None:
         t = served.get("command_timeout_s")
         if isinstance(t, (int, float)) and not isinstance(t, bool) and math.isfinite(t) and t > 0:
             return float(t), f"the running controller's command_timeout_s (served on {prefix}/config)"
         log.warning(
             "the controller's answer on %s/config gives no usable command_timeout_s (%r): the stream rate is "
-            "checked against the embedded default configuration's",
+            "checked against %s",
             prefix,
             t,
+            whose,
         )
-    default = load_config().controller.command_timeout_s
+    default = load_config(config).controller.command_timeout_s
     if served is None:
         log.warning(
-            "no controller answered on %s/config: the stream rate is checked against the embedded default "
-            "configuration's command_timeout_s (%g ms), which the controller that comes may not run",
+            "no controller answered on %s/config: the stream rate is checked against %s command_timeout_s (%g ms), "
+            "which the controller that comes may not run",
             prefix,
+            whose,
             default * 1e3,
         )
-    return default, "the embedded default configuration's command_timeout_s (no controller said its own)"
+    return default, f"{whose} command_timeout_s (no controller said its own)"
 
 
 def teleop_config(args: argparse.Namespace, served: dict[str, Any] | None = None) -> TeleopConfig:
     """controller.toml's [teleop] with the command line's --filter and --rate, checked by its rules and the
     stream rate against the command_timeout_s of the controller that answered on config (`served`)."""
-    c = load_config().controller
+    c = load_config(getattr(args, "config", None)).controller
     cfg = c.teleop
     given = []
     if args.filter is not None:
@@ -89,7 +102,9 @@ def teleop_config(args: argparse.Namespace, served: dict[str, Any] | None = None
     if args.rate is not None:
         given.append(f"--rate {args.rate!r}")
         cfg = dataclasses.replace(cfg, rate_hz=args.rate)
-    timeout, whose = served_timeout(served, getattr(args, "prefix", None) or c.zenoh.prefix)
+    timeout, whose = served_timeout(
+        served, getattr(args, "prefix", None) or c.zenoh.prefix, getattr(args, "config", None)
+    )
     check_teleop(cfg, timeout, source=", ".join(given) or "controller.toml", timeout_of=whose)
     return cfg
 
@@ -115,7 +130,7 @@ def drive(args: argparse.Namespace, source: str, attach: Attach) -> int:
 
 
 def _drive_on(args: argparse.Namespace, source: str, attach: Attach) -> int:
-    settings = load_config().controller.zenoh
+    settings = load_config(getattr(args, "config", None)).controller.zenoh
     status_prefix = args.status_prefix or source
     with WristClient(connect=[args.connect], prefix=args.prefix, keep_errors=ERRORS_KEPT) as client:
         served = connect(client, args)

@@ -23,7 +23,7 @@ from collections.abc import Callable
 from typing import Any
 
 from wristctl.config import load_config
-from wristctl.config.controller import check_teleop
+from wristctl.config.controller import CameraFrame, check_teleop
 from wristctl.controller import options
 from wristctl.controller import protocol as P
 from wristctl.controller.client import ERRORS_KEPT, WristClient
@@ -160,7 +160,10 @@ def keyboard_runner(client: WristClient, console: Console) -> TeleopRunner:
     """The keyboard as a master: its tilt is the master orientation, scale 1, no filter, and its clutch engaged
     whenever the wrist accepts motion (its words speak of no clutch)."""
     cfg = load_config().controller.teleop
-    cfg = dataclasses.replace(cfg, rate_hz=RATE_HZ, scale=1.0, filter=dataclasses.replace(cfg.filter, kind="none"))
+    # its tilt is absolute, in the wrist's base frame (the screen shows it so): no camera's frame between
+    cfg = dataclasses.replace(
+        cfg, rate_hz=RATE_HZ, scale=1.0, filter=dataclasses.replace(cfg.filter, kind="none"), camera=CameraFrame()
+    )
 
     def note(status: dict[str, Any]) -> None:
         console.note = status["message"]

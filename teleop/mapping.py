@@ -13,6 +13,12 @@ this wrist cannot perform, and is dropped), the swing angle is scaled by `scale`
 the captured direction turned by the scaled swing. At engage ``q_rel`` is the identity and the
 filter starts at rest, so the first goal is ``d0`` itself: no jump at engage or re-engage.
 
+The master's motion is mapped in the endoscope camera's frame, where the operator sees it
+(``[teleop.camera]``): every orientation (and a rate device's rate) is first turned from the
+master's frame to the camera's by the registration, then to the wrist's base frame by the camera's
+mount (`camera_rotation`), so that the tip moves in the image the way the hand moves there. Both
+zero take the master as aligned with the wrist's base frame.
+
 Outputs before any input: nothing to stream (state WAITING). Streaming rules:
 
 - FOLLOWING (present, controller ready, clutch in): the mapped goal.
@@ -34,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wristctl.config.controller import TeleopConfig
+from wristctl.config.controller import CameraFrame, TeleopConfig
 from wristctl.kinematics import angles_to_direction, direction_to_angles
 
 #: A gap in the master's samples (s) beyond which the filter's grid restarts instead of interpolating.
@@ -314,6 +320,22 @@ def frequency_response(filt: SosFilter, f_hz: float, rate_hz: float) -> complex:
 # ------------------------------------------------------------------------ the mapping
 
 
+def camera_rotation(camera: CameraFrame) -> np.ndarray:
+    """The rotation from the master's frame to the wrist's base frame through the camera's, as a quaternion:
+    the camera's mount (camera to base) after the registration (master to camera)."""
+    registration = q_from_rotvec([math.radians(a) for a in camera.registration_deg])
+    mount = q_from_rotvec([math.radians(a) for a in camera.mount_deg])
+    return q_unit(q_mul(mount, registration))
+
+
+def registration_from(orientation: Vec) -> tuple[float, float, float]:
+    """The registration (master's frame to the camera's, a rotation vector in deg) of a master held as the camera
+    looks: its axis (z) along the camera's view, its x to the image's right. Held so, the master's orientation is
+    the camera's frame in the master's, and the registration is its inverse."""
+    r = q_to_rotvec(q_conj(q_unit(orientation)))
+    return (math.degrees(float(r[0])), math.degrees(float(r[1])), math.degrees(float(r[2])))
+
+
 class TeleopState(enum.StrEnum):
     """What the teleoperation component is doing."""
 
@@ -375,6 +397,8 @@ class MasterMapping:
         if not 0.0 < self.scale <= 1.0:
             raise ValueError(f"scale must be in (0, 1], got {self.scale!r}")
         self.filter = make_filter(cfg)
+        #: the master's frame to the wrist's base frame, through the camera: the mount after the registration
+        self.registration = camera_rotation(cfg.camera)
         self.state = TeleopState.WAITING
         self.present = False
         self._left = False  # the operator left since the last step (even if back already)
@@ -409,7 +433,7 @@ class MasterMapping:
         ``rate_hz`` and filtered there, so samples that arrive in bursts, late or not at all (a
         dropped one is interpolated over) are filtered as the motion they describe.
         """
-        q = q_unit(orientation)
+        q = q_mul(self.registration, q_unit(orientation))  # in the wrist's base frame, through the camera's
         s = t if sampled is None else float(sampled)
         if not abs(s) <= MAX_STAMP_S:
             raise ValueError(f"stamp {sampled!r} s is not a time on a clock (finite, within +/-{MAX_STAMP_S:g} s)")
@@ -462,7 +486,7 @@ class MasterMapping:
         if w.shape != (3,) or not np.all(np.isfinite(w)):
             raise ValueError(f"rate must be 3 finite numbers, got {list(omega)!r}")
         self._rate_mode = True
-        self._rate = w
+        self._rate = rotate(self.registration, w)  # the device's frame to the wrist's base, through the camera's
         if self._master is None:
             self._master = np.array([1.0, 0.0, 0.0, 0.0])
         self._master_t = t

@@ -54,6 +54,10 @@ def controller_ready(st: dict[str, Any] | None, age: float) -> tuple[bool, str]:
     return True, ""
 
 
+def _deg(r: Sequence[float]) -> str:
+    return "[" + ", ".join(f"{x:.6g}" for x in r) + "]"
+
+
 def _state_key(st: dict[str, Any]) -> tuple[Any, ...]:
     return st["state"], st["is_homed"], st["is_busy"], st["fault"]
 
@@ -185,6 +189,11 @@ class TeleopRunner:
                 "message": message,
                 "saturated": self.mapping.is_saturated,
                 "scale": self.mapping.scale,
+                # the frame the master's motion is mapped in (deg): master to camera, camera to the wrist's base
+                "camera": {
+                    "registration_deg": list(self.mapping.cfg.camera.registration_deg),
+                    "mount_deg": list(self.mapping.cfg.camera.mount_deg),
+                },
             }
             if state is TeleopState.FOLLOWING:
                 msg["master_at_engage"], msg["wrist_at_engage"] = self.mapping.engaged_at
@@ -193,10 +202,16 @@ class TeleopRunner:
     def run(self, seconds: float | None = None) -> None:
         """Tick on absolute deadlines until `stop_event` is set (or for `seconds`)."""
         start = time.monotonic()
+        cam = self.mapping.cfg.camera
+        frame = (
+            "the master taken as aligned with the wrist's base"
+            if not any(cam.registration_deg) and not any(cam.mount_deg)
+            else f"in the camera's frame: registration {_deg(cam.registration_deg)} deg, mount {_deg(cam.mount_deg)} deg"
+        )
         self.report(
             self.mapping.state,
             f"started: waiting for {'the clutch' if self.mapping.has_clutch else 'the wrist'} "
-            f"(scale {self.mapping.scale:g}, {1.0 / self.period:g} Hz)",
+            f"(scale {self.mapping.scale:g}, {1.0 / self.period:g} Hz, {frame})",
         )
         k = 0
         while not self.stop_event.is_set():
