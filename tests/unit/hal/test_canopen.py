@@ -383,6 +383,10 @@ def test_the_canopen_table_is_validated(tmp_path):
         (("node_ids = [1, 2]", "node_ids = [1, 1]"), "two different node ids"),
         (('eds = ["cia402-emulator.eds", "cia402-emulator.eds"]', 'eds = ["x.eds", "y.eds"]'), "is not a file"),
         (("heartbeat_timeout_s = 0.06", "heartbeat_timeout_s = 0.01"), "must exceed heartbeat_period_s"),
+        (
+            ("node_ids = [1, 2]", "node_ids = [1, 2]\nmaster_node_id = 2"),
+            r"master_node_id: 2 is a drive's node id \(node_ids = \[1, 2\]\): the master's heartbeat needs",
+        ),
     ):
         assert bad[0] in text
         tmp = tmp_path
@@ -523,6 +527,22 @@ def test_a_drive_with_neither_an_rpdo_deadline_nor_a_heartbeat_consumer_is_refus
     hal = dataclasses.replace(cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path)))
     with pytest.raises(
         HalError, match=r"canopen node 1 \(axis 1\): RPDO1 has no event timer \(0x1400:05\) and the drive"
+    ):
+        create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
+
+
+def test_a_heartbeat_watchdog_no_longer_than_the_heartbeat_period_is_refused_at_set_up():
+    from wristctl.hal import HalError
+
+    cfg = load_config()
+    path = cfg.hal.canopen.eds[0].with_name("drive-nanotec.eds")
+    hal = dataclasses.replace(
+        cfg.hal, canopen=dataclasses.replace(cfg.hal.canopen, eds=(path, path), rpdo_timeout_s=0.02)
+    )
+    with pytest.raises(
+        HalError,
+        match=r"node 1 \(axis 1\): watches the master's heartbeat, sent every "
+        r"heartbeat_period_s = 0.02 s: rpdo_timeout_s = 0.02 s must exceed it",
     ):
         create_backend(hal, cfg.wrist.limits, "canopen", emulate_drives=True, lockstep=True)
 
