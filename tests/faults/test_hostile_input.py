@@ -9,11 +9,12 @@ import re
 import time
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tests.faults.conftest import ControllerProcess, check_invariants
 from tests.sim.conftest import Recorder, free_port
+from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
 from wristctl.controller.inbox import RINGS
@@ -33,6 +34,7 @@ def target():
     c.home()
     c.rec = rec  # type: ignore[attr-defined]
     c.sent = {}  # type: ignore[attr-defined]  # key -> invalid messages sent
+    c.why = {}  # type: ignore[attr-defined]  # key -> the kinds of invalid payload sent on it
     yield c, ctl
     c.close()
     assert ctl.alive(), "the controller died"
@@ -74,53 +76,95 @@ def _wait_all_reported(c: WristClient, timeout: float = 15.0) -> None:
 
 
 _json_values = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False, allow_infinity=False) | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
     max_leaves=12,
 )
-_fields = st.sampled_from(["command", "direction", "theta", "phi", "orientation", "position", "seq", "stamp", "x"])
+
+#: The fields each command key has (../shared/PROTOCOL.md), written out here: the generator's own knowledge of
+#: what is valid, so that every payload it makes is invalid by construction and labelled with why.
+FIELDS = {
+    P.STATE_COMMAND: ("command",),
+    P.SERVO_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
+    P.MOVE_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
+    P.SERVO_JP: ("position", "seq", "stamp"),
+    P.MOVE_JP: ("position", "seq", "stamp"),
+    P.TRACKER_MEASURED_CP: ("direction", "theta", "phi", "orientation", "stamp"),
+}
+#: What a key needs at least (PROTOCOL.md): without it a payload is incomplete whatever else it holds.
+REQUIRED = {
+    P.STATE_COMMAND: {"command": "enable"},
+    P.SERVO_CP: {"theta": 0.1, "phi": 0.0},
+    P.MOVE_CP: {"theta": 0.1, "phi": 0.0},
+    P.SERVO_JP: {"position": [0.1, 0.0]},
+    P.MOVE_JP: {"position": [0.1, 0.0]},
+    P.TRACKER_MEASURED_CP: {"theta": 0.1, "phi": 0.0, "stamp": 1.0},
+}
+MAX_PAYLOAD = load_config().controller.max_payload_bytes  # the service's own bound
 
 
-def _payloads():
-    raw = st.binary(max_size=200)
-    objects = st.dictionaries(_fields, _json_values, max_size=4).map(lambda d: json.dumps(d).encode())
-    # within zenoh's 8 KiB message limit (beyond it, zenoh itself refuses the message and nothing reaches the
-    # controller to report); above 4096 bytes they are refused unread and reported
-    deep = st.integers(1000, 3900).map(lambda n: b"[" * n + b"]" * n)
-    # beyond max_payload_bytes (4096) but within zenoh's 8 KiB message limit: refused unread, and reported
-    huge = st.integers(4_200, 7_000).map(lambda n: b'{"position": [' + b"1," * (n // 2 - 8) + b"1]}")
-    constants = st.sampled_from(
-        [
-            b'{"direction": [NaN, 0, 1]}',
-            b'{"theta": Infinity, "phi": 0}',
-            b'{"position": [-Infinity, 0]}',
-            b'{"theta": 1e999, "phi": 0}',
-        ]
+def _invalid(key: str):
+    """(payload, why it is invalid) for `key`: each kind invalid by the contract, whatever P.parse says."""
+    allowed = FIELDS[key]
+    other = st.text(min_size=1, max_size=8).filter(lambda f: f not in allowed)
+    not_json = st.binary(max_size=200).map(lambda b: (b"\x00" + b, "not JSON: a NUL byte first"))
+    not_utf8 = st.binary(max_size=200).map(lambda b: (b"\xff" + b, "not JSON: not UTF-8"))
+    not_object = _json_values.filter(lambda v: not isinstance(v, dict)).map(
+        lambda v: (json.dumps(v).encode(), "not a JSON object")
     )
-    return st.one_of(raw, objects, deep, huge, constants)
+    unknown = st.tuples(other, _json_values, st.dictionaries(st.sampled_from(allowed), _json_values, max_size=3)).map(
+        lambda t: (json.dumps({**t[2], t[0]: t[1]}).encode(), f"unknown field {t[0]!r}")
+    )
+    missing = st.sampled_from(sorted(REQUIRED[key])).map(
+        lambda f: (json.dumps({k: v for k, v in REQUIRED[key].items() if k != f}).encode(), f"no {f!r}")
+    )
+    non_finite = st.sampled_from(["NaN", "Infinity", "-Infinity", "1e999"]).flatmap(
+        lambda x: st.sampled_from(sorted(REQUIRED[key])).map(
+            lambda f: (
+                json.dumps({**REQUIRED[key], f: "@"}).replace('"@"', x if f != "position" else f"[{x}, 0]").encode(),
+                f"{f} not a finite number ({x})",
+            )
+        )
+    )
+    deep = st.integers(1000, 3900).map(lambda n: (b"[" * n + b"]" * n, f"not a JSON object (arrays {n} deep)"))
+    # beyond max_payload_bytes but within zenoh's 8 KiB message limit (beyond that zenoh itself refuses it and
+    # nothing reaches the controller to report): refused unread, and reported
+    huge = st.integers(MAX_PAYLOAD + 100, 7_000).map(
+        lambda n: (b'{"position": [' + b"1," * (n // 2 - 8) + b"1]}", f"{n} bytes, over max_payload_bytes")
+    )
+    kinds = [not_json, not_utf8, not_object, unknown, missing, deep, huge]
+    # a state command has no number to make non-finite
+    return st.one_of(kinds if key == P.STATE_COMMAND else [*kinds, non_finite])
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, suppress_health_check=list(HealthCheck))
-@given(key=st.sampled_from(P.COMMAND_KEYS), payload=_payloads())
-def test_fuzz_every_command_key(target, key, payload):
+@given(data=st.data(), key=st.sampled_from(P.COMMAND_KEYS))
+def test_fuzz_every_command_key(target, data, key):
     c, _ = target
-    try:
-        P.parse(key, payload)
-        assume(False)  # only payloads that must be rejected (valid ones would legitimately act)
-    except P.ProtocolError:
-        pass
+    payload, why = data.draw(_invalid(key), label="invalid payload")
+    if not c.sent:
+        c.fuzz_start = time.time()  # type: ignore[attr-defined]
     c.put_raw(key, payload)
     c.sent[key] = c.sent.get(key, 0) + 1
+    c.why.setdefault(key, set()).add(why.split(":")[0].split(" (")[0])  # type: ignore[attr-defined]
+
+
+def _still_since(c: WristClient, t0: float) -> None:
+    """Every setpoint published since the wall time t0 is the one before it: nothing moved."""
+    sp = [m for _, m in c.rec.of("setpoint_js") if m["stamp"] >= t0]
+    assert sp, "no setpoint published"
+    moved = [m for m in sp if m["position"] != sp[0]["position"] or any(m["velocity"])]
+    assert not moved, f"{len(moved)} of {len(sp)} setpoints moved, the first {moved[0]}"
 
 
 def test_fuzz_was_all_reported_and_nothing_moved(target):
     c, ctl = target
     assert sum(c.sent.values()) >= 200
+    assert all(len(kinds) >= 4 for kinds in c.why.values()), c.why  # every key had several kinds of invalid
     _wait_all_reported(c)
     s = c.latest(P.OPERATING_STATE).value
     assert s["state"] == "ENABLED" and s["fault"] is None, s
-    sp = [m for _, m in c.rec.of("setpoint_js")]
-    assert all(m["position"] == sp[0]["position"] for m in sp[-100:])
+    _still_since(c, c.fuzz_start)
 
 
 def _cpu_per_second(ctl: ControllerProcess, window_s: float = 2.0) -> float:
@@ -200,3 +244,4 @@ def test_flood_at_20_khz(target):
     assert ctl.alive()
     s = c.latest(P.OPERATING_STATE).value
     assert s["state"] == "ENABLED" and s["fault"] is None, s
+    _still_since(c, start_wall)  # every sample of the flood had an unknown field: no motion, during or after
