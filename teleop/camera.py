@@ -2,7 +2,8 @@
 
 The operator holds the master as the camera looks (its axis along the camera's view, its x to
 the image's right) and presses Enter; the master's orientation then is the camera's frame in the
-master's, and the registration (`teleop.mapping.registration_from`) is printed as the lines of
+master's, and the registration (`teleop.mapping.registration_from`) of its first sample after the key
+is printed as the lines of
 ``[teleop.camera]`` that controller.toml takes. Nothing is written: the operator puts them in the
 configuration the teleoperation runs with (``--config DIR``).
 """
@@ -12,7 +13,6 @@ from __future__ import annotations
 import argparse
 import sys
 import threading
-import time
 from typing import Any
 
 from wristctl.config import load_config
@@ -35,16 +35,23 @@ def add_parser(ts: Any) -> None:
     p.set_defaults(func=cmd_register_camera)
 
 
+#: After Enter, the master's next sample is taken, if it comes within this long (s): one taken while it is held.
+CAPTURE_WAIT_S = 2.0
+
+
 def cmd_register_camera(args: argparse.Namespace) -> int:
     cfg = load_config(args.config).controller
     lock = threading.Lock()
-    newest: list[tuple[float, list[float]]] = []
+    pressed = threading.Event()
+    captured = threading.Event()
+    taken: list[list[float]] = []
     refused: list[str] = []
 
     def inbox(kind: str, value: Any, wall: float | None) -> None:
         with lock:
-            if kind == "orientation":
-                newest[:] = [(time.monotonic(), value)]
+            if kind == "orientation" and pressed.is_set() and not taken:
+                taken.append(value)
+                captured.set()
             elif kind == "refused":
                 refused.append(str(value))
 
@@ -56,23 +63,23 @@ def cmd_register_camera(args: argparse.Namespace) -> int:
             flush=True,
         )
         line = sys.stdin.readline()
+        if not line:
+            print("wristctl: register-camera: no key pressed (input closed): nothing captured", file=sys.stderr)
+            return 1
+        pressed.set()
+        captured.wait(CAPTURE_WAIT_S)
         with lock:
-            got = list(newest)
+            got = list(taken)
             bad = list(refused)
-    if not line:
-        print("wristctl: register-camera: no key pressed (input closed): nothing captured", file=sys.stderr)
-        return 1
-    timeout = cfg.teleop.master_timeout_s
-    if not got or time.monotonic() - got[0][0] > timeout:
-        age = "never" if not got else f"{time.monotonic() - got[0][0]:.2f} s ago"
+    if not got:
         said = f"; {len(bad)} sample(s) refused, the last: {bad[-1]}" if bad else ""
         print(
-            f"wristctl: register-camera: no fresh {args.master}/measured_cp when Enter was pressed (the newest: {age}, "
-            f"at most {timeout:g} s old is taken){said}: nothing captured",
+            f"wristctl: register-camera: no {args.master}/measured_cp within {CAPTURE_WAIT_S:g} s of Enter{said}: "
+            "nothing captured (is the master publishing, and reachable from --connect / --master-connect?)",
             file=sys.stderr,
         )
         return 1
-    reg = registration_from(got[0][1])
+    reg = registration_from(got[0])
     print(f"captured from {args.master}/measured_cp; put these lines in controller.toml (keep its mount_deg):")
     print("[teleop.camera]")
     print("registration_deg = [" + ", ".join(f"{x:.4f}" for x in reg) + "]")
