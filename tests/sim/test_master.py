@@ -340,6 +340,24 @@ def _phasors(t: np.ndarray, x: np.ndarray, freqs=(1.0, 10.0)) -> list[complex]:
     return [complex(c[2 + 2 * i], -c[3 + 2 * i]) for i in range(len(freqs))]
 
 
+def _inverse_chebyshev_bandstop_gain(f: float, f1: float, f2: float, stop_db: float, order: int, rate: float) -> float:
+    """|H| at f of the tremor filter as its configuration specifies it, computed here from the textbook
+    formulas rather than from teleop/mapping.py's sections: an inverse Chebyshev (type II) low-pass prototype
+    of `order` with `stop_db` in its stopband, |H(jW)|^2 = 1 / (1 + 1 / (e^2 T_n(1/W)^2)) where
+    e^2 = 1 / (10^(stop_db/10) - 1), turned into a band-stop over [f1, f2] by W = bw w / (w0^2 - w^2), every
+    frequency pre-warped for the bilinear transform at `rate` (w = 2 rate tan(pi f / rate))."""
+
+    def warp(x: float) -> float:
+        return 2 * rate * math.tan(math.pi * x / rate)
+
+    w1, w2, w = warp(f1), warp(f2), warp(f)
+    big_w = (w2 - w1) * w / (w1 * w2 - w * w)
+    x = 1.0 / abs(big_w) if big_w else math.inf
+    t = math.cosh(order * math.acosh(x)) if x >= 1.0 else math.cos(order * math.acos(x))
+    eps2 = 1.0 / (10 ** (stop_db / 10) - 1)
+    return 0.0 if t == 0.0 else math.sqrt(1.0 / (1.0 + 1.0 / (eps2 * t * t)))
+
+
 def test_tremor_at_10hz_is_filtered_with_little_lag_at_1hz(rig):
     client, rec, master = rig
     t = time.monotonic()
@@ -399,6 +417,19 @@ def test_tremor_at_10hz_is_filtered_with_little_lag_at_1hz(rig):
         print(f"\n{name}: 10 Hz attenuated {att:.1f}x; 1 Hz gain {out[name][2]:.3f}, lag {lag * 1e3:.1f} ms")
     att, lag, gain = out["servo_cp goal vs the master sample it came from"]
     assert att >= 10.0 and lag <= 0.030 and abs(gain - 1) < 0.03
+    # the attenuation the filter's specification gives at 10 Hz, from a model of the tests' own
+    tf = load_config().controller.teleop
+    g = tf.filter
+    assert g.kind == "bandstop"
+    model = 1.0 / _inverse_chebyshev_bandstop_gain(10.0, *g.stopband_hz, g.stopband_db, g.order, tf.rate_hz)
+    print(f"the filter's model: 10 Hz attenuated {model:.1f}x")
+    assert model >= 10 ** (g.stopband_db / 20)  # inside the stopband: at least its attenuation
+    assert 0.8 * model <= att <= 1.25 * model, (att, model)  # the goals: the filter, within the fit's noise
+    # at the wrist: the filter's attenuation, the smoother's and the servo's barely more at 10 Hz, and a
+    # residual of 0.007 deg at 10 Hz, about the encoders' resolution at the tip, so the fit there carries the
+    # quantisation's noise (29.5x and 30-57x measured beside the filter's 34.9x): at least 0.6 of the model
+    wrist, _, _ = out["wrist measured_cp vs the master"]
+    assert wrist >= 0.6 * model, (wrist, model)
 
 
 def _run_teleop(args: list[str], endpoint: str, client, after: float, seconds: float) -> dict:
