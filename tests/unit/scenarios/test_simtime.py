@@ -8,39 +8,17 @@ from dataclasses import replace
 
 import pytest
 
+from tests.support.scenarios import write_short
 from wristctl.config import ConfigError, load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.simtime import Lockstep, apply_overrides, parse_sets, run_scenario_sim, simulate
 from wristctl.scenarios import compute, load_scenario
 from wristctl.scenarios.recording import read_mcap
 
-SHORT = """name = "short"
-description = "a move, a cone and a gap in the stream"
-[operator]
-rate_hz = 200.0
-jitter_s = 0.0005
-tremor_amplitude_deg = 0.2
-dropouts = [[1.4, 0.15]]
-seed = 11
-[[segment]]
-type = "move"
-theta_deg = 30.0
-phi_deg = 0.0
-duration_s = 0.6
-[[segment]]
-type = "cone"
-theta_deg = 30.0
-phi_from_deg = 0.0
-phi_to_deg = 120.0
-duration_s = 1.4
-"""
-
 
 @pytest.fixture(scope="module")
 def short(tmp_path_factory):
-    p = tmp_path_factory.mktemp("scenario") / "short.toml"
-    p.write_text(SHORT)
-    return p
+    return write_short(tmp_path_factory.mktemp("scenario"), tremor_deg=0.2)
 
 
 def _same(a, b) -> bool:

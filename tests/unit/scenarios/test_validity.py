@@ -17,32 +17,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.support.scenarios import write_short
 from wristctl.controller.simtime import run_scenario_sim, simulate
 from wristctl.scenarios import compute, load_scenario
 from wristctl.scenarios.plots import run_figures
 
 WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
-
-#: 2 s of stream: a move to theta 30 deg, a cone at it (the wires move all along), and a declared dropout.
-SHORT = """name = "short"
-description = "a move, a cone and a gap in the stream"
-[operator]
-rate_hz = 200.0
-jitter_s = 0.0005
-dropouts = [[1.4, 0.15]]
-seed = 11
-[[segment]]
-type = "move"
-theta_deg = 30.0
-phi_deg = 0.0
-duration_s = 0.6
-[[segment]]
-type = "cone"
-theta_deg = 30.0
-phi_from_deg = 0.0
-phi_to_deg = 120.0
-duration_s = 1.4
-"""
 
 
 def inject(fault: str, on: bool = True) -> dict:
@@ -51,9 +31,7 @@ def inject(fault: str, on: bool = True) -> dict:
 
 @pytest.fixture(scope="module")
 def short(tmp_path_factory) -> Path:
-    p = tmp_path_factory.mktemp("scenario") / "short.toml"
-    p.write_text(SHORT)
-    return p
+    return write_short(tmp_path_factory.mktemp("scenario"))
 
 
 def test_a_run_without_trouble_is_valid_and_counts_each_message_once_under_its_name(short):
