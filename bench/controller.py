@@ -88,6 +88,34 @@ else:
 """
 
 
+def wake_penalty(rate: float, n: int = 2000) -> tuple[float, float]:
+    """A fixed reference workload (three parses of a servo_cp payload, the compiled protocol's, about a
+    tick's share of Python), timed back to back and then right after the loop's own absolute-deadline
+    sleep at `rate`: p50 of each (s). Their ratio is what waking from a 1 ms sleep costs work on this
+    machine (cold caches, an idle vCPU woken), which the loop's tick pays and a stepped clock does not."""
+    from wristctl.controller import protocol as P
+
+    payload = b'{"stamp": 1797941032.9859478, "seq": 5, "theta": 0.7853981633974483, "phi": 1.0}'
+
+    def work() -> float:
+        t0 = time.perf_counter()
+        for _ in range(3):
+            P.parse(P.SERVO_CP, payload, 4096)
+        return time.perf_counter() - t0
+
+    hot = [work() for _ in range(n)]
+    period = 1.0 / rate
+    deadline = time.monotonic() + period
+    paced = []
+    for _ in range(n):
+        d = deadline - time.monotonic()
+        if d > 0:
+            time.sleep(d)
+        paced.append(work())
+        deadline += period
+    return pct(np.array(hot), 50), pct(np.array(paced), 50)
+
+
 def bare_loop(seconds: float, rate: float, late_s: float, times: list[float] | None = None) -> np.ndarray:
     """The controller's pacing with no work: lateness of every tick (s); each tick's time into `times`."""
     period = 1.0 / rate
@@ -461,6 +489,11 @@ def main() -> int:
         f"ticks with no command p50 {pct(idle, 50) * us:.1f} us ({len(idle)}), "
         f"ticks that take a command p50 {pct(busy, 50) * us:.1f} us ({len(busy)}); the loop's modules "
         + ("compiled" if compiled.status().compiled else f"interpreted ({compiled.status().reason})")
+    )
+    hot, paced = wake_penalty(c.rate_hz)
+    print(
+        f"    baseline, the same run: a reference workload (3 servo_cp parses) p50 {hot * us:.1f} us back to back, "
+        f"{paced * us:.1f} us right after the loop's 1 ms sleep: work after a wake-up costs {paced / hot:.1f}x here"
     )
     goals = [
         ("late ticks <= 1.5 x bare", r_late <= 1.5),

@@ -30,6 +30,7 @@ from types import ModuleType
 
 #: The modules compiled, in the packages' own folders (package folder, module).
 MODULES = (
+    ("hal", "values"),
     ("hal", "checks"),
     ("hal", "physics"),
     ("hal", "sim"),
@@ -38,6 +39,7 @@ MODULES = (
     ("controller", "stream"),
     ("controller", "smoothing"),
     ("controller", "backlash"),
+    ("controller", "inbox"),
     ("controller", "feedback"),
     ("controller", "tip_feedback"),
     ("controller", "core"),

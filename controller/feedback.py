@@ -8,6 +8,7 @@ Joint and Cartesian feedback go out at `feedback_rate_hz`; `operating_state` on 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any, Protocol
 
@@ -17,6 +18,9 @@ from wristctl.hal import MotorState, wire_displacements
 from wristctl.kinematics import WristModel, quaternion
 
 Publish = Callable[[str, dict[str, Any]], None]
+
+#: Poses kept by `Feedback.pose` (the measured and the goal q, with room for a move between them).
+_POSES_KEPT = 4
 
 
 class Tracker(Protocol):
@@ -72,6 +76,9 @@ class Feedback:
         self._published: tuple[str, bool, bool, str | None] | None = None
         self._wall_offset: float | None = None  # wall clock minus the loop's clock, resynchronised each second
         self._next_sync = 0.0
+        self._poses: dict[
+            tuple[float, float, float, float], dict[str, Any]
+        ] = {}  # q -> its Cartesian feedback (see pose)
 
     # ------------------------------------------------------------ operating_state
     def state(self, state: str, homed: bool, busy: bool, fault: str | None, now: float | None = None) -> None:
@@ -175,15 +182,28 @@ class Feedback:
         self.publish(P.SETPOINT_CP, g)
 
     def pose(self, q: tuple[float, float]) -> dict[str, Any]:
-        """Cartesian feedback of q, clipped into the joint limits the model is defined on."""
+        """Cartesian feedback of q, clipped into the joint limits the model is defined on.
+
+        The model is a function of q alone, so the poses of the last few q are kept and a q seen again
+        (the wrist at rest, a goal held) is answered from them, the same numbers without the model's
+        call; each answer is a new dict (its lists are shared and never changed)."""
         lim = self.limits
         qc = (max(-lim[0], min(lim[0], q[0])), max(-lim[1], min(lim[1], q[1])))
+        # -0.0 == 0.0 as keys, but the model's atan2 tells them apart: the signs are part of the key
+        key = (qc[0], qc[1], math.copysign(1.0, qc[0]), math.copysign(1.0, qc[1]))
+        known = self._poses.get(key)
+        if known is not None:
+            return dict(known)
         pose = self.model.forward(qc)
         d = pose.rotation[:, 2]
-        return {
+        out: dict[str, Any] = {
             "position": pose.position.tolist(),
             "orientation": quaternion(pose.theta, pose.phi).tolist(),
             "direction": d.tolist(),
             "theta": pose.theta,
             "phi": pose.phi,
         }
+        if len(self._poses) >= _POSES_KEPT:
+            self._poses.clear()
+        self._poses[key] = out
+        return dict(out)

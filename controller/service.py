@@ -26,6 +26,7 @@ of them together never hold more than 16 MiB however they are flooded.
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import os
@@ -379,6 +380,11 @@ class ControllerService:
         self._go.wait()
         if self.inbox is None:  # the session could not be opened: start() raises
             return
+        # what start-up left for the collector, collected once before the first tick; then everything alive
+        # (the model, the session, the modules) is kept out of its sight, so that a full collection, when the
+        # tick's allocations trigger one, walks only what was made since instead of the whole heap
+        gc.collect()
+        gc.freeze()
         fifo = self.realtime_status.fifo
         period = 1.0 / self.c.rate_hz
         min_sleep = MIN_SLEEP_FRACTION * period

@@ -22,158 +22,41 @@ keeps (tests/unit/hal/test_contract.py checks them on every registered backend):
 
 from __future__ import annotations
 
-import enum
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from wristctl.config.errors import WristctlError
+from wristctl.hal.values import (
+    ACCEPTED,
+    AxisState,
+    FaultCode,
+    Lifecycle,
+    MotorCommand,
+    MotorState,
+    Status,
+    WriteStatus,
+)
+
+__all__ = [
+    "ACCEPTED",
+    "N_AXES",
+    "AxisState",
+    "FaultCode",
+    "FaultInjectable",
+    "HalError",
+    "Lifecycle",
+    "MotorBackend",
+    "MotorCommand",
+    "MotorState",
+    "Status",
+    "WriteStatus",
+]
 
 N_AXES = 2
 
 
 class HalError(WristctlError, RuntimeError):
     """A backend cannot be built or configured (raised at set-up, never inside the loop)."""
-
-
-class Lifecycle(enum.Enum):
-    """State of a drive (both axes together)."""
-
-    DISABLED = "DISABLED"  #: configured, power off
-    ENABLED = "ENABLED"  #: power on, servoing
-    FAULT = "FAULT"  #: stopped by a fault; `reset` clears it to DISABLED
-
-
-class FaultCode(enum.IntEnum):
-    """Why an axis faulted (0 = none)."""
-
-    NONE = 0
-    FOLLOWING_ERROR = 1
-    COMM_TIMEOUT = 2
-    LIMIT_SWITCH = 3
-    ENCODER = 4
-    HARD_STOP = 5
-    INTERNAL = 6
-
-
-@dataclass(frozen=True)
-class AxisState:
-    """What one axis reports.
-
-    Attributes
-    ----------
-    position : float
-        Encoder position (mm), relative to home once homed, to the power-on position before.
-    velocity : float
-        Estimated velocity (mm/s).
-    enabled : bool
-        Power on and servoing.
-    homed : bool
-        The position is referenced to the home flag.
-    homing : bool
-        A homing motion is running.
-    at_limit : bool
-        A limit switch is active.
-    fault : FaultCode
-        The first cause latched since the last reset, NONE if there is none.
-    fault_text : str or None
-        Every cause latched since the last reset, each naming the axis, as it is now.
-    """
-
-    position: float
-    velocity: float
-    enabled: bool
-    homed: bool
-    homing: bool
-    at_limit: bool
-    fault: FaultCode
-    fault_text: str | None
-
-    def __init__(
-        self,
-        position: float,
-        velocity: float,
-        enabled: bool,
-        homed: bool,
-        homing: bool,
-        at_limit: bool,
-        fault: FaultCode,
-        fault_text: str | None,
-    ) -> None:
-        # the dataclass's frozen __init__ sets each field with object.__setattr__ (4 us for these eight, twice
-        # a tick); the instance's dict is filled at once instead, and it stays frozen to assignment
-        self.__dict__.update(
-            position=position,
-            velocity=velocity,
-            enabled=enabled,
-            homed=homed,
-            homing=homing,
-            at_limit=at_limit,
-            fault=fault,
-            fault_text=fault_text,
-        )
-
-
-@dataclass(frozen=True)
-class MotorState:
-    """The state of the drive at time t (s): lifecycle and one AxisState per motor."""
-
-    t: float
-    lifecycle: Lifecycle
-    axes: tuple[AxisState, AxisState]
-
-    def __init__(self, t: float, lifecycle: Lifecycle, axes: tuple[AxisState, AxisState]) -> None:
-        self.__dict__.update(t=t, lifecycle=lifecycle, axes=axes)  # as AxisState's
-
-    @property
-    def position(self) -> tuple[float, float]:
-        return (self.axes[0].position, self.axes[1].position)
-
-    @property
-    def velocity(self) -> tuple[float, float]:
-        return (self.axes[0].velocity, self.axes[1].velocity)
-
-    @property
-    def homed(self) -> bool:
-        return all(a.homed for a in self.axes)
-
-    @property
-    def homing(self) -> bool:
-        return any(a.homing for a in self.axes)
-
-    @property
-    def fault_text(self) -> str | None:
-        texts = [a.fault_text for a in self.axes if a.fault_text]
-        return "; ".join(texts) if texts else None
-
-
-@dataclass(frozen=True)
-class MotorCommand:
-    """Position setpoints (mm) and optional velocity feed-forward (mm/s) of both motors."""
-
-    position: tuple[float, float]
-    velocity: tuple[float, float] | None = None
-
-
-@dataclass(frozen=True)
-class WriteStatus:
-    """The result of a write: `accepted` false means nothing changed; `clamped[i]` the setpoint of axis i was limited."""
-
-    accepted: bool
-    clamped: tuple[bool, bool] = (False, False)
-    message: str | None = None
-
-
-#: The status of a setpoint accepted as it was (one object: it is frozen).
-ACCEPTED = WriteStatus(True)
-
-
-@dataclass(frozen=True)
-class Status:
-    """The result of a lifecycle request (enable, disable, home, reset)."""
-
-    ok: bool
-    message: str | None = None
 
 
 class MotorBackend(ABC):

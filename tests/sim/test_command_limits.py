@@ -135,14 +135,14 @@ def test_payloads_between_the_limits_are_reported_unread(inproc, client_of):
 def test_flooded_channels_hold_at_most_their_memory_bound(inproc, monkeypatch):
     service, endpoint = inproc
     names = [P.STATE_COMMAND, P.MOVE_CP, P.MOVE_JP, P.SERVO_CP, P.SERVO_JP]
-    take = service.inbox.take
-    monkeypatch.setattr(service.inbox, "take", lambda: [])  # the loop stops draining: the channels fill
+    sources = service.inbox._sources
+    monkeypatch.setattr(service.inbox, "_sources", [])  # the loop stops draining: the channels fill
     rss0 = _peak_from_now()
     size = max_message(service.c.max_payload_bytes) - 512  # the largest that zenoh lets through whole
     p = _send(endpoint, [P.key(service.prefix, n) for n in names], size, 2000)
     try:
         received0 = service.inbox.received
-        monkeypatch.setattr(service.inbox, "take", take)
+        monkeypatch.setattr(service.inbox, "_sources", sources)
         _enable(p)
         _wait_state(service, "ENABLED")  # drained, then the same sender's valid command: the barrier
     finally:
