@@ -16,7 +16,7 @@ import urllib.request
 
 import pytest
 
-from tests.sim.test_console import (  # noqa: F401  (fixtures)
+from tests.support.console import (  # noqa: F401  (fixtures)
     _controller,
     _stop,
     browser,

@@ -17,7 +17,7 @@ import threading
 
 import pytest
 
-from tests.sim.test_console import (
+from tests.support.console import (
     _controller,
     _stop,
     browser,
