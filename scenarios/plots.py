@@ -1,4 +1,5 @@
-"""Pictures of a run: theta and Phi commanded vs measured, q1 and q2 with their limits, and the tip path.
+"""Pictures of a run: theta and Phi commanded vs measured and the tracking error, q1 and q2 with their limits,
+and the tip path.
 
 An invalid run (`metrics.troubles`) says so at the top of every figure, and the time plots shade the
 span of each trouble (a FAULT, a watchdog stop, a stall, lost feedback, the part never streamed). The
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from wristctl.kinematics.figures import pyplot, save_figure
-from wristctl.scenarios.metrics import RunRecord, Trouble, reasons, troubles
+from wristctl.scenarios.metrics import RunRecord, Trouble, reasons, tracking, troubles
 from wristctl.scenarios.scenario import Scenario
 
 if TYPE_CHECKING:
@@ -28,10 +29,23 @@ if TYPE_CHECKING:
 MIN_PATH_HALF_WIDTH = 0.1
 
 
-def _phi_deg(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    """Unwrapped Phi in degrees, blank where the wrist is nearly straight (Phi is undefined there)."""
+#: Below this bending (deg) Phi is not drawn: the wrist is nearly straight and its direction means nothing.
+STRAIGHT_DEG = 2.0
+#: A stretch of bending above STRAIGHT_DEG shorter than this (s), between stretches of a straight wrist, is a
+#: blip (a wrist that shivers as it is enabled, noise about straight): its Phi would be a meaningless spike.
+BLIP_S = 0.1
+
+
+def _phi_deg(theta: np.ndarray, phi: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
+    """Unwrapped Phi in degrees, blank where the wrist is nearly straight (Phi is undefined there) and, given
+    the times `t` (s), over any blip out of straight shorter than BLIP_S."""
     out = np.full(len(phi), np.nan)
-    valid = np.degrees(theta) >= 2.0
+    valid = np.degrees(theta) >= STRAIGHT_DEG
+    if t is not None and valid.any():
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):  # each stretch [a, b) of bending
+            if t[b - 1] - t[a] < BLIP_S:
+                valid[a:b] = False
     if valid.any():
         u = np.degrees(np.unwrap(phi[valid]))
         out[valid] = u - 360.0 * np.round(np.median(u) / 360.0)  # the bulk of the curve within +/-180
@@ -116,10 +130,35 @@ def _reach(rec: RunRecord) -> float:
     return max(lateral, MIN_PATH_HALF_WIDTH * length)
 
 
-def plot_run(rec: RunRecord, out: Path) -> list[Path]:
-    """Write tracking.png, joints.png and path.png into `out`; return their paths."""
+def _tracking_error(rec: RunRecord) -> tuple[float, np.ndarray, np.ndarray]:
+    """(lag ms, times s, angle deg) between each measured direction and the direction commanded the run's
+    best-fitting lag earlier (`metrics.tracking`'s), at every sample of the stream; the metrics leave out the
+    shaded spans, the figure shows them."""
+    cmd = np.array(rec.commands, dtype=float).reshape(-1, 3)
+    meas = rec.of("measured_cp")
+    if len(cmd) < 2 or not meas:
+        return math.nan, np.zeros(0), np.zeros(0)
+    lag_ms = tracking(rec)["lag_ms"]
+    lag = lag_ms / 1e3 if math.isfinite(lag_ms) else 0.0
+    ct = cmd[:, 0] - rec.t0
+    mt = np.array([m["stamp"] for m in meas]) - rec.t0
+    md = np.array([m["direction"] for m in meas], dtype=float)
+    keep = (mt - lag >= ct[0]) & (mt <= ct[-1] + lag)
+    mt, md = mt[keep], md[keep]
+    k = np.clip(np.searchsorted(ct, mt - lag) - 1, 0, len(ct) - 1)
+    cd = np.stack([np.sin(cmd[k, 1]) * np.cos(cmd[k, 2]), np.sin(cmd[k, 1]) * np.sin(cmd[k, 2]), np.cos(cmd[k, 1])], 1)
+    return lag_ms, mt, np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", md, cd), -1.0, 1.0)))
+
+
+def plot_run(rec: RunRecord, out: Path, also: tuple[str, ...] = ()) -> list[Path]:
+    """Write tracking.png, joints.png and path.png into `out`, and each in the formats of `also` (svg, pdf)
+    beside it; return their paths."""
     out.mkdir(parents=True, exist_ok=True)
-    return [save_figure(fig, out / name) for name, fig in run_figures(rec).items()]
+    files: list[Path] = []
+    for name, fig in run_figures(rec).items():
+        png = save_figure(fig, out / name, also=also)
+        files += [png, *(png.with_suffix(f".{fmt}") for fmt in also)]
+    return files
 
 
 def run_figures(rec: RunRecord) -> dict[str, Figure]:
@@ -135,7 +174,7 @@ def run_figures(rec: RunRecord) -> dict[str, Figure]:
     sp = rec.of("setpoint_cp")
     figs: dict[str, Figure] = {}
 
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6.5), sharex=True)
+    fig, (a1, a2, a3) = plt.subplots(3, 1, figsize=(11, 8.5), sharex=True, height_ratios=(1.0, 1.0, 0.8))
     a1.plot(ct, np.degrees(cmd[:, 1]), color="tab:blue", lw=1.0, label="commanded")
     a1.plot(mt, np.degrees(mth), color="tab:orange", lw=1.2, ls="--", label="measured")
     if sp:
@@ -151,7 +190,7 @@ def run_figures(rec: RunRecord) -> dict[str, Figure]:
                 label="goal after saturation",
             )
     a2.plot(ct, _phi_deg(cmd[:, 1], cmd[:, 2]), color="tab:blue", lw=1.0, label="commanded")
-    a2.plot(mt, _phi_deg(mth, mph), color="tab:orange", lw=1.2, ls="--", label="measured")
+    a2.plot(mt, _phi_deg(mth, mph, mt), color="tab:orange", lw=1.2, ls="--", label="measured")
     planned = np.array(rec.scenario.commands(), dtype=float).reshape(-1, 4)
     rest = planned[len(cmd) :]
     if len(rest):  # the stream ended early: what it would have commanded, so the axes show what was missed
@@ -159,15 +198,19 @@ def run_figures(rec: RunRecord) -> dict[str, Figure]:
         a2.plot(
             rest[:, 1], _phi_deg(rest[:, 2], rest[:, 3]), color="tab:gray", lw=1.0, ls=":", label="planned, never sent"
         )
-    for ax in (a1, a2):
+    lag, et, err = _tracking_error(rec)
+    a3.plot(et, err, color="tab:green", lw=1.0, label=f"measured vs commanded {lag:.0f} ms earlier (best lag)")
+    for ax in (a1, a2, a3):
         _shade(ax, rec.scenario)
         _shade_troubles(ax, bad)
         ax.set_xlim(right=max(ax.get_xlim()[1], rec.scenario.duration))  # the part never streamed shows
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     a1.set_ylabel("theta (deg)")
-    a2.set_ylabel("Phi (deg, unwrapped)")
-    a2.set_xlabel("time (s)")
+    a2.set_ylabel(f"Phi (deg, unwrapped;\nnot drawn below theta {STRAIGHT_DEG:g} deg)", fontsize=9)
+    a3.set_ylabel("tracking error (deg)")
+    a3.set_ylim(bottom=0.0)
+    a3.set_xlabel("time (s)")
     a1.set_title(f"{rec.scenario.name}: bending angle and direction, commanded vs measured")
     _banner(fig, rec.scenario.name, bad)
     figs["tracking.png"] = fig
