@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import threading
 from collections.abc import Callable
 from importlib.metadata import entry_points
@@ -27,6 +28,7 @@ from wristctl.teleop.drive import drive, teleop_options
 from wristctl.teleop.runner import TeleopRunner
 
 GROUP = "wristctl.devices"
+log = logging.getLogger(__name__)
 
 
 @runtime_checkable
@@ -81,6 +83,7 @@ class StreamedDevice:
 
 D = TypeVar("D", bound=type)
 _DEVICES: dict[str, type] = {}
+_SAID: set[str] = set()  # the entry points' problems already said
 
 
 def register_device(name: str) -> Callable[[D], D]:
@@ -120,8 +123,11 @@ def _load_entry_points() -> list[str]:
 
 
 def device_names() -> list[str]:
-    """The registered devices' names, sorted."""
-    _load_entry_points()
+    """The registered devices' names, sorted; an installed entry point that registers none is said on the log."""
+    for problem in _load_entry_points():
+        if problem not in _SAID:
+            _SAID.add(problem)
+            log.warning("%s: it is left out of wristctl teleop", problem)
     return sorted(_DEVICES)
 
 

@@ -43,6 +43,17 @@ def test_the_device_is_a_subcommand_once_its_distribution_is_installed(tmp_path)
     assert "lab-tilt" in out.stdout and "a lab's own device" in out.stdout
     out = subprocess.run([WRISTCTL, "teleop", "lab-tilt", "--help"], capture_output=True, text=True, env=env)
     assert "--tilt-deg" in out.stdout and "--scale" in out.stdout and "--status-prefix" in out.stdout
+    # a distribution whose module registers no device of its name: left out, and said
+    broken = tmp_path / "broken"
+    info = broken / "lab_broken-0.1.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: lab-broken\nVersion: 0.1\n")
+    (info / "entry_points.txt").write_text("[wristctl.devices]\nlab-pedal = tests.sim.no_such_module\n")
+    env2 = dict(env, PYTHONPATH=os.pathsep.join([str(broken), env["PYTHONPATH"]]))
+    out = subprocess.run([WRISTCTL, "teleop", "--help"], capture_output=True, text=True, timeout=60, env=env2)
+    assert out.returncode == 0 and "lab-tilt" in out.stdout and "lab-pedal" not in out.stdout
+    assert "entry point wristctl.devices:lab-pedal = 'tests.sim.no_such_module' cannot be imported" in out.stderr
+    assert "left out of wristctl teleop" in out.stderr, out.stderr
     # without the distribution there is no such device, and the choices are said
     bare = subprocess.run([WRISTCTL, "teleop", "lab-tilt"], capture_output=True, text=True, timeout=60)
     assert bare.returncode == 2 and "invalid choice: 'lab-tilt'" in bare.stderr, bare.stderr
