@@ -763,10 +763,16 @@ def _cmd_info(args: argparse.Namespace) -> int:
     if given:
         raise ReplayError(f"{', '.join(given)}: options of a replay, not of `replay info FILE` (it takes --json)")
     info = describe(args.info_file)
-    if args.json:
-        print(json.dumps(info, indent=1))
-    else:
-        print_info(info)
+    try:
+        if args.json:
+            print(json.dumps(info, indent=1))
+        else:
+            print_info(info)
+        sys.stdout.flush()
+    except BrokenPipeError:  # read by `head` or the like, which stopped reading: what it read is what it wanted
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit's flush
     return 0
 
 

@@ -26,19 +26,36 @@ def _example() -> str:
     return re.search(r"```python\n(.*?)```", part, re.S).group(1)
 
 
-def test_the_documented_example_runs_on_a_real_recording(session, tmp_path):  # noqa: F811
-    (tmp_path / "session.mcap").write_bytes(session.read_bytes())
+def test_the_documented_example_runs_on_the_recording_it_names():
+    """The example reads docs/data/session.mcap, which `wristctl record` took of a homed controller, from the
+    repository's root (tests/unit/test_docs.py runs every example so too); here its output is checked."""
+    root = DOC.parents[1]
     out = io.StringIO()
     cwd = os.getcwd()
-    os.chdir(tmp_path)
+    os.chdir(root)
     try:
         with contextlib.redirect_stdout(out):
             exec(compile(_example(), "docs/recording.md", "exec"), {})
     finally:
         os.chdir(cwd)
     text = out.getvalue()
-    assert re.search(r"^\d+ samples of \('stamp', .*\) over 1\.\d+ s, q1 within \[", text, re.M), text
+    n = sum(1 for _ in _messages(root / "docs" / "data" / "session.mcap", "/wrist/measured_js"))
+    assert re.search(rf"^{n} samples of \('stamp', .*\) over 1\.\d+ s, q1 within \[", text, re.M), text
     assert "operating states: ['ENABLED']" in text and "'entities'" in text, text
+    meta = read_metadata(root / "docs" / "data" / "session.mcap")
+    assert meta["wristctl"]["recorded_by"] == "wristctl record"
+
+
+def _messages(path: Path, topic: str):
+    with open(path, "rb") as f:
+        for _s, c, m in make_reader(f).iter_messages():
+            if c.topic == topic:
+                yield m
+
+
+def read_metadata(path: Path) -> dict:
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
 
 
 def test_the_tables_hold_every_message_and_number_of_the_recording(session):  # noqa: F811
