@@ -7,7 +7,6 @@ register-camera captures how a master is held relative to the camera's image (`t
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
 
 from wristctl.teleop import camera
@@ -24,9 +23,3 @@ def add_parser(sub: Any) -> None:
         device.add_arguments(p)
         p.set_defaults(func=device.run)
     camera.add_parser(ts)
-
-
-def run(args: argparse.Namespace) -> int:
-    """Run the device the parsed `args` name (what ``wristctl teleop NAME`` runs)."""
-    code: int = args.func(args)
-    return code
