@@ -31,7 +31,7 @@ from wristctl.controller.smoothing import JointSmoother, Setpoint
 from wristctl.controller.states import POWERED, TRANSITIONS, Event, OperatingState, needs
 from wristctl.controller.stream import StreamVelocity
 from wristctl.controller.tip_feedback import TipFeedback
-from wristctl.hal import FaultInjectable, Lifecycle, MotorBackend, MotorCommand, MotorState
+from wristctl.hal import FaultInjectable, Lifecycle, MotorBackend, MotorCommand, MotorState, Status
 from wristctl.kinematics import KinematicsError, WristModel
 
 log = logging.getLogger(__name__)
@@ -606,20 +606,28 @@ class ControllerCore:
                 return
             self._transition(Event.RESUME, None, now)
 
+    def _halt_homing(self, now: float) -> Status:
+        """Stop the drive's own homing motion at its deceleration limit; the homing is abandoned (not homed)."""
+        status = self.backend.halt()
+        self.homing = self.homed = False
+        self.halting, self.halting_since = True, now
+        return status
+
+    def _end_commands(self) -> None:
+        """No move and no stream is followed any more (the setpoint goes on with the plan it has: a stop)."""
+        self.moving = self.streaming = False
+        self.stream.clear()
+
     def _pause(self, now: float) -> None:
         """Hold every motion: the setpoint brakes; a homing is halted by the drive and abandoned."""
         if self.homing:
-            status = self.backend.halt()
-            self.homing = False
-            self.homed = False
-            self.halting, self.halting_since = True, now
+            status = self._halt_homing(now)
             if not status.ok:
                 self._enter_fault(f"pause could not halt the homing: {status.message}", now)
                 return
             self.error(P.STATE_COMMAND, "pause: homing halted and abandoned; after resume, home again")
         self.smoother.brake(now)
-        self.moving = self.streaming = False
-        self.stream.clear()
+        self._end_commands()
         self._transition(Event.PAUSE, None, now)
 
     def _disable(self, now: float, name: str) -> None:
@@ -633,29 +641,22 @@ class ControllerCore:
         if s in POWERED and (self.homing or self.halting):
             # the drive moves by itself: it halts at its own deceleration limit, and power goes once at rest
             if self.homing:
-                status = self.backend.halt()
-                self.homing = self.homed = False
-                self.halting, self.halting_since = True, now
+                status = self._halt_homing(now)
                 if not status.ok:
                     self.error(name, f"disable: the homing could not be halted ({status.message}): power removed")
                     self._power_off(now)
                     return
-            self.moving = self.streaming = False
-            self.stream.clear()
-            self.disabling, self.disabling_since = True, now
-            return
-        if s in POWERED and self.smoother.busy(now):
+        elif s in POWERED and self.smoother.busy(now):
             self.smoother.brake(now)
-            self.moving = self.streaming = False
-            self.stream.clear()
-            self.disabling, self.disabling_since = True, now
+        else:
+            self._power_off(now)
             return
-        self._power_off(now)
+        self._end_commands()
+        self.disabling, self.disabling_since = True, now
 
     def _watchdog(self, now: float) -> None:
         gap = now - self.last_servo
-        self.streaming = False
-        self.stream.clear()
+        self._end_commands()  # a stream was being followed, so no move was
         result = self.smoother.brake(now)
         self.error(
             P.SERVO_CP,
