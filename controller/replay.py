@@ -31,6 +31,7 @@ import struct
 import sys
 import threading
 import time
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -380,6 +381,11 @@ class Replayed:
         """The one prefix everything went onto, or the prefixes, comma separated."""
         return ", ".join(sorted({_prefix_of(d) for d in self.destinations.values()}))
 
+    @property
+    def onto(self) -> str:
+        """Where it all went, as the replay says it: ``bench/*, lab/*``."""
+        return ", ".join(f"{p}/*" for p in sorted({_prefix_of(d) for d in self.destinations.values()}))
+
 
 def replay(
     file: str,
@@ -540,9 +546,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         else ""
     )
     passes = f" in {done.passes} passes" if args.loop else ""
-    moved = {k: d for k, d in done.destinations.items() if d != P.key(done.target, k)}
+    # the keys that went elsewhere than the others, each said (a prefix remap moves them all: none is)
+    common = Counter(_prefix_of(d) for d in done.destinations.values()).most_common(1)[0][0]
+    moved = {k: d for k, d in done.destinations.items() if d != P.key(common, k)}
     print(
-        f"republished {done.messages} messages from {args.file}{part} onto {done.target}/* at {args.speed:g}x"
+        f"republished {done.messages} messages from {args.file}{part} onto {done.onto} at {args.speed:g}x"
         f"{passes}"
         + ("" if not moved else " (" + ", ".join(f"{k} as {d}" for k, d in sorted(moved.items())) + ")")
         + (", stopped by a signal" if done.stopped else ""),

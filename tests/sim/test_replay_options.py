@@ -151,47 +151,40 @@ def test_info_refuses_play_options_and_names_them(session):
     assert r.returncode == 2 and "replay takes one FILE" in r.stderr, r.stderr
 
 
-def test_remap_publishes_a_prefix_and_a_key_elsewhere(session, listener):
+def _moved(key: str, remaps: list[tuple[str, str]]) -> str:
+    """Where `key` goes under `remaps`, worked out here from the documented rule: one prefix's key, a prefix, a key
+    of any prefix; the first that matches."""
+    for source, target in remaps:
+        if key == source:
+            return target
+        if key.startswith(source + "/"):
+            return target + key[len(source) :]
+        if key.rsplit("/", 1)[1] == source:
+            return key.rsplit("/", 1)[0] + "/" + target
+    return key
+
+
+@pytest.mark.parametrize(
+    ("args", "remaps", "says"),
+    [
+        ([], [("wrist/measured_js", "lab/old_js"), ("wrist", "bench")], "onto bench/*, lab/* at 5x (measured_js as"),
+        (["--prefix", "elsewhere"], [("measured_js", "recorded_js")], "onto elsewhere/* at 5x (measured_js as"),
+    ],
+)
+def test_remap_publishes_a_prefix_and_a_key_elsewhere(session, listener, args, remaps, says):
     msgs = _log_times(session)
     feedback = Counter(t for _, t, _ in msgs if t.rsplit("/", 1)[1] in P.FEEDBACK_KEYS)
-    lis = listener(want=sum(feedback.values()))
-    r = _replay(
-        str(session),
-        "--connect",
-        lis.endpoint,
-        "--speed",
-        "5",
-        "--remap",
-        "wrist/measured_js=lab/old_js",
-        "--remap",
-        "wrist=bench",
-    )
-    assert r.returncode == 0, r.stderr
-    assert lis.done.wait(10), f"received {len(lis.got)} of {sum(feedback.values())}"
+    prefix = args[1] if args else "wrist"
     want = Counter()
     for topic, n in feedback.items():
-        key = topic[1:]
-        want["lab/old_js" if key == "wrist/measured_js" else "bench" + key[len("wrist") :]] += n
-    assert lis.keys() == want
-    assert "onto bench, lab/*" in r.stdout and "measured_js as lab/old_js" in r.stdout, r.stdout
-
-
-def test_a_key_remap_applies_to_the_key_of_any_prefix(session, listener):
-    n = sum(1 for _, t, _ in _log_times(session) if t == "/wrist/measured_js")
-    lis = listener("elsewhere/recorded_js", want=n)
-    r = _replay(
-        str(session),
-        "--connect",
-        lis.endpoint,
-        "--speed",
-        "5",
-        "--prefix",
-        "elsewhere",
-        "--remap",
-        "measured_js=recorded_js",
-    )
+        want[_moved(prefix + topic[len("/wrist") :], remaps)] += n
+    lis = listener(want=sum(feedback.values()))
+    remap_args = [x for source, target in remaps for x in ("--remap", f"{source}={target}")]
+    r = _replay(str(session), "--connect", lis.endpoint, "--speed", "5", *args, *remap_args)
     assert r.returncode == 0, r.stderr
-    assert lis.done.wait(10), f"received {len(lis.got)} of {n}"
+    assert lis.done.wait(10), f"received {len(lis.got)} of {sum(feedback.values())}"
+    assert lis.keys() == want
+    assert says in r.stdout, r.stdout
 
 
 def test_start_and_end_replay_the_window_and_nothing_else(session, listener):
