@@ -46,6 +46,7 @@ class Harness:
         self.backend = create_backend(self.cfg.hal, self.cfg.wrist.limits)
         self.model = _model(self.cfg.controller.model)
         self.out: list[tuple[float, str, dict]] = []
+        self.violations: list[str] = []  # messages that broke the wire contract (wire_contract)
         self.now = 0.0
         self.dt = dt
         self.core = ControllerCore(
@@ -56,7 +57,10 @@ class Harness:
 
     def _publish(self, name: str, msg: dict) -> None:
         json.dumps(msg, allow_nan=False)  # what the wire would refuse, the harness refuses too
-        wire_contract(name, msg, self.core.prefix if hasattr(self, "core") else self.cfg.controller.zenoh.prefix)
+        try:
+            wire_contract(name, msg, self.core.prefix if hasattr(self, "core") else self.cfg.controller.zenoh.prefix)
+        except AssertionError as e:  # kept, and raised after the tick: the core's own guard would swallow it
+            self.violations.append(str(e))
         self.out.append((self.now, name, msg))
 
     def send(self, name: str, payload: dict | bytes) -> None:
@@ -75,6 +79,7 @@ class Harness:
             for c in cmds:
                 object.__setattr__(c, "received", self.now)
             self.core.tick(self.now, d, cmds)
+            assert not self.violations, f"published against the wire contract: {self.violations}"
             self.samples.append((self.now, self.core.setpoint))
 
     def run(self, seconds: float) -> None:
