@@ -333,3 +333,16 @@ def test_parse_remaps_and_window_refuse_what_they_cannot_follow():
     for bad in ((float("nan"), None), (None, float("inf")), (2.0, None)):
         with pytest.raises(ReplayError):
             window(span, *bad, "f")
+
+
+def test_info_of_a_file_replay_refuses_says_why_without_publishing(tmp_path):
+    """A wildcard topic: info describes the file, and says the replay's refusal instead of what it would do."""
+    from wristctl.controller.replay import describe
+    from wristctl.scenarios.recording import write_mcap
+
+    path = write_mcap(tmp_path / "wild.mcap", [(1.8e9, "/*/state_command", {"command": "enable"})])
+    info = describe(str(path))
+    assert [c["kind"] for c in info["channels"]] == ["other"] and info["messages"] == 1
+    assert info["replay"].startswith("refused: topic '/*/state_command'"), info["replay"]
+    with pytest.raises(ReplayError, match="not-there.mcap: cannot be read"):
+        describe(str(tmp_path / "not-there.mcap"))
