@@ -244,3 +244,20 @@ def test_a_flood_started_by_a_sample_too_soon_ends_a_second_after_the_last_super
             ended = h.now
     assert ended is not None and 1.0 < ended - t_last <= 1.0 + 0.021
     assert _tracker_said(h, n)[-1] == "tracker samples superseded ended after 1 command(s)"
+
+
+def test_a_servo_target_the_limit_guard_refuses_is_said_once_and_its_end_with_a_count(ready):
+    h = ready
+    h.send(P.MOVE_JP, {"position": [2.0, 0.0]})
+    h.run(1.0)
+    n = len(h.out)
+    for _ in range(3):  # 3 mm in a millisecond: its stop would pass the limit
+        h.send(P.SERVO_JP, {"position": [LIMIT[0], 0.0], "stamp": h.now})
+        h.send(P.SERVO_JP, {"position": [2.0, 0.0], "stamp": h.now - 0.001})
+        h.step()
+    said = [m for k, m in _errors(h, n) if k == "wrist/servo_jp"]
+    assert len(said) >= 1 and said[0].startswith("servo_jp: ") and said[0].endswith(": following the previous plan")
+    h.send(P.SERVO_JP, {"position": [2.0, 0.0]})
+    h.step()
+    ended = [m for k, m in _errors(h, n) if k == "wrist/servo_jp" and "ended after" in m]
+    assert ended and ended[-1].startswith("servo target refused by the limit guard ended after ")
