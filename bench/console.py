@@ -28,6 +28,7 @@ import sys
 import tempfile
 import threading
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -52,16 +53,25 @@ def cpu_seconds(pid: int) -> float:
 
 
 def start_console(endpoint: str, log, *extra: str) -> tuple[subprocess.Popen, str]:
+    """A `wristctl console` process and the URL that logs a browser in (with its per-start token, read from
+    the token file the console writes, as an operator's browser is given it)."""
     port = free_port()
     url = f"http://127.0.0.1:{port}/"
+    token_file = Path(tempfile.mkdtemp(prefix="wristctl-bench-console-")) / "token"
     p = subprocess.Popen(
-        [WRISTCTL, "console", "--connect", endpoint, "--port", str(port), *extra], stdout=log, stderr=log
+        [WRISTCTL, "console", "--connect", endpoint, "--port", str(port), "--token-file", str(token_file), *extra],
+        stdout=log,
+        stderr=log,
     )
     deadline = time.monotonic() + 30.0
     while True:
         try:
-            with urllib.request.urlopen(url + "api/info", timeout=2.0):
-                return p, url
+            try:
+                with urllib.request.urlopen(url + "api/info", timeout=2.0):
+                    pass
+            except urllib.error.HTTPError:
+                pass  # an answer (the API asks for the token): the server is up
+            return p, f"{url}?token={token_file.read_text().strip()}"
         except OSError:
             if p.poll() is not None or time.monotonic() > deadline:
                 raise SystemExit(f"the console did not start (exit {p.poll()})") from None
@@ -132,7 +142,7 @@ def main() -> int:
                 args=["--no-sandbox", "--disable-dev-shm-usage", "--disable-gpu"],
             )
             page = browser.new_page(viewport={"width": 1400, "height": 1150})
-            page.goto(url)
+            page.goto(url, timeout=60_000)  # a loaded machine can take long to load a page
             page.wait_for_function("() => document.getElementById('state').textContent !== '-'", timeout=30_000)
             page.wait_for_function("() => window.wristctlConsole.delays.length > 50", timeout=30_000)
             m0 = page.evaluate("() => [window.wristctlConsole.frames, window.wristctlConsole.delays.length]")
@@ -151,7 +161,7 @@ def main() -> int:
                 page.close()
                 mon, murl = start_console(endpoint, log, "--user", "monitor")
                 mpage = browser.new_page(viewport={"width": 1400, "height": 1000})
-                mpage.goto(murl)
+                mpage.goto(murl, timeout=60_000)
                 mpage.wait_for_function("() => window.wristctlConsole.frames > 50", timeout=60_000)
                 mpage.screenshot(path=str(out / "console-monitor.png"), full_page=True)
                 print(f"wrote {out / 'console.png'} and {out / 'console-monitor.png'}")

@@ -439,7 +439,9 @@ def main() -> int:
     service.stats.keep_history()
     service.start()
     client = subprocess.Popen([sys.executable, "-c", CLIENT, endpoint, str(args.seconds), "servo"])
+    sync0, ticks0, w0 = getattr(backend, "_syncs", None), service.stats.ticks, time.monotonic()
     client.wait()
+    sync1, ticks1, w1 = getattr(backend, "_syncs", None), service.stats.ticks, time.monotonic()
     granted = service.realtime_status.describe()
     service.stop()
     backend.close()
@@ -490,6 +492,12 @@ def main() -> int:
         f"ticks that take a command p50 {pct(busy, 50) * us:.1f} us ({len(busy)}); the loop's modules "
         + ("compiled" if compiled.status().compiled else f"interpreted ({compiled.status().reason})")
     )
+    if sync0 is not None and sync1 is not None:
+        sync_hz, loop_hz = (sync1 - sync0) / (w1 - w0), (ticks1 - ticks0) / (w1 - w0)
+        print(
+            f"    SYNC sent at {sync_hz:.1f} Hz over the stream, the loop at {loop_hz:.1f} Hz "
+            f"(goal: within 5 Hz of the loop's {c.rate_hz:g} Hz: {'met' if abs(sync_hz - c.rate_hz) <= 5 else 'NOT MET'})"
+        )
     hot, paced = wake_penalty(c.rate_hz)
     print(
         f"    baseline, the same run: a reference workload (3 servo_cp parses) p50 {hot * us:.1f} us back to back, "
