@@ -261,3 +261,12 @@ def test_a_servo_target_the_limit_guard_refuses_is_said_once_and_its_end_with_a_
     h.step()
     ended = [m for k, m in _errors(h, n) if k == "wrist/servo_jp" and "ended after" in m]
     assert ended and ended[-1].startswith("servo target refused by the limit guard ended after ")
+
+
+def test_a_servo_stream_is_not_busy_only_a_move_is(ready):
+    """../shared/PROTOCOL.md: a move is busy until it arrives; a stream is followed sample by sample."""
+    h = ready
+    n = len(h.out)
+    _moving(h, P.SERVO_JP)
+    assert not h.core.busy
+    assert all(m["is_busy"] is False for _, name, m in h.out[n:] if name == P.OPERATING_STATE)
