@@ -338,3 +338,50 @@ def test_the_keys_are_taken_in_the_loop_s_order_whatever_the_order_of_the_source
         P.SIM_INJECT: Fifo([b'{"fault": "stall"}']),
     }
     assert [i.name for i in _inbox(sources).take()] == [P.SIM_INJECT, P.STATE_COMMAND, P.MOVE_JP, P.SERVO_JP]
+
+
+def test_by_default_a_take_reads_64_samples_of_a_key():
+    src = Fifo([_state("home")] * 100)
+    inbox = Inbox({P.STATE_COMMAND: src}, max_bytes=4096, clock=Clock())
+    assert len(inbox.take()) == 64
+
+
+def test_an_empty_source_is_polled_once_a_take():
+    src = Fifo([])
+    inbox = _inbox({P.STATE_COMMAND: src, P.SERVO_JP: Fifo([])})
+    assert inbox.take() == [] and src.polls == 1
+
+
+def test_a_ring_emptied_exactly_by_the_count_bound_is_no_backlog():
+    src = Fifo([_jp(k) for k in range(10)])
+    inbox = _inbox({P.SERVO_JP: src}, per_take=10)
+    items = inbox.take()
+    assert [i.command.seq for i in items] == [9] and inbox.backlog_ticks == 0
+
+
+def test_a_source_that_raises_on_the_look_ahead_leaves_nothing_carried_and_is_said_next_tick():
+    class TwoThenBroken:
+        def __init__(self) -> None:
+            self.n = 0
+
+        def __call__(self):
+            self.n += 1
+            if self.n <= 2:
+                return _state("home")
+            raise RuntimeError("gone")
+
+    inbox = _inbox({P.STATE_COMMAND: TwoThenBroken()}, per_take=2)
+    assert len(inbox.take()) == 2  # the look further raised: nothing kept for the next tick
+    (item,) = inbox.take()
+    assert str(item.command) == "reading the key failed (RuntimeError: gone): nothing taken, polled again next tick"
+
+
+def test_every_item_carries_the_loop_time_it_was_taken_at():
+    import time
+
+    before = time.monotonic()
+    src = Fifo([_jp(k) for k in range(30)])
+    items = _inbox({P.SERVO_JP: src, P.MOVE_JP: Fifo([_jp(1), b"{"])}, per_take=10).take()
+    after = time.monotonic()
+    assert len(items) == 4  # the move, the refused payload, the backlog note, the newest servo sample
+    assert all(before <= i.received <= after for i in items)

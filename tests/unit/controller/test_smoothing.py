@@ -207,3 +207,10 @@ def test_a_stream_plan_arrives_at_its_target_with_its_velocity_and_then_stops_wi
     assert 1.0 < end.position[0] <= 1.0 + _stop_distance(2.0) + 1e-9  # the axis of the longest stop: optimal
     t_stop = 2 * (2.0 / J) ** 0.5  # its duration (the acceleration limit not reached); the other axis keeps it
     assert -0.5 - 1.0 * t_stop - 1e-9 <= end.position[1] < -0.5  # slowing all along: less than |v| * t_stop
+
+
+@pytest.mark.parametrize("v", [(1.0, 1.0), (1.0, -1.0), (0.5, 0.0)])
+def test_a_plan_arriving_moving_brakes_after_its_target_without_a_step_in_velocity(v):
+    s = _smoother()
+    assert s.plan(0.0, (0.5, -0.5), v).accepted
+    _within_limits(_samples(s, 0.0, 0.5))

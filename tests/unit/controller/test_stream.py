@@ -64,6 +64,9 @@ def test_each_axis_is_clipped_to_its_own_limit():
     assert s.update(0.002, (1.0, -1.0)) == (VMAX[0], -VMAX[1])  # 500 mm/s asked on each axis
     s.clear()
     s.update(0.0, (0.0, 0.0))
+    assert s.update(0.002, (-1.0, 1.0)) == (-VMAX[0], VMAX[1])  # and the other way
+    s.clear()
+    s.update(0.0, (0.0, 0.0))
     assert s.update(0.002, (-0.009, 0.014)) == pytest.approx((-4.5, 7.0), abs=1e-9)  # within both: not clipped
 
 
@@ -95,3 +98,26 @@ def test_clear_forgets_the_stream():
     s.update(0.002, (0.002, 0.0))
     s.clear()
     assert s.update(0.004, (1.0, 1.0)) == (0.0, 0.0)
+
+
+def test_the_window_holds_exactly_its_span_of_samples():
+    """Samples 1/1024 s apart and a window of 10/1024 s (exact in binary): the slope spans the window's ten
+    intervals, no more, no fewer. A line of slope 1 turning to slope -2 at sample 50: the estimate is -2
+    alone from the tenth sample after the turn on, and still a mix at the ninth."""
+    dt, w = 1 / 1024, 10
+    s = StreamVelocity(VMAX, TIMEOUT, window=w * dt)
+    q, out = 0.0, []
+    for k in range(100):
+        if k:
+            q += (1.0 if k <= 50 else -2.0) * dt
+        out.append(s.update(k * dt, (q, q)))
+    assert out[50 + w][0] == -2.0
+    assert out[50 + w - 1][0] == pytest.approx((1.0 * 1 + -2.0 * 9) / 10)
+
+
+def test_samples_further_apart_than_the_window_give_the_slope_of_the_last_two():
+    """A stream at 50 Hz (20 ms apart, beyond the 10 ms window): the slope is that of the newest interval."""
+    s = StreamVelocity(VMAX, TIMEOUT)
+    s.update(0.0, (0.0, 0.0))
+    s.update(0.02, (0.02, 0.0))  # 1 mm/s
+    assert s.update(0.04, (0.02 + 0.06, 0.0)) == pytest.approx((3.0, 0.0))  # then 3 mm/s: 3, not the mean 2
