@@ -35,7 +35,7 @@ demo: compiled
 	$(BIN)/wristctl demo
 
 test: compiled
-	$(BIN)/python -m pytest -q -m "not long"
+	$(BIN)/python -m pytest -q -m "not long" --durations=15
 
 # The tests of a minute or more of real time (the 60 s recording).
 test-long: compiled
