@@ -31,16 +31,33 @@ MIN_PATH_HALF_WIDTH = 0.1
 
 #: Below this bending (deg) Phi is not drawn: the wrist is nearly straight and its direction means nothing.
 STRAIGHT_DEG = 2.0
+#: Nor below this fraction of the largest bending the scenario commands: Phi's scatter is the sideways
+#: scatter (tremor, noise) over theta, so near straight, relative to the motion, it is spikes, not tracking.
+STRAIGHT_FRACTION = 0.15
+#: Nor where the operator's tremor would scatter Phi by more than this (deg): below theta = tremor / this.
+PHI_SCATTER_DEG = 2.0
+
+
+def straight_deg(theta: np.ndarray, tremor: float = 0.0) -> float:
+    """The bending (deg) below which a figure of a motion commanding `theta` (rad), with a tremor of amplitude
+    `tremor` (rad) across it, draws no Phi."""
+    largest = STRAIGHT_FRACTION * float(np.degrees(np.max(np.abs(theta)))) if len(theta) else 0.0
+    return max(STRAIGHT_DEG, largest, math.degrees(tremor / math.radians(PHI_SCATTER_DEG)))
+
+
 #: A stretch of bending above STRAIGHT_DEG shorter than this (s), between stretches of a straight wrist, is a
 #: blip (a wrist that shivers as it is enabled, noise about straight): its Phi would be a meaningless spike.
 BLIP_S = 0.1
 
 
-def _phi_deg(theta: np.ndarray, phi: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
-    """Unwrapped Phi in degrees, blank where the wrist is nearly straight (Phi is undefined there) and, given
-    the times `t` (s), over any blip out of straight shorter than BLIP_S."""
+def _phi_deg(
+    theta: np.ndarray, phi: np.ndarray, t: np.ndarray | None = None, straight: float = STRAIGHT_DEG
+) -> np.ndarray:
+    """Unwrapped Phi in degrees, blank where the wrist is nearly straight (theta below `straight` deg: Phi is
+    undefined there, or its scatter) and, given the times `t` (s), over any blip out of straight shorter than
+    BLIP_S."""
     out = np.full(len(phi), np.nan)
-    valid = np.degrees(theta) >= STRAIGHT_DEG
+    valid = np.degrees(theta) >= straight
     if t is not None and valid.any():
         edges = np.flatnonzero(np.diff(np.concatenate([[0], valid.astype(np.int8), [0]])))
         for a, b in zip(edges[::2], edges[1::2]):  # each stretch [a, b) of bending
@@ -189,14 +206,20 @@ def run_figures(rec: RunRecord) -> dict[str, Figure]:
                 color="tab:red",
                 label="goal after saturation",
             )
-    a2.plot(ct, _phi_deg(cmd[:, 1], cmd[:, 2]), color="tab:blue", lw=1.0, label="commanded")
-    a2.plot(mt, _phi_deg(mth, mph, mt), color="tab:orange", lw=1.2, ls="--", label="measured")
     planned = np.array(rec.scenario.commands(), dtype=float).reshape(-1, 4)
+    straight = straight_deg(planned[:, 2], rec.scenario.operator.tremor_amplitude)
+    a2.plot(ct, _phi_deg(cmd[:, 1], cmd[:, 2], straight=straight), color="tab:blue", lw=1.0, label="commanded")
+    a2.plot(mt, _phi_deg(mth, mph, mt, straight), color="tab:orange", lw=1.2, ls="--", label="measured")
     rest = planned[len(cmd) :]
     if len(rest):  # the stream ended early: what it would have commanded, so the axes show what was missed
         a1.plot(rest[:, 1], np.degrees(rest[:, 2]), color="tab:gray", lw=1.0, ls=":", label="planned, never sent")
         a2.plot(
-            rest[:, 1], _phi_deg(rest[:, 2], rest[:, 3]), color="tab:gray", lw=1.0, ls=":", label="planned, never sent"
+            rest[:, 1],
+            _phi_deg(rest[:, 2], rest[:, 3], straight=straight),
+            color="tab:gray",
+            lw=1.0,
+            ls=":",
+            label="planned, never sent",
         )
     lag, et, err = _tracking_error(rec)
     a3.plot(et, err, color="tab:green", lw=1.0, label=f"measured vs commanded {lag:.0f} ms earlier (best lag)")
@@ -207,7 +230,7 @@ def run_figures(rec: RunRecord) -> dict[str, Figure]:
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8)
     a1.set_ylabel("theta (deg)")
-    a2.set_ylabel(f"Phi (deg, unwrapped;\nnot drawn below theta {STRAIGHT_DEG:g} deg)", fontsize=9)
+    a2.set_ylabel(f"Phi (deg, unwrapped;\nnot drawn below theta {straight:.2g} deg)", fontsize=9)
     a3.set_ylabel("tracking error (deg)")
     a3.set_ylim(bottom=0.0)
     a3.set_xlabel("time (s)")
@@ -265,7 +288,8 @@ def plot_commanded(scenario: Scenario, path: Path) -> Path:
     fig = plt.figure(figsize=(12, 5))
     a1 = fig.add_subplot(1, 2, 1)
     a1.plot(t, np.degrees(th), label="theta (deg)")
-    a1.plot(t, _phi_deg(th, ph), label="Phi (deg, unwrapped)")
+    straight = straight_deg(th, scenario.operator.tremor_amplitude)
+    a1.plot(t, _phi_deg(th, ph, t, straight), label=f"Phi (deg, unwrapped; not drawn below theta {straight:.2g} deg)")
     _shade(a1, scenario)
     a1.set_xlabel("time (s)")
     a1.grid(True, alpha=0.3)

@@ -4,6 +4,7 @@ lag), no Phi where the wrist is straight nor over a blip out of straight, and no
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,9 +13,9 @@ from hypothesis import strategies as st
 
 from wristctl.kinematics import angles_to_direction
 from wristctl.kinematics.figures import layout_problems, pyplot
-from wristctl.scenarios import RunRecord
+from wristctl.scenarios import RunRecord, builtin_names, load_scenario
 from wristctl.scenarios.metrics import tracking
-from wristctl.scenarios.plots import BLIP_S, STRAIGHT_DEG, _phi_deg, run_figures
+from wristctl.scenarios.plots import BLIP_S, PHI_SCATTER_DEG, STRAIGHT_DEG, _phi_deg, run_figures, straight_deg
 from wristctl.scenarios.scenario import Scenario
 from wristctl.scenarios.segments import Hold, Move, Step
 
@@ -88,3 +89,19 @@ def test_a_runs_figures_are_written_in_svg_and_pdf_beside_their_png(tmp_path):
     assert (tmp_path / "tracking.pdf").read_bytes().startswith(b"%PDF")
     with pytest.raises(ValueError, match="figure formats \\['eps'\\]"):
         plot_run(record(), tmp_path, also=("eps",))
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_the_phi_a_figure_draws_is_the_motions_not_the_tremors_scatter_near_straight(name):
+    """Phi as the figures draw it for each built-in scenario is within PHI_SCATTER_DEG (and a little) of the Phi
+    of the same scenario without tremor or jitter: near straight, the tremor's scatter over a small theta drew
+    spikes of 4 to 14 deg."""
+    sc = load_scenario(name)
+    clean = replace(sc, operator=replace(sc.operator, tremor_amplitude=0.0, jitter_s=0.0))
+    c, k = np.array(sc.commands()), np.array(clean.commands())
+    straight = straight_deg(c[:, 2], sc.operator.tremor_amplitude)
+    drawn, ideal = _phi_deg(c[:, 2], c[:, 3], c[:, 1], straight), _phi_deg(k[:, 2], k[:, 3], k[:, 1], straight)
+    both = ~np.isnan(drawn) & ~np.isnan(ideal)
+    d = np.abs(drawn - ideal)[both] % 360.0
+    assert both.sum() > 0.3 * len(c) or not np.degrees(c[:, 2]).max() > 10
+    assert float(np.minimum(d, 360.0 - d).max(initial=0.0)) < PHI_SCATTER_DEG * 1.5
