@@ -214,3 +214,20 @@ def test_a_plan_arriving_moving_brakes_after_its_target_without_a_step_in_veloci
     s = _smoother()
     assert s.plan(0.0, (0.5, -0.5), v).accepted
     _within_limits(_samples(s, 0.0, 0.5))
+
+
+def test_a_new_smoother_holds_zero_until_told_otherwise():
+    """Before any hold or plan: at rest at (0, 0), not busy, its target there too."""
+    s = JointSmoother(MOTION, LIMITS)
+    assert s.sample(5.0) == s.sample(0.0)
+    assert s.sample(5.0).position == (0.0, 0.0) and s.sample(5.0).velocity == (0.0, 0.0)
+    assert s.target == (0.0, 0.0) and not s.busy(0.0) and not s.busy(5.0)
+
+
+def test_a_plan_arriving_moving_is_busy_until_its_stop_ends():
+    s = _smoother()
+    assert s.plan(0.0, (0.5, -0.5), (2.0, -1.0)).accepted
+    for t, sp in _samples(s, 0.0, 0.5):
+        if max(abs(v) for v in sp.velocity) > 1e-9:
+            assert s.busy(t), (t, sp)
+    assert not s.busy(0.5)
