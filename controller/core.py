@@ -369,7 +369,7 @@ class ControllerCore:
             self.error(inc.name, str(cmd))
             return
         if isinstance(cmd, P.StateCommand):
-            self._state_command(now, inc.name, cmd.command)
+            self._state_command(now, inc.name, Event(cmd.command))  # one of STATE_COMMANDS: the parser saw to it
             return
         if isinstance(cmd, P.InjectFault):
             self._inject(inc.name, cmd)
@@ -547,64 +547,76 @@ class ControllerCore:
         )
         return Goal((pos[0], pos[1]), bool(clamped))
 
-    def _state_command(self, now: float, name: str, c: str) -> None:
-        s = self.state
-        if c == "disable":
+    def _state_command(self, now: float, name: str, c: Event) -> None:
+        """A state command, dispatched on its event: `disable` and `reset` in any state, the others neither in
+        FAULT nor while disable stops the wrist; pause and resume where the table has them."""
+        if c is Event.DISABLE:
             self._disable(now, name)
-        elif c == "reset":
-            if s is not S.FAULT:
-                self.error(name, f"reset ignored: state is {s}, not FAULT")
-                return
-            impossible = self._impossible(self.measured) if self.measured is not None else None
-            if impossible is not None:
-                self.error(name, f"reset refused: {impossible}; staying in FAULT")
-                return
-            status = self.backend.reset()
-            if not status.ok:
-                self.error(name, f"reset refused: {status.message}; staying in FAULT")
-                return
-            self._transition(Event.RESET, None, now)
-        elif s is S.FAULT:
+        elif c is Event.RESET:
+            self._reset(now, name)
+        elif self.state is S.FAULT:
             self.error(name, f"{c} rejected in FAULT ({self.fault}): reset first")
         elif self.disabling:
             self.error(name, f"{c} rejected: disable is stopping the wrist")
-        elif c == "enable":
-            if s is not S.DISABLED:
-                self.error(name, f"enable ignored: already {s}")
-                return
-            status = self.backend.enable()
-            if not status.ok:
-                self.error(name, f"enable failed: {status.message}")
-                return
-            self._hold_measured()
-            self._transition(Event.ENABLE, None, now)
-        elif c == "home":
-            moving = self.streaming or self.smoother.busy(now)  # homing takes over from a setpoint at rest only
-            if s is not S.ENABLED or self.busy or moving:
-                self.error(
-                    name,
-                    f"home rejected: state is {s}"
-                    + (" and busy" if self.busy else "")
-                    + (" and the setpoint is moving" if moving and not self.busy else "")
-                    + " (needs ENABLED, idle, at rest)",
-                )
-                return
-            status = self.backend.home()
-            if not status.ok:
-                self.error(name, f"home failed: {status.message}")
-                return
-            self.homing, self.homed, self.streaming = True, False, False
-            self.homing_since = now
-        elif c == "pause":
-            if (s, Event.PAUSE) not in TRANSITIONS:
-                self.error(name, f"pause rejected: state is {s} (needs {needs(Event.PAUSE)})")
-                return
-            self._pause(now)
-        elif c == "resume":
-            if (s, Event.RESUME) not in TRANSITIONS:
-                self.error(name, f"resume rejected: state is {s} (needs {needs(Event.RESUME)})")
-                return
-            self._transition(Event.RESUME, None, now)
+        elif c is Event.ENABLE:
+            self._enable(now, name)
+        elif c is Event.HOME:
+            self._home(now, name)
+        elif c is Event.PAUSE or c is Event.RESUME:
+            if (self.state, c) not in TRANSITIONS:
+                self.error(name, f"{c} rejected: state is {self.state} (needs {needs(c)})")
+            elif c is Event.PAUSE:
+                self._pause(now)
+            else:
+                self._transition(Event.RESUME, None, now)
+        else:  # the drive's and the controller's own events never come from a client (protocol.STATE_COMMANDS)
+            self.error(name, f"{c} rejected: not a state command")
+
+    def _reset(self, now: float, name: str) -> None:
+        s = self.state
+        if s is not S.FAULT:
+            self.error(name, f"reset ignored: state is {s}, not FAULT")
+            return
+        impossible = self._impossible(self.measured) if self.measured is not None else None
+        if impossible is not None:
+            self.error(name, f"reset refused: {impossible}; staying in FAULT")
+            return
+        status = self.backend.reset()
+        if not status.ok:
+            self.error(name, f"reset refused: {status.message}; staying in FAULT")
+            return
+        self._transition(Event.RESET, None, now)
+
+    def _enable(self, now: float, name: str) -> None:
+        s = self.state
+        if s is not S.DISABLED:
+            self.error(name, f"enable ignored: already {s}")
+            return
+        status = self.backend.enable()
+        if not status.ok:
+            self.error(name, f"enable failed: {status.message}")
+            return
+        self._hold_measured()
+        self._transition(Event.ENABLE, None, now)
+
+    def _home(self, now: float, name: str) -> None:
+        s = self.state
+        moving = self.streaming or self.smoother.busy(now)  # homing takes over from a setpoint at rest only
+        if s is not S.ENABLED or self.busy or moving:
+            self.error(
+                name,
+                f"home rejected: state is {s}"
+                + (" and busy" if self.busy else "")
+                + (" and the setpoint is moving" if moving and not self.busy else "")
+                + " (needs ENABLED, idle, at rest)",
+            )
+            return
+        status = self.backend.home()
+        if not status.ok:
+            self.error(name, f"home failed: {status.message}")
+            return
+        self.homing, self.homed, self.streaming = True, False, False
+        self.homing_since = now
 
     def _halt_homing(self, now: float) -> Status:
         """Stop the drive's own homing motion at its deceleration limit; the homing is abandoned (not homed)."""

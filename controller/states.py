@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import enum
 
+from wristctl.controller import protocol as P
+
 
 class OperatingState(str, enum.Enum):
     """The operating state published on `operating_state` (a str, so it compares and encodes as its name)."""
@@ -24,18 +26,27 @@ class OperatingState(str, enum.Enum):
 
 
 class Event(str, enum.Enum):
-    """What can change the state: the six state commands (`home` never changes it) and two drive events."""
+    """What can change the state: the six state commands and two drive events. `home` is a state command
+    that never changes the state (no transition has it: the drive's homing runs in ENABLED)."""
 
     ENABLE = "enable"
     DISABLE = "disable"
+    HOME = "home"
     PAUSE = "pause"
     RESUME = "resume"
     RESET = "reset"
     FAULT = "fault"  #: a drive fault, a failed solve or an internal error
     DRIVE_OFF = "drive_off"  #: the drive reports it is no longer powered
 
+    def __str__(self) -> str:
+        return self.value
+
 
 S, E = OperatingState, Event
+
+#: The events a client sends on `state_command`, one for each of the wire's names (an event missing for one
+#: fails here, at import); the two others come from the drive and the controller only.
+STATE_COMMANDS: tuple[Event, ...] = tuple(Event(c) for c in P.STATE_COMMANDS)
 
 #: (state, event) -> next state. Anything absent is refused.
 TRANSITIONS: dict[tuple[OperatingState, Event], OperatingState] = {

@@ -17,6 +17,8 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+from wristctl.controller.protocol import STATE_COMMANDS
+
 Schema = dict[str, Any]
 
 #: The wire keys (without prefix), as in controller.protocol; repeated here so that this module stays pure.
@@ -153,7 +155,7 @@ WIRE: dict[str, Schema] = {
     "state_command": _obj(
         "wristctl.state_command",
         "an operating-state change (client -> controller)",
-        {"command": _str("the state command", enum=["enable", "disable", "home", "pause", "resume", "reset"])},
+        {"command": _str("the state command", enum=list(STATE_COMMANDS))},
         additional=False,
     ),
     "servo_cp": _cartesian_command(

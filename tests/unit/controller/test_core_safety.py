@@ -40,7 +40,8 @@ def test_a_refusal_names_every_state_the_event_needs():
     assert needs(Event.PAUSE) == "ENABLED" and needs(Event.RESUME) == "PAUSED"
     assert needs(Event.DISABLE) == "DISABLED or ENABLED or PAUSED"
     assert needs(Event.FAULT) == "DISABLED or ENABLED or PAUSED"
-    assert all(needs(e) != "no state" for e in Event)  # every event is allowed from some state
+    # every event but home is allowed from some state; home never changes the state
+    assert all(needs(e) != "no state" for e in Event if e is not Event.HOME) and needs(Event.HOME) == "no state"
 
 
 def test_a_fault_cleared_in_the_same_tick_is_still_published_with_its_cause_and_one_error(h):
