@@ -62,9 +62,10 @@ class HalError(WristctlError, RuntimeError):
 class MotorBackend(ABC):
     """The contract every motor backend implements (see the module docstring).
 
-    A backend for a real drive subclasses this, registers itself with
-    `hal.registry.register_backend("name")`, and is chosen by ``backend = "name"`` in
-    ``hal.toml``; its constructor receives `(hal_config, joint_limits)`.
+    A backend for a real drive subclasses this, is declared by its distribution as an entry point of
+    the group ``wristctl.backends`` (``name = "package.module:Class"``, the one registration of a
+    backend; docs/howto-backend.md), and is chosen by ``backend = "name"`` in ``hal.toml``; its
+    constructor receives `(hal_config, joint_limits)`.
     """
 
     #: Software joint limits, |position_i| <= limits[i] (mm).
