@@ -270,3 +270,42 @@ def test_a_servo_stream_is_not_busy_only_a_move_is(ready):
     _moving(h, P.SERVO_JP)
     assert not h.core.busy
     assert all(m["is_busy"] is False for _, name, m in h.out[n:] if name == P.OPERATING_STATE)
+
+
+def test_a_stream_s_velocity_comes_from_its_stamps_not_from_when_its_samples_arrive(ready):
+    """Two samples 4 ms apart by their stamps (5 mm/s) arriving in one tick, as a bursty network delivers
+    them: the setpoint reaches the newest target still moving at about the stream's speed, which an estimate
+    from the arrival times (no time between them) would not give."""
+    h = ready
+    x0 = float(h.core.setpoint.position[0])
+    t = h.now
+    h.send(P.SERVO_JP, {"position": [x0, 0.0], "stamp": t - 0.004})
+    h.send(P.SERVO_JP, {"position": [x0 + 0.02, 0.0], "stamp": t})
+    for _ in range(100):
+        h.step()
+        if h.core.setpoint.position[0] >= x0 + 0.02 - 1e-9:
+            break
+    assert h.core.setpoint.position[0] >= x0 + 0.02 - 1e-9
+    assert h.core.setpoint.velocity[0] > 2.5, h.core.setpoint
+
+
+@pytest.mark.parametrize("biased_first", [True, False])
+def test_of_a_tick_s_tracker_samples_the_newest_is_the_one_used(ready, biased_first):
+    """Pairs of samples in one tick, one where the model's tip is and one 1 deg off: the correction follows
+    the newest of each pair, so it grows only when the newest is the one off."""
+    h = ready
+    h.send(P.MOVE_CP, {"theta": 0.5, "phi": 0.3})
+    h.run(1.0)
+    for _ in range(100):
+        m = h.latest(P.MEASURED_CP)
+        exact = {"stamp": h.now, "theta": m["theta"], "phi": m["phi"]}
+        off = {**exact, "theta": m["theta"] + math.radians(1.0)}
+        for s in (off, exact) if biased_first else (exact, off):
+            h.send(P.TRACKER_MEASURED_CP, s)
+        h.send(P.SERVO_CP, {"theta": 0.5, "phi": 0.3})
+        h.step(10)
+    deg = h.core.tip_stats()["tip_correction_deg"]
+    if biased_first:
+        assert deg < 0.1, deg
+    else:
+        assert deg > 0.5, deg
