@@ -65,6 +65,7 @@ class SimDriveConfig:
 RPDO_DEADLINES = ("operational", "enabled")
 EMCY_CLEARS = ("cause", "reset")
 HOMING_ATTAINED = ("cleared", "kept")
+HEARTBEAT_CONSUMERS = ("syncs", "time")
 #: a bus log's format is its file's suffix, one of python-can's loggers (.log is candump's)
 LOG_SUFFIXES = (".asc", ".blf", ".log", ".csv", ".trc")
 
@@ -87,6 +88,12 @@ class DriveVariant:
         until the new one moves.
     quick_stop_option : int or None
         0x605A at power-on (0..8); None: the EDS default.
+    heartbeat_consumer : str
+        ``syncs``: the consumer of the master's heartbeat (0x1016) counts the time in SYNC periods, as the
+        emulator's clock does; ``time``: in real time, as a drive's firmware counts its ms.
+    nmt_start_syncs : int
+        SYNC periods the drive takes to become NMT operational after an NMT start, its heartbeats saying
+        pre-operational meanwhile (CiA 301 bounds no such time); 0: at once.
     """
 
     rpdo_deadline: str = "operational"
@@ -94,6 +101,8 @@ class DriveVariant:
     interpolation_index: int | None = None
     homing_attained: str = "cleared"
     quick_stop_option: int | None = None
+    heartbeat_consumer: str = "syncs"
+    nmt_start_syncs: int = 0
 
 
 @dataclass(frozen=True)
@@ -394,6 +403,8 @@ def parse_emulation(s: Section) -> tuple[DriveVariant, DriveVariant]:
         "interpolation_index": per_node("interpolation_index", integer(-6, 0, "any")),
         "homing_attained": per_node("homing_attained", choice(HOMING_ATTAINED)),
         "quick_stop_option": per_node("quick_stop_option", integer(0, 8, "eds")),
+        "heartbeat_consumer": per_node("heartbeat_consumer", choice(HEARTBEAT_CONSUMERS)),
+        "nmt_start_syncs": per_node("nmt_start_syncs", lambda w, v: integer(0, 1000, "at-once")(w, v) or 0),
     }
     s.finish()
     return (

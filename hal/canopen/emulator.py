@@ -69,6 +69,7 @@ import queue
 import random
 import struct
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -79,7 +80,7 @@ from can.interfaces import virtual
 from wristctl.config import HalConfig, JointLimits
 from wristctl.config.hal import CanOpenConfig, DriveVariant
 from wristctl.hal import cia402 as c4
-from wristctl.hal.canopen.bus import NMT_OPERATIONAL, LightVirtualBus, open_bus
+from wristctl.hal.canopen.bus import NMT_OPERATIONAL, NMT_PRE_OPERATIONAL, LightVirtualBus, open_bus
 from wristctl.hal.checks import axis_arg, on_arg
 from wristctl.hal.interface import HalError
 from wristctl.hal.physics import SEARCH, AxisModel
@@ -181,6 +182,8 @@ class EmulatedDrive:
         self.emcy_log: list[tuple[int, int]] = []  # (code, cleared) of each EMCY sent, for the tests
         self.consumer: tuple[int, float] | None = None  # 0x1016:01: (producer node id, time s) watched, if set
         self.consumer_age: float | None = None  # since the producer's last heartbeat (None: not yet heard)
+        self._heard_at = 0.0  # monotonic time of its last heartbeat (the "time" variant's clock)
+        self.starting = 0  # SYNCs until an NMT start takes effect (the nmt_start_syncs variant)
         v = self.variant
         if v.interpolation_index is not None:
             self.node.set_data(c4.INTERPOLATION_PERIOD, 2, struct.pack("<b", v.interpolation_index))
@@ -300,9 +303,15 @@ class EmulatedDrive:
             elif idx == c4.MODES_OF_OPERATION:
                 self.mode = v
 
+    def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """The variant of a drive slow to start: still pre-operational for nmt_start_syncs SYNCs."""
+        if self.variant.nmt_start_syncs and len(data) >= 2 and data[0] == 0x01 and data[1] in (0, self.nid):
+            self.starting = self.variant.nmt_start_syncs
+            self.node.nmt._state = NMT_PRE_OPERATIONAL
+
     def _on_heartbeat(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if not self.silent:
-            self.consumer_age = 0.0
+            self.consumer_age, self._heard_at = 0.0, time.monotonic()
 
     def send(self, cob_id: int, data: bytes) -> None:
         if not self.silent:
@@ -370,6 +379,10 @@ class EmulatedDrive:
         p = self.params
         dt = p["period"]
         a = self.axis
+        if self.starting > 0:  # (a drive slow to start: nmt_start_syncs)
+            self.starting -= 1
+            if self.starting == 0 and self.node.nmt._state == NMT_PRE_OPERATIONAL:
+                self.node.nmt._state = NMT_OPERATIONAL
         operational = self.node.nmt._state == NMT_OPERATIONAL
         if not operational:  # the deadline starts again with the first RPDO after the next start
             self.armed.clear()
@@ -568,7 +581,10 @@ class EmulatedDrive:
                 self._event(c4.ERR_RPDO_TIMEOUT)
                 return
         if self.consumer is not None and self.consumer_age is not None:
-            self.consumer_age += dt
+            if self.variant.heartbeat_consumer == "time":  # a firmware's ms, whatever the SYNCs say
+                self.consumer_age = time.monotonic() - self._heard_at
+            else:
+                self.consumer_age += dt
             if self.consumer_age > self.consumer[1] + 1e-9:  # the master's heartbeat missed: 0x6007 says what now
                 self.consumer_age = None  # (watched again from its next heartbeat)
                 self._connection_lost()
@@ -678,6 +694,7 @@ class DriveEmulator:
                 self, i, cfg.node_ids[i], od, axis, limits.dl_max[i] + sim.limit_switch_margin, cfg.emulation[i]
             )
             self.network.add_node(drive.node)
+            self.network.subscribe(0, drive._on_nmt)  # (after the LocalNode's own NMT slave)
             self.drives.append(drive)
         self.network.subscribe(c4.SYNC_ID, self._on_sync)
         self.notifier = None if lockstep else can.Notifier(bus, [_Locked(self)], 0.1)

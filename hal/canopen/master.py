@@ -64,6 +64,7 @@ import functools
 import logging
 import math
 import struct
+import time
 from typing import Any
 
 import can
@@ -292,6 +293,7 @@ class _Drive:
         self.tpdo1 = self.tpdo2 = False  # received at least once
         self.tpdo_age = 0  # SYNCs since the last TPDO1
         self.hb_age = 0  # SYNCs since the last heartbeat
+        self.hb_started = False  # its heartbeat has said operational since the last NMT start
         self.present: dict[int, str] = {}  # EMCY codes not yet reported gone
         self.causes = FaultLatch()
         self.homed = False
@@ -384,6 +386,7 @@ class CanOpenBackend(MotorBackend):
         self._producing = False  # the master's heartbeat: from the loop's first period, with the RPDOs
         self._mhb_syncs = max(1, int(round(cfg.heartbeat_period_s / cfg.cycle_period_s)))
         self._mhb_count = self._mhb_syncs - 1  # (a first heartbeat with the first SYNC it may go with)
+        self._mhb_at = -math.inf  # monotonic time of the last: the drive's consumer counts ms, not SYNCs
         self._watched = any(d.watchdog == "heartbeat" for d in self._drives)
         try:
             self._start_nodes()
@@ -398,8 +401,9 @@ class CanOpenBackend(MotorBackend):
         for d in self._drives:
             d.node.nmt.state = "OPERATIONAL"
             d.tpdo_age = d.hb_age = 0
+            d.hb_started = False
         self._operational = True
-        self._hb_from = self._syncs + _START_GRACE_SYNCS
+        self._hb_from = self._syncs + max(_START_GRACE_SYNCS, self._hb_syncs)
 
     def _stop_nodes(self) -> None:
         """NMT enter pre-operational: no PDOs, so no RPDO deadline (CiA 301: PDOs live in operational only)."""
@@ -535,8 +539,11 @@ class CanOpenBackend(MotorBackend):
     def _heartbeat_of(self, d: _Drive) -> Any:
         def on(state: int) -> None:
             d.hb_age = 0
-            if state != NMT_OPERATIONAL and self._operational and self._syncs >= self._hb_from:
-                # (one sent before the start may still come)
+            if state == NMT_OPERATIONAL:
+                d.hb_started = True
+            elif self._operational and (d.hb_started or self._syncs >= self._hb_from):
+                # (until the node first says operational, within the heartbeat consumer time: CiA 301 bounds
+                # no time for an NMT start to take effect, and one sent before the start may still come)
                 self._latch(
                     d,
                     FaultCode.INTERNAL,
@@ -647,8 +654,9 @@ class CanOpenBackend(MotorBackend):
                 d.hb_age += 1
             if rpdos and self._producing and self._watched:  # the heartbeat goes with the RPDOs, and stops with them
                 self._mhb_count += 1
-                if self._mhb_count >= self._mhb_syncs:
-                    self._mhb_count = 0
+                now = time.monotonic()  # every heartbeat_period_s SYNCs, and at least every heartbeat_period_s
+                if self._mhb_count >= self._mhb_syncs or now - self._mhb_at >= self.config.heartbeat_period_s:
+                    self._mhb_count, self._mhb_at = 0, now
                     self._send(0x700 + self.config.master_node_id, bytes([NMT_OPERATIONAL]))
             self._send(c4.SYNC_ID, b"")
 
