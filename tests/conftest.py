@@ -29,6 +29,9 @@ import pytest
 
 from wristctl.config import DEFAULT_DIR, load_config
 
+#: The web console's fixtures (console, controller, secured, browser), shared by tests/sim/test_console*.py.
+pytest_plugins = ["tests.support.console"]
+
 #: Nice of the test run, unless WRISTCTL_TEST_POLICY=normal (a weight of 29154 against the 1024 of nice 0)
 TEST_NICE = -15
 _AUTOGROUP = Path("/proc/self/autogroup")

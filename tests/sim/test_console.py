@@ -1,4 +1,3 @@
-# ruff: noqa: F401, F811  (the fixtures of tests/support/console.py, imported, are the arguments of the tests)
 """The web console (`wristctl console`) in a real browser: headless Chromium (Debian's package) driven by
 Playwright, against a real controller over zenoh on loopback. The page shows the state, its buttons
 enable and home the wrist, a jog moves it (the 3D view and the plots follow), a servo_cp stream from the
@@ -17,18 +16,14 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from tests.support.console import (  # the fixtures, imported, are the arguments of the tests
+from tests.support.console import (
     CANVAS_HASH,
     Console,
-    browser,
     browser_tests,
     changed,
-    console,
-    controller,
     log_has,
     open_console,
     plotted_near,
-    secured,
     text_is,
 )
 from wristctl.controller import protocol as P

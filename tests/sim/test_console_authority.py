@@ -1,4 +1,3 @@
-# ruff: noqa: F401, F811  (the fixtures of test_console, imported, are the arguments of the tests)
 """Who may move the wrist through the web console (issue 34): only the user who started it (its per-start token,
 then the page's cookie), one owner of the servo stream at a time, and after any change of the controller's state
 nothing moves until someone commands anew. Real console, real controller (`wristctl run`), real zenoh."""
@@ -16,17 +15,7 @@ import urllib.request
 
 import pytest
 
-from tests.support.console import (  # noqa: F401  (fixtures)
-    _controller,
-    _stop,
-    browser,
-    browser_tests,
-    console,
-    controller,
-    open_console,
-    secured,
-    text_is,
-)
+from tests.support.console import _controller, _stop, browser_tests, open_console, text_is
 from wristctl.controller import protocol as P
 from wristctl.controller.client import angle_between
 from wristctl.controller.launcher import free_port

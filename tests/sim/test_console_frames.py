@@ -1,4 +1,3 @@
-# ruff: noqa: F401, F811  (the fixtures of test_console, imported, are the arguments of the tests)
 """What a console page is shown, and for how long it may hold a slot (issues 34 and 28): sockets that answer
 frames they never read lose their slots; a new page's first frame is the controller's state now; a page whose data
 is older than the bound says STALE, greys the state and disables the controls that move the wrist; it shows who
@@ -17,16 +16,7 @@ import threading
 
 import pytest
 
-from tests.support.console import (
-    _controller,
-    _stop,
-    browser,
-    browser_tests,
-    console,
-    controller,
-    open_console,
-    text_is,
-)
+from tests.support.console import _controller, _stop, browser_tests, open_console, text_is
 from wristctl.controller import protocol as P
 from wristctl.controller.launcher import free_port
 

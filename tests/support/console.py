@@ -1,6 +1,7 @@
 """What the web console's tests share: `wristctl console` as a user starts it (`Console`), a controller in a
 process of its own (`_controller`, and the `controller` and `secured` fixtures), the headless browser and the
-helpers that wait on a page. Used by tests/sim/test_console*.py."""
+helpers that wait on a page. Used by tests/sim/test_console*.py; tests/conftest.py registers it as a plugin,
+so its fixtures (`console`, `controller`, `secured`, `browser`) need no import."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import json
 import re
 import shutil
 import subprocess
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -16,10 +18,11 @@ from pathlib import Path
 
 import pytest
 
-from tests.sim.conftest import WRISTCTL
 from wristctl.config import DEFAULT_DIR
 from wristctl.controller.launcher import free_port, terminate
 from wristctl.controller.security import init_secrets
+
+WRISTCTL = str(Path(sys.executable).with_name("wristctl"))
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 try:

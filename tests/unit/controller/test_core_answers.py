@@ -32,8 +32,22 @@ def _errors(h: Harness, since: int) -> list[tuple[str, str]]:
     return [(m["key"], m["message"]) for _, n, m in h.out[since:] if n == P.ERROR]
 
 
+def _on(backend: type, cfg=CFG) -> Harness:
+    """The harness on a variant of the simulated drive (`backend`, a subclass made by the test)."""
+    h = Harness(cfg)
+    h.backend = backend(cfg.hal, cfg.wrist.limits)
+    h.core = ControllerCore(cfg, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    return h
+
+
 def _send_state(h: Harness, command: str) -> None:
     h.send(P.STATE_COMMAND, {"command": command})
+
+
+def _answer(h: Harness, command: str) -> None:
+    """A state command, handled in the next tick."""
+    _send_state(h, command)
+    h.step()
 
 
 def _homing(at: tuple[float, float] = (2.0, -2.5)) -> Harness:
@@ -101,8 +115,7 @@ def test_a_state_command_in_the_wrong_state_is_refused_in_these_words_and_change
         h.step()
     before = h.core.state
     n = len(h.out)
-    _send_state(h, command)
-    h.step()
+    _answer(h, command)
     assert _errors(h, n) == [("wrist/state_command", expected)]
     assert h.core.state == before
     assert [m["state"] for _, name, m in h.out[n:] if name == P.OPERATING_STATE] == []
@@ -129,8 +142,7 @@ def test_enable_refused_by_the_drive_says_why_under_state_command(h):
     h.send(P.SIM_INJECT, {"fault": "comm_loss", "on": True})
     h.step()
     n = len(h.out)
-    _send_state(h, "enable")
-    h.step()
+    _answer(h, "enable")
     assert _errors(h, n) == [("wrist/state_command", "enable failed: drive communication lost: enable not delivered")]
     assert h.core.state == "DISABLED"
     h.send(P.SIM_INJECT, {"fault": "comm_loss", "on": False})
@@ -165,8 +177,7 @@ def test_home_is_refused_while_homing_and_while_a_stream_holds_the_setpoint(read
     h.step()
     assert h.core.homing
     n = len(h.out)
-    _send_state(h, "home")
-    h.step()
+    _answer(h, "home")
     assert _errors(h, n) == [
         ("wrist/state_command", "home rejected: state is ENABLED and busy (needs ENABLED, idle, at rest)")
     ]
@@ -177,8 +188,7 @@ def test_resume_from_pause_is_published_at_once(ready):
     _send_state(h, "pause")
     h.step()
     n = len(h.out)
-    _send_state(h, "resume")
-    h.step()
+    _answer(h, "resume")
     published = [m for t, name, m in h.out[n:] if name == P.OPERATING_STATE]
     assert [m["state"] for m in published] == ["ENABLED"] and published[0]["is_homed"] is True
     assert _errors(h, n) == []
@@ -369,8 +379,7 @@ def test_disable_in_fault_says_the_cause_and_changes_nothing(ready):
     h.core.internal_error("boom")
     h.step()
     n = len(h.out)
-    _send_state(h, "disable")
-    h.step()
+    _answer(h, "disable")
     want = "disable ignored: in FAULT (boom) the motors are already off; reset clears it"
     assert _errors(h, n) == [("wrist/state_command", want)]
     assert h.core.state == "FAULT"
@@ -381,8 +390,7 @@ def test_a_disable_whose_halt_the_drive_refuses_removes_power_at_once_and_says_s
     h.send(P.SIM_INJECT, {"fault": "comm_loss", "on": True})
     h.step()
     n = len(h.out)
-    _send_state(h, "disable")
-    h.step()
+    _answer(h, "disable")
     want = "disable: the homing could not be halted (drive communication lost: halt not delivered): power removed"
     assert _errors(h, n) == [("wrist/state_command", want)]
     assert h.core.state == "DISABLED" and not h.core.busy and not h.core.homed
@@ -413,8 +421,7 @@ def test_a_second_disable_during_the_stop_changes_nothing(ready):
     h.step()
     since = h.core.disabling_since
     n = len(h.out)
-    _send_state(h, "disable")
-    h.step()
+    _answer(h, "disable")
     assert h.core.disabling and h.core.disabling_since == since and _errors(h, n) == []
 
 
@@ -425,8 +432,7 @@ def test_a_state_command_during_the_stop_of_a_disable_is_refused(ready, command)
     _send_state(h, "disable")
     h.step()
     n = len(h.out)
-    _send_state(h, command)
-    h.step()
+    _answer(h, command)
     assert _errors(h, n) == [("wrist/state_command", f"{command} rejected: disable is stopping the wrist")]
     assert h.core.disabling
 
@@ -443,9 +449,7 @@ def test_a_stop_that_outlasts_its_timeout_removes_power_anyway():
     after the disable the power goes, and not before."""
     sim = dataclasses.replace(CFG.hal.sim, initial_position=(2.9, -2.9))  # far from home: 1.5 s of homing
     cfg = dataclasses.replace(CFG, hal=dataclasses.replace(CFG.hal, sim=sim))
-    h = Harness(cfg)
-    h.backend = _HaltIgnored(cfg.hal, cfg.wrist.limits)
-    h.core = ControllerCore(cfg, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    h = _on(_HaltIgnored, cfg)
     _send_state(h, "enable")
     h.step()
     _send_state(h, "home")
@@ -475,8 +479,7 @@ def test_pause_of_a_homing_the_drive_cannot_halt_is_a_fault_naming_why():
 def test_pause_of_a_homing_says_it_under_state_command_and_the_setpoint_follows_the_halt():
     h = _homing()
     n = len(h.out)
-    _send_state(h, "pause")
-    h.step()
+    _answer(h, "pause")
     assert ("wrist/state_command", "pause: homing halted and abandoned; after resume, home again") in _errors(h, n)
     assert h.core.state == "PAUSED" and h.core.halting and not h.core.homing and not h.core.homed
     published = [m for _, name, m in h.out[n:] if name == P.OPERATING_STATE]
@@ -633,6 +636,14 @@ def _tracker(h: Harness, stamp: float | None = None) -> None:
     h.send(P.TRACKER_MEASURED_CP, {"stamp": h.now if stamp is None else stamp, "theta": m["theta"], "phi": m["phi"]})
 
 
+def _tracking(h: Harness) -> tuple[int, int]:
+    """Three samples 10 ms apart (the loop closed); returns where the output stands and the samples used."""
+    for _ in range(3):
+        _tracker(h)
+        h.step(10)
+    return len(h.out), h.core.tip.samples
+
+
 def _tracker_said(h: Harness, since: int) -> list[str]:
     return [m for k, m in _errors(h, since) if k == "wrist/tracker/measured_cp"]
 
@@ -658,11 +669,7 @@ def test_tracker_samples_close_the_loop_once_and_stats_say_so(ready):
 
 def test_tracker_samples_faster_than_their_rate_are_superseded_said_once_and_the_end_with_a_count(ready):
     h = ready
-    for _ in range(3):
-        _tracker(h)
-        h.step(10)
-    n = len(h.out)
-    used = h.core.tip.samples
+    n, used = _tracking(h)
     for _ in range(3):  # three in one tick: the newest is used, two superseded
         _tracker(h)
     h.step()
@@ -685,11 +692,7 @@ def test_tracker_samples_faster_than_their_rate_are_superseded_said_once_and_the
 
 def test_tracker_samples_outside_the_history_are_not_used_said_once_and_the_end_with_a_count(ready):
     h = ready
-    for _ in range(3):
-        _tracker(h)
-        h.step(10)
-    n = len(h.out)
-    used = h.core.tip.samples
+    n, used = _tracking(h)
     stamp = h.now - 5.0
     _tracker(h, stamp)
     h.step(10)
@@ -941,9 +944,7 @@ def test_a_message_whose_handling_raises_is_logged_with_its_key_and_traceback(ca
         def home(self):
             raise RuntimeError("driver bug in home()")
 
-    h = Harness()
-    h.backend = _HomeBug(CFG.hal, CFG.wrist.limits)
-    h.core = ControllerCore(CFG, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    h = _on(_HomeBug)
     caplog.set_level(logging.ERROR, logger=CORE_LOG)
     _send_state(h, "enable")
     h.step()
@@ -979,9 +980,7 @@ class _NeverHomes(SimBackend):
 
 def test_a_homing_that_never_finishes_is_a_fault_after_homing_timeout_s_and_never_homed():
     cfg = dataclasses.replace(CFG, controller=dataclasses.replace(CFG.controller, homing_timeout_s=0.2))
-    h = Harness(cfg)
-    h.backend = _NeverHomes(cfg.hal, cfg.wrist.limits)
-    h.core = ControllerCore(cfg, h.backend, h.model, h._publish, wall=lambda: h.now, clock=lambda: h.now)
+    h = _on(_NeverHomes, cfg)
     _send_state(h, "enable")
     h.step()
     _send_state(h, "home")
