@@ -169,18 +169,23 @@ def test_the_truth_reports_each_axis_in_its_own_place():
     assert b.truth().setpoint == (0.5, -0.25)
 
 
-def test_the_load_positions_are_the_wires_in_encoder_coordinates(homed):
-    """After homing the encoder's zero is at the home flag; the wires (past the backlash) are where the
-    screws' readings say, within the backlash and a count."""
-    b = homed.b
-    homed.run(0.5, MotorCommand((1.0, -0.5)))
-    st = b.read(homed.t, 0.0)
-    load = b.load_positions()
+def test_the_load_positions_are_the_wires_in_encoder_coordinates():
+    """The screws start 0.4 and -0.3 mm from the home flags, so the encoders' zero is there until homing, and
+    at the flags after it: the wires (past the backlash) are where the readings say, within the backlash and
+    a count, in either coordinates."""
+    b = make_sim(initial_position=(0.4, -0.3))
+    r = Runner(b)
+    assert b.enable().ok
+    r.run(0.3, MotorCommand((0.5, -0.5)))  # before homing: encoder coordinates from power-on
     tol = b.config.backlash + b.config.pitch / b.config.encoder_counts
-    assert abs(load[0] - st.position[0]) <= tol and abs(load[1] - st.position[1]) <= tol
-    assert load[0] > 0.9 and load[1] < -0.4
-    zero = b.truth().encoder_zero
-    assert load == pytest.approx((b.truth().load[0] - zero[0], b.truth().load[1] - zero[1]), abs=1e-12)
+    for _ in range(2):
+        st = b.read(r.t, 0.0)
+        load = b.load_positions()
+        assert abs(load[0] - st.position[0]) <= tol and abs(load[1] - st.position[1]) <= tol, (load, st)
+        assert abs(load[0] - 0.5) <= tol and abs(load[1] + 0.5) <= tol
+        assert b.home().ok
+        r.run(3.0, lambda t: MotorCommand(r.states[-1].position), until=lambda s: s.homed)
+        r.run(0.5, MotorCommand((0.5, -0.5)))
 
 
 def test_a_fault_on_one_axis_during_a_homing_abandons_the_homing_of_both_and_enable_moves_nothing():
