@@ -151,8 +151,9 @@ def test_tip_feedback_corrects_the_goal_by_what_the_tracker_measures(ready):
     h.send(P.SERVO_CP, {"theta": 0.5, "phi": 0.3})
     h.step()
     plain = h.core.model.inverse_angles(0.5, 0.3).q
-    assert max(abs(h.core.goal.q[i] - float(plain[i])) for i in range(2)) > 1e-3
-    assert h.errors()[-1:] != [] and "internal error" not in h.errors()[-1]
+    off = max(abs(h.core.goal.q[i] - float(plain[i])) for i in range(2))
+    assert 1e-3 < off < 0.2, off  # corrected by about a degree's worth, not another goal altogether
+    assert not [e for e in h.errors() if "internal error" in e]
 
 
 def test_each_solve_s_duration_is_kept_for_the_stats(ready):
