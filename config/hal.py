@@ -505,13 +505,66 @@ def parse_mechanics(s: Section) -> tuple[float, float]:
     return width, slew
 
 
-def parse_plant(s: Section) -> None:
-    """``[plant]``: the twin plant's wires and its simulated tracker, checked (controller.plant reads them)."""
-    s.numbers("wire_offset", 2, minimum=-0.5, maximum=0.5)  # mm of pretension or slack: a sixth of the range
-    s.numbers("wire_gain", 2, minimum=0.5, maximum=2.0)  # a wire pair's stroke per mm of its drive
-    s.number("tracker_rate_hz", minimum=1.0, maximum=1000.0)  # at most the loop's rate
-    s.number("tracker_latency_s", minimum=0.0, maximum=0.2)
+#: The largest tip load the twin plant takes (hal.toml ``[plant] tip_load``): its force (N) and its moment
+#: (N mm). The twin was solved at the straight pose and three corners of the +/-3 mm square under forces of
+#: 0.01-2 N along x and -z and moments of 1-20 N mm about x, y and z, and converged in every case within a
+#: few ms; the bounds keep a configured load within half of what was tried. The twin's wires do not buckle:
+#: a real pushed wire may give way before these loads (docs/configuration.md).
+TIP_FORCE_MAX_N = 1.0
+TIP_MOMENT_MAX_NMM = 10.0
+
+
+@dataclass(frozen=True)
+class PlantSettings:
+    """How the twin plant differs from every model, on purpose, and its tracker (hal.toml ``[plant]``).
+
+    Attributes
+    ----------
+    wire_offset : tuple of 2 float
+        A wire pair's pretension or slack (mm), added to where its drive has moved it.
+    wire_gain : tuple of 2 float
+        A wire pair's effective stroke per mm of its drive (its compliance under load).
+    tracker_rate_hz, tracker_latency_s : float
+        The simulated tip tracker's sample rate and latency (an electromagnetic tracker's: 40 Hz, 10 ms).
+    tip_load : tuple of 6 float
+        A load on the tip that the controller does not see, as tissue would press (fx, fy, fz in N; mx,
+        my, mz in N mm; the base frame): the twin, and so the tracker, is solved under it.
+    """
+
+    wire_offset: tuple[float, float] = (0.0, 0.0)
+    wire_gain: tuple[float, float] = (1.0, 1.0)
+    tracker_rate_hz: float = 40.0
+    tracker_latency_s: float = 0.010
+    tip_load: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def wires(self, q: tuple[float, float]) -> tuple[float, float]:
+        """Where the wires really are (mm) when the drives have moved them to q."""
+        return (
+            self.wire_gain[0] * q[0] + self.wire_offset[0],
+            self.wire_gain[1] * q[1] + self.wire_offset[1],
+        )
+
+
+def parse_plant(s: Section) -> PlantSettings:
+    """``[plant]``: the twin plant's wires, its tip load (optional) and its simulated tracker, checked."""
+    out = PlantSettings(
+        # mm of pretension or slack: a sixth of the range
+        wire_offset=tuple(s.numbers("wire_offset", 2, minimum=-0.5, maximum=0.5)),  # type: ignore[arg-type]
+        # a wire pair's stroke per mm of its drive
+        wire_gain=tuple(s.numbers("wire_gain", 2, minimum=0.5, maximum=2.0)),  # type: ignore[arg-type]
+        tracker_rate_hz=s.number("tracker_rate_hz", minimum=1.0, maximum=1000.0),  # at most the loop's rate
+        tracker_latency_s=s.number("tracker_latency_s", minimum=0.0, maximum=0.2),
+        tip_load=tuple(s.numbers("tip_load", 6)) if s.has("tip_load") else (0.0,) * 6,  # type: ignore[arg-type]
+    )
     s.finish()
+    force, moment = math.hypot(*out.tip_load[:3]), math.hypot(*out.tip_load[3:])
+    if force > TIP_FORCE_MAX_N or moment > TIP_MOMENT_MAX_NMM:
+        raise ConfigError(
+            f"{s.where('tip_load')}: {list(out.tip_load)!r}: a force of {force:.3g} N and a moment of "
+            f"{moment:.3g} N mm; at most {TIP_FORCE_MAX_N:g} N and {TIP_MOMENT_MAX_NMM:g} N mm (the loads the twin "
+            "was sized for)"
+        )
+    return out
 
 
 #: hal.toml's tables that are checked here (the backends' own are their classes' to check).

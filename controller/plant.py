@@ -28,7 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wristctl.config import ConfigError, HalConfig
+from wristctl.config import HalConfig
+from wristctl.config.hal import PlantSettings, parse_plant
 from wristctl.config.reader import Section
 from wristctl.kinematics import Pose
 from wristctl.kinematics.twin import Twin, TwinSolveError
@@ -39,49 +40,12 @@ log = logging.getLogger(__name__)
 WARN_EVERY_S = 5.0
 
 
-@dataclass(frozen=True)
-class PlantSettings:
-    """How the twin plant differs from every model, on purpose, and its tracker (hal.toml ``[plant]``).
-
-    Attributes
-    ----------
-    wire_offset : tuple of 2 float
-        A wire pair's pretension or slack (mm), added to where its drive has moved it.
-    wire_gain : tuple of 2 float
-        A wire pair's effective stroke per mm of its drive (its compliance under load).
-    tracker_rate_hz, tracker_latency_s : float
-        The simulated tip tracker's sample rate and latency (an electromagnetic tracker's: 40 Hz, 10 ms).
-    """
-
-    wire_offset: tuple[float, float] = (0.0, 0.0)
-    wire_gain: tuple[float, float] = (1.0, 1.0)
-    tracker_rate_hz: float = 40.0
-    tracker_latency_s: float = 0.010
-
-    def wires(self, q: tuple[float, float]) -> tuple[float, float]:
-        """Where the wires really are (mm) when the drives have moved them to q."""
-        return (
-            self.wire_gain[0] * q[0] + self.wire_offset[0],
-            self.wire_gain[1] * q[1] + self.wire_offset[1],
-        )
-
-
 def plant_settings(hal: HalConfig, source: str = "hal.toml") -> PlantSettings:
-    """hal.toml's ``[plant]`` table, validated (defaults: no difference, a 40 Hz tracker 10 ms late)."""
+    """hal.toml's ``[plant]`` table, validated (defaults: no difference, no load, a 40 Hz tracker 10 ms late)."""
     raw = hal.tables.get("plant")
     if raw is None:
         return PlantSettings()
-    s = Section(raw, source, "plant")
-    out = PlantSettings(
-        wire_offset=tuple(s.numbers("wire_offset", 2)),  # type: ignore[arg-type]
-        wire_gain=tuple(s.numbers("wire_gain", 2, positive=True)),  # type: ignore[arg-type]
-        tracker_rate_hz=s.number("tracker_rate_hz", positive=True, maximum=1000.0),
-        tracker_latency_s=s.number("tracker_latency_s", minimum=0.0, maximum=0.2),
-    )
-    s.finish()
-    if any(abs(o) > 0.5 for o in out.wire_offset):
-        raise ConfigError(f"{source}: plant.wire_offset: {list(out.wire_offset)!r} mm: more than 0.5 mm of slack")
-    return out
+    return parse_plant(Section(raw, source, "plant"))
 
 
 @dataclass(frozen=True)
@@ -134,6 +98,7 @@ class TwinTracker:
     ) -> None:
         self.twin = twin
         self.plant = plant or PlantSettings()
+        self._load = self.plant.tip_load if any(self.plant.tip_load) else None  # the twin's load on the tip
         self.noise_mm = noise_mm
         self.noise_rad = math.radians(noise_deg)
         self.background = background
@@ -235,7 +200,7 @@ class TwinTracker:
         w = self.plant.wires(q)
         wires = (max(-lim[0], min(lim[0], w[0])), max(-lim[1], min(lim[1], w[1])))
         try:
-            pose = self.twin.solve(wires, time_budget_s=self.time_budget_s).pose
+            pose = self.twin.solve(wires, wext=self._load, time_budget_s=self.time_budget_s).pose
         except TwinSolveError as e:
             self.failures += 1
             self._warn(str(e))

@@ -25,7 +25,7 @@ class SlowTwin:
         self.fail = False
         self.calls: list[tuple[float, float]] = []
 
-    def solve(self, q, time_budget_s=None):
+    def solve(self, q, wext=None, time_budget_s=None):
         self.calls.append(tuple(q))
         self.release.wait(10.0)
         if self.fail:
