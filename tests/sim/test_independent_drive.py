@@ -104,7 +104,7 @@ def run(b, t, seconds_or_until, hold=None, write=True, limit=20000):
     """The loop of the controller: a period every DT of real time at most (drives count real time)."""
     st, tick, due = b.read(t[0], DT), threading.Event(), time.monotonic()
     for _ in range(limit):
-        due += DT
+        due = max(due + DT, time.monotonic())  # a late period is not caught up in a burst of SYNCs
         tick.wait(due - time.monotonic())  # (never set: the period's pacing)
         t[0] += DT
         st = b.read(t[0], DT)
@@ -156,5 +156,44 @@ def test_the_backend_drives_an_independent_cia402_drive_in_another_process(host_
         drives.poll()
         assert not [e for e in drives.events if e["event"] == "sdo_abort"], drives.events  # set-up kept CiA 301's rules
         assert not [e for e in drives.events if e["event"] == "limit"]  # no target beyond 0x607D
+    finally:
+        drives.stop()
+
+
+def test_an_sdo_abort_at_set_up_is_a_hal_error_naming_the_node_and_the_object(host_config):
+    cfg = host_config
+    drives = IndependentDrives(cfg, "--sdo-abort", "0x6065")  # the following error window refused
+    try:
+        with pytest.raises(Exception, match=r"node 1 \(axis 1\): cannot write 0x6065 = 2458: Code 0x08000020"):
+            create_backend(cfg.hal, cfg.wrist.limits, "canopen")
+    finally:
+        drives.stop()
+
+
+def test_the_drive_s_own_quick_stop_and_its_manufacturer_bits(host_config):
+    """Statusword bits 14 and 15 (manufacturer specific) changing are nothing; the drive's own quick stop
+    (an input of its own) leaves operation enabled: FAULT naming it, and reset recovers."""
+    cfg = host_config
+    drives = IndependentDrives(cfg)
+    try:
+        b = create_backend(cfg.hal, cfg.wrist.limits, "canopen")
+        try:
+            t = [0.0]
+            run(b, t, lambda s: True)
+            assert b.enable().ok
+            st = run(b, t, lambda s: all(a.enabled for a in s.axes) or s.lifecycle is Lifecycle.FAULT)
+            assert all(a.enabled for a in st.axes), st.fault_text
+            drives.command(node=1, manufacturer_bits=0xC000)
+            drives.wait(lambda e: e["event"] == "done", 10.0)
+            st = run(b, t, lambda s: s.lifecycle is Lifecycle.FAULT, limit=200)
+            assert st.lifecycle is Lifecycle.ENABLED, st.fault_text
+            drives.command(node=1, quick_stop=True)
+            st = run(b, t, lambda s: s.lifecycle is Lifecycle.FAULT)
+            assert "axis 1: the drive left operation enabled (now quick stop active" in st.fault_text, st.fault_text
+            assert b.reset().ok
+            st = run(b, t, lambda s: s.lifecycle is not Lifecycle.DISABLED, limit=200)
+            assert st.lifecycle is Lifecycle.DISABLED, st.fault_text
+        finally:
+            b.close()
     finally:
         drives.stop()
