@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from tests.faults.conftest import ControllerProcess, check_invariants
 from tests.sim.conftest import Recorder, free_port
+from tests.support.contract import FIELDS as CONTRACT_FIELDS
 from wristctl.config import load_config
 from wristctl.controller import protocol as P
 from wristctl.controller.client import WristClient
@@ -81,16 +82,9 @@ _json_values = st.recursive(
     max_leaves=12,
 )
 
-#: The fields each command key has (../shared/PROTOCOL.md), written out here: the generator's own knowledge of
-#: what is valid, so that every payload it makes is invalid by construction and labelled with why.
-FIELDS = {
-    P.STATE_COMMAND: ("command",),
-    P.SERVO_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
-    P.MOVE_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
-    P.SERVO_JP: ("position", "seq", "stamp"),
-    P.MOVE_JP: ("position", "seq", "stamp"),
-    P.TRACKER_MEASURED_CP: ("direction", "theta", "phi", "orientation", "stamp"),
-}
+#: The fields each command key has (tests/support/contract.py, from ../shared/PROTOCOL.md): the generator's own
+#: knowledge of what is valid, so that every payload it makes is invalid by construction and labelled with why.
+FIELDS = {k: v for k, v in CONTRACT_FIELDS.items() if k in P.COMMAND_KEYS}
 #: What a key needs at least (PROTOCOL.md): without it a payload is incomplete whatever else it holds.
 REQUIRED = {
     P.STATE_COMMAND: {"command": "enable"},

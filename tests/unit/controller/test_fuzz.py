@@ -43,6 +43,7 @@ from dataclasses import dataclass
 from hypothesis import HealthCheck, Phase, example, given, settings
 from hypothesis import strategies as st
 
+from tests.support.contract import FIELDS as CONTRACT_FIELDS
 from tests.support.trajectory import Limits, Sample, assert_within, of_setpoints, violations
 from tests.unit.controller.conftest import Harness
 from wristctl.config import load_config
@@ -199,14 +200,7 @@ FIELDS = (
     "",
     "Theta",
 )
-ALLOWED = {
-    P.STATE_COMMAND: ("command",),
-    P.SERVO_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
-    P.MOVE_CP: ("direction", "theta", "phi", "orientation", "seq", "stamp"),
-    P.SERVO_JP: ("position", "seq", "stamp"),
-    P.MOVE_JP: ("position", "seq", "stamp"),
-    P.SIM_INJECT: ("fault", "axis", "on", "counts"),
-}
+ALLOWED = {k: v for k, v in CONTRACT_FIELDS.items() if k != P.TRACKER_MEASURED_CP}
 #: Values each field must refuse (wrong type, bool or float for an integer, out of range, beyond a float).
 INVALID = {
     "command": ('"Enable"', '""', "1", "null", '["enable"]', "true", HUGE_INT, '"home "'),
