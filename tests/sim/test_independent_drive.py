@@ -136,6 +136,13 @@ def test_the_backend_drives_an_independent_cia402_drive_in_another_process(host_
             drives.command(node=2, emcy=0x4310)  # the drive's own fault, while operation enabled
             st = run(b, t, lambda s: s.lifecycle is Lifecycle.FAULT)
             assert "EMCY 0x4310 from node 2" in st.fault_text, st.fault_text
+
+            def in_fault(_s) -> bool:  # its fault reaction over (a reset during it: see docs/canopen.md)
+                drives.poll()
+                return any(e == {"event": "state", "node": 2, "state": "fault"} for e in drives.events)
+
+            run(b, t, in_fault, limit=3000)
+            run(b, t, lambda s: False, limit=20)  # (and its statusword seen)
             assert b.reset().ok
 
             def cleared(_s) -> bool:  # the drive left Fault: its EMCY 0x0000 (the backend is DISABLED at once)
@@ -174,7 +181,7 @@ def test_the_drive_s_own_quick_stop_and_its_manufacturer_bits(host_config):
     """Statusword bits 14 and 15 (manufacturer specific) changing are nothing; the drive's own quick stop
     (an input of its own) leaves operation enabled: FAULT naming it, and reset recovers."""
     cfg = host_config
-    drives = IndependentDrives(cfg)
+    drives = IndependentDrives(cfg)  # 0x605A = 2: quick stop, then switch on disabled by itself
     try:
         b = create_backend(cfg.hal, cfg.wrist.limits, "canopen")
         try:
@@ -189,7 +196,7 @@ def test_the_drive_s_own_quick_stop_and_its_manufacturer_bits(host_config):
             assert st.lifecycle is Lifecycle.ENABLED, st.fault_text
             drives.command(node=1, quick_stop=True)
             st = run(b, t, lambda s: s.lifecycle is Lifecycle.FAULT)
-            assert "axis 1: the drive left operation enabled (now quick stop active" in st.fault_text, st.fault_text
+            assert "axis 1: the drive left operation enabled (now " in st.fault_text, st.fault_text  # (QS or SOD)
             assert b.reset().ok
             st = run(b, t, lambda s: s.lifecycle is not Lifecycle.DISABLED, limit=200)
             assert st.lifecycle is Lifecycle.DISABLED, st.fault_text

@@ -196,6 +196,7 @@ class Drive:
         self.rpdo_seen = None
         self.fra_syncs = 0
         self.qs_syncs = 0
+        self.put(0x605A, 0, args.quick_stop_option)
         self.node.nmt.state = "PRE-OPERATIONAL"  # after its boot-up (Drives sends it); heartbeat at 0x1017's write
 
     # --- the object dictionary ---
@@ -592,6 +593,7 @@ def main(argv=None):
     p.add_argument("--product", type=lambda s: int(s, 0), default=NANOTEC_PRODUCT)
     p.add_argument("--rpdo-event-timer", action="store_true", help="RPDO communication parameters with sub 5")
     p.add_argument("--sdo-abort", type=lambda s: int(s, 0), action="append", default=[], help="abort SDO of INDEX")
+    p.add_argument("--quick-stop-option", type=int, default=2, help="0x605A at power-on (0..8)")
     p.add_argument("--sdo-delay", type=float, default=0.0, help="each SDO answered this late (s)")
     args = p.parse_args(argv)
     drives = Drives(args)
