@@ -48,9 +48,8 @@ def test_every_schema_is_a_valid_json_schema_whose_fields_are_typed_and_describe
 
 def _feedback_messages() -> list[tuple[str, dict]]:
     """What the controller's Feedback publishes in a few ticks (the real code path)."""
-    from types import SimpleNamespace
-
     from wristctl.controller.smoothing import Setpoint
+    from wristctl.hal import AxisState, FaultCode, Lifecycle, MotorState
 
     cfg = load_config()
     model = load_model(cfg.wrist, "inconstant")
@@ -65,7 +64,11 @@ def _feedback_messages() -> list[tuple[str, dict]]:
         state_rate_hz=1.0,
     )
     fb.state("ENABLED", True, False, None, 0.0)
-    st = SimpleNamespace(position=(1.0, 0.5), velocity=(0.1, 0.0))  # what Feedback reads of a MotorState
+    axes = (
+        AxisState(1.0, 0.1, True, True, False, False, FaultCode.NONE, None),
+        AxisState(0.5, 0.0, True, True, False, False, FaultCode.NONE, None),
+    )
+    st = MotorState(0.0, Lifecycle.ENABLED, axes)
     sp = Setpoint(position=(1.0, 0.5), velocity=(0.1, 0.0), acceleration=(0.0, 0.0))
     fb.joints_and_pose(0.0, st, sp, (1.0, 0.5), False, 7)
     return out
