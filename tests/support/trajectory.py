@@ -168,13 +168,25 @@ def of_setpoints(samples: Iterable[tuple[float, object]], state: str | None = No
 _RANK = {"operating_state": 0, "measured_js": 1, "setpoint_js": 2}
 
 
+#: How much later than its tick's feedback an operating_state may be stamped: the feedback carries the
+#: tick's time (the loop's clock mapped to the wall clock), a state change the wall clock's when the tick
+#: publishes it, a tick's compute later; one 1 kHz period covers it.
+STATE_STAMP_LAG_S = 0.001
+
+
 def of_messages(messages: Iterable[tuple[str, dict]]) -> list[Sample]:
     """Published feedback, (name, message): one sample per setpoint_js, with the latest operating_state and
     measured_js velocity before it. Ordered by the controller's stamps, not by arrival (another key may
     arrive later than it was sampled); at one stamp, the state and the measured come first, as the loop
-    publishes them in a tick."""
+    publishes them in a tick. A state is placed `STATE_STAMP_LAG_S` earlier than its stamp, so that a change
+    made in a tick (a FAULT, which holds the setpoint where the motors are) heads that tick's setpoint
+    rather than following it (feedback goes out at most every few ms, never twice within the lag)."""
     known = sorted(
-        ((m["stamp"], _RANK[name], k, name, m) for k, (name, m) in enumerate(messages) if name in _RANK),
+        (
+            (m["stamp"] - (STATE_STAMP_LAG_S if name == "operating_state" else 0.0), _RANK[name], k, name, m)
+            for k, (name, m) in enumerate(messages)
+            if name in _RANK
+        ),
         key=lambda r: r[:3],
     )
     out: list[Sample] = []
