@@ -169,4 +169,7 @@ command = ["topic", "pub", "measured_cp", "{{}}"]
     else:
         assert not any("restarting" in s for s in said)
         assert "[launch] stopping everything: bad's policy is to stop the rig" in said
-    assert "[launch] stopping waiter (operator)" in said and "[launch] waiter stopped (code 0)" in said
+    # the operator is stopped, and said so; its code is whatever SIGINT found it doing (on a loaded machine
+    # it may still be starting, before its own handler is in place, when the other process has already ended)
+    stop = said.index("[launch] stopping waiter (operator)")
+    assert any(s.startswith("[launch] waiter stopped (code ") for s in said[stop + 1 :]), said
